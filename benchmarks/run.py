@@ -1,0 +1,60 @@
+"""`make bench`: run every benchmark section and write docs/benchmarks.md.
+
+Each ``benchmarks/bench_*.py`` module exposes ``run() -> str``, returning one Markdown section
+with the figures it measured on this machine. Sections are written in module-name order.
+"""
+
+from __future__ import annotations
+
+import importlib
+import platform
+import sys
+import time
+from pathlib import Path
+
+import torch
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+def main(only: list[str] | None = None) -> None:
+    names = sorted(p.stem for p in (ROOT / "benchmarks").glob("bench_*.py"))
+    if only:
+        names = [n for n in names if any(o in n for o in only)]
+    sections = []
+    for name in names:
+        t0 = time.perf_counter()
+        print(f"[bench] {name} ...", flush=True)
+        module = importlib.import_module(f"benchmarks.{name}")
+        sections.append(module.run().rstrip() + "\n")
+        print(f"[bench] {name} done in {time.perf_counter() - t0:.1f} s", flush=True)
+    out = ROOT / "docs" / "benchmarks.md"
+    header = (
+        "# Benchmarks\n\n"
+        "Written by `make bench` (`python -m benchmarks.run`); every figure below was measured by "
+        "that run, on this machine:\n"
+        f"{platform.processor() or platform.machine()}, {platform.system()} {platform.release()}, "
+        f"Python {platform.python_version()}, torch {torch.__version__} "
+        f"({torch.get_num_threads()} threads), "
+        f"run on {time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}.\n\n"
+    )
+    if only and out.exists():
+        # Partial run: replace only the sections that were re-measured.
+        existing = out.read_text()
+        for section in sections:
+            title = section.splitlines()[0]
+            start = existing.find(title)
+            if start >= 0:
+                end = existing.find("\n## ", start + len(title))
+                end = len(existing) if end < 0 else end + 1
+                existing = existing[:start] + section + existing[end:]
+            else:
+                existing += "\n" + section
+        out.write_text(existing)
+    else:
+        out.write_text(header + "\n".join(sections))
+    print(f"[bench] wrote {out}")
+
+
+if __name__ == "__main__":
+    main(sys.argv[1:] or None)

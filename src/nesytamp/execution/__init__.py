@@ -1,0 +1,1 @@
+"""Execution: the robot interface and the five primitives as motion programs on it."""

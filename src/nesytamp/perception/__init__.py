@@ -1,0 +1,1 @@
+"""Perception: neural predicates and pose estimators from vision (RGB-D) and force (F/T)."""

@@ -1,0 +1,1 @@
+"""Planning: PDDL problems from symbolic states, solved through unified-planning."""
