@@ -1,0 +1,1 @@
+"""Learning: the backward learning flow, durable sample buffers and background model updates."""
