@@ -20,7 +20,11 @@ class Perception(Protocol):
     ``ctx.logs``. Every value carries ``input_ref``: the stored sensor sample it came from.
     """
 
-    def evaluate(self, predicate: str, ctx: TaskContext) -> PredicateValue: ...
+    def evaluate(self, predicate: str, ctx: TaskContext) -> PredicateValue | None:
+        """Perceive ``predicate`` now. ``None`` means the modality has nothing to observe it
+        from at this moment (e.g. ``disassembled`` before the spindle ever turned): the flow
+        then keeps its belief for that atom."""
+        ...
 
     def estimate_pose_vision(self, frame: RGBDFrame, ctx: TaskContext) -> PoseEstimate: ...
 
