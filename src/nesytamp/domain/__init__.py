@@ -1,0 +1,10 @@
+"""The PDDL domain (paper Tables I-III) and its metadata, loaded and validated.
+
+``load_domain()`` reads the packaged ``disassembly.pddl`` through unified-planning and joins
+``disassembly.json`` (neural or not, modality, goal, verified effects).
+"""
+
+from nesytamp.domain.errors import DomainError
+from nesytamp.domain.model import ActionSchema, Domain, PredicateInfo, load_domain
+
+__all__ = ["ActionSchema", "Domain", "DomainError", "PredicateInfo", "load_domain"]

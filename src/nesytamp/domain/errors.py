@@ -1,0 +1,9 @@
+"""The one error type of the domain package."""
+
+from __future__ import annotations
+
+
+class DomainError(ValueError):
+    """A domain file, its metadata, or a state/goal given against the domain is invalid.
+
+    The message names the file (and line or field where known) and the cause."""
