@@ -1,0 +1,1 @@
+"""MuJoCo digital twin of the screw-disassembly cell (arm, tool, battery pack, disturbances)."""
