@@ -16,6 +16,8 @@ from pathlib import Path
 from types import MappingProxyType
 from typing import Any
 
+import numpy as np
+
 from nesytamp.domain import metadata as _metadata
 from nesytamp.domain import pddl_text
 from nesytamp.domain.errors import DomainError
@@ -149,27 +151,35 @@ class Domain:
 
     def state(self, true_atoms: Iterable[str] | Mapping[str, bool]) -> SymbolicState:
         """A complete state under the closed-world assumption: the atoms given as true (a set of
-        names, or a mapping name -> bool) are true, every other predicate is false. An unknown
-        name or a non-boolean value is a DomainError listing the known predicates."""
+        names, or a mapping name -> bool; numpy bools accepted) are true, every other predicate
+        is false. An unknown name or a non-boolean value is a DomainError listing the known
+        predicates."""
         return SymbolicState(self.truth(true_atoms))
 
     def truth(self, true_atoms: Iterable[str] | Mapping[str, bool]) -> dict[str, bool]:
         """Like ``state`` but a plain dict in file order (the cheap path the planner uses)."""
         if isinstance(true_atoms, Mapping):
-            items = list(true_atoms.items())
-            for name, value in items:
-                if not isinstance(value, bool):
-                    raise DomainError(
-                        f"{self.path.name}: value of {name!r} must be a bool, got {value!r}"
-                    )
-            true = {name for name, value in items if value}
-            self._check_names([name for name, _ in items], "predicate")
+            true = {name for name, value in self.literals(true_atoms).items() if value}
         else:
             if isinstance(true_atoms, str):
                 raise DomainError(f"give a collection of atom names, not the string {true_atoms!r}")
             true = set(true_atoms)
             self._check_names(true, "predicate")
         return {p: p in true for p in self.predicates}
+
+    def literals(self, assignment: Mapping[str, bool]) -> dict[str, bool]:
+        """``assignment`` as a plain dict after checking every name is a predicate and every
+        value a bool (a partial assignment, e.g. a goal); DomainError otherwise."""
+        out = dict(assignment.items())
+        self._check_names(out, "predicate")
+        for name, value in out.items():
+            # numpy's bool is accepted too: classifier outputs often arrive as one.
+            if not isinstance(value, bool | np.bool_):
+                raise DomainError(
+                    f"{self.path.name}: value of {name!r} must be a bool, got {value!r}"
+                )
+            out[name] = bool(value)
+        return out
 
     def _check_names(self, names: Iterable[str], what: str) -> None:
         unknown = sorted(n for n in names if n not in self.info)
