@@ -1,0 +1,1 @@
+"""Verification: precondition and effect checks, cross-validation, the abnormal-state handler."""

@@ -1,0 +1,77 @@
+"""The abnormal-state handler: from a mismatch to the new start state S0'.
+
+When a perceived precondition does not hold, or a verified effect did not happen, the flow's
+belief is wrong somewhere. The handler builds S0' by the smallest retraction that leaves a plan:
+
+1. the belief with the observed values written in (what was just perceived wins);
+2. if no plan reaches the goal from there, walk back through the executed steps, most recent
+   first, and retract each step's positive neural effects (set them false: "that outcome is no
+   longer trusted"), observed values still winning; stop at the first state with a plan;
+3. if none, repeat the walk-back letting the retractions override the observations too: the
+   observation is then the suspect. The overridden atoms are reported, and the flow holds them
+   at their retracted value until the next motion (sensing again without moving would only
+   repeat the suspect observation); the next primitive moves and re-senses;
+4. if still none, there is no S0' and the task fails.
+
+For the paper's worked case this gives exactly its S0': after Insert, force observes
+¬socketed; belief (pattern ∧ near_screw ∧ target_aim ∧ ¬above_screw ∧ ¬socketed) has no plan
+(Mate_force needs ¬target_aim); retracting Insert's and then Mate_vision's neural effects gives
+pattern ∧ near_screw ∧ ¬above_screw ∧ ¬target_aim, from which the plan is
+[Mate_force, Insert, Disassemble].
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+
+from nesytamp.domain.model import Domain
+from nesytamp.planning.result import Planner, PlanResult
+from nesytamp.values import PredicateValue, SymbolicState
+
+
+@dataclass(frozen=True)
+class Recovery:
+    """S0' and its plan; ``retracted`` lists (step primitive, atom) pairs that were retracted.
+    ``state`` is None (and ``plan`` unsolved) when no retraction leaves a plan."""
+
+    state: SymbolicState | None
+    plan: PlanResult
+    retracted: tuple[tuple[str, str], ...]
+    overridden: tuple[str, ...] = ()  # observed atoms the retraction overrode (step 3)
+
+
+def recover(
+    domain: Domain,
+    planner: Planner,
+    belief: SymbolicState,
+    observed: Mapping[str, PredicateValue],
+    executed: Sequence[str],
+) -> Recovery:
+    """Build S0' from ``belief`` and the mismatching ``observed`` values.
+
+    ``executed`` are the primitives run so far in this task, in order.
+    """
+    start = belief.with_values(dict(observed))
+    result = planner.plan(start, domain.goal)
+    if result.solved:
+        return Recovery(start, result, ())
+    last = result
+    for observations_win in (True, False):
+        state = start
+        retracted: list[tuple[str, str]] = []
+        for primitive in reversed(executed):
+            action = domain.actions[primitive]
+            undo = {
+                atom: False
+                for atom in sorted(action.add)
+                if domain.is_neural(atom) and not (observations_win and atom in observed)
+            }
+            retracted += [(primitive, atom) for atom in undo if state[atom]]
+            state = state.with_values(undo)
+            result = planner.plan(state, domain.goal)
+            last = result
+            if result.solved:
+                overridden = sorted({a for _, a in retracted if a in observed})
+                return Recovery(state, result, tuple(retracted), tuple(overridden))
+    return Recovery(None, last, ())
