@@ -2,8 +2,12 @@
 
 from __future__ import annotations
 
+import enum
 import math
+from collections.abc import Iterable
 from dataclasses import dataclass, field
+
+from nesytamp.values import Modality
 
 
 @dataclass(frozen=True)
@@ -30,7 +34,52 @@ class Sample:
     def __post_init__(self) -> None:
         label = tuple(float(v) for v in self.label)
         if not label or not all(math.isfinite(v) for v in label):
-            raise ValueError(f"sample for {self.model!r}: label must be finite numbers, got {label}")
+            raise ValueError(
+                f"sample for {self.model!r}: label must be finite numbers, got {label}"
+            )
         if not self.input_ref:
             raise ValueError(f"sample for {self.model!r}: empty input_ref")
         object.__setattr__(self, "label", label)
+
+
+class LabelKind(enum.StrEnum):
+    """What a perception model's label is."""
+
+    POSE = "pose"  # [x, y, z, θ]: world frame, metres and radians (see ``PoseEstimate``)
+    BINARY = "binary"  # (0.0,) or (1.0,): the truth of a neural predicate
+
+
+POSE_MODELS: dict[Modality, str] = {Modality.VISION: "vision_pose", Modality.FORCE: "force_pose"}
+"""The pose estimator of each sensing modality, by model (and buffer) name."""
+
+
+def pose_model(modality: Modality) -> str:
+    """Name of the pose model of ``modality``; a typed error for a modality without one."""
+    try:
+        return POSE_MODELS[Modality(modality)]
+    except (KeyError, ValueError):
+        raise ValueError(
+            f"modality {modality!r} has no pose model; known: {sorted(map(str, POSE_MODELS))}"
+        ) from None
+
+
+def model_kinds(neural_predicates: Iterable[str]) -> dict[str, LabelKind]:
+    """Every perception model the backward flow can label, with its label kind: the two pose
+    estimators and one binary classifier per neural predicate (named after the predicate)."""
+    kinds = {name: LabelKind.POSE for name in POSE_MODELS.values()}
+    for name in sorted(neural_predicates):
+        if name in kinds:
+            raise ValueError(f"neural predicate {name!r} clashes with a pose model name")
+        kinds[name] = LabelKind.BINARY
+    return kinds
+
+
+def check_label(kind: LabelKind, label: tuple[float, ...]) -> str | None:
+    """Why ``label`` is not a valid label of a ``kind`` model, or ``None`` if it is."""
+    if not all(math.isfinite(v) for v in label):
+        return f"label has non-finite values: {label}"
+    if kind is LabelKind.POSE and len(label) != 4:
+        return f"a pose label is [x, y, z, θ], got {len(label)} values: {label}"
+    if kind is LabelKind.BINARY and label not in ((0.0,), (1.0,)):
+        return f"a predicate label is (0.0,) or (1.0,), got {label}"
+    return None
