@@ -1,0 +1,1 @@
+"""Experiments: the paper's protocol (Table IV), metrics, ablations, reports, parallel runs."""
