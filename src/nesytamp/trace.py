@@ -91,3 +91,167 @@ class Trace:
 
     def first_failed_step(self) -> StepRecord | None:
         return next((s for s in self.steps if s.failed), None)
+
+
+# --- JSON form (results on disk, reports) -------------------------------------------------------
+
+
+def _pv_to_dict(v: PredicateValue) -> dict:
+    return {
+        "name": v.name,
+        "value": v.value,
+        "p_true": v.p_true,
+        "modality": str(v.modality),
+        "input_ref": v.input_ref,
+        "model_version": v.model_version,
+    }
+
+
+def _pv_from_dict(d: dict) -> PredicateValue:
+    from nesytamp.values import Modality
+
+    return PredicateValue(
+        d["name"],
+        d["value"],
+        d["p_true"],
+        Modality(d["modality"]),
+        d["input_ref"],
+        d["model_version"],
+    )
+
+
+def _pose_to_dict(p: PoseEstimate | None) -> dict | None:
+    if p is None:
+        return None
+    return {
+        "pose": list(p.pose),
+        "modality": str(p.modality),
+        "model_version": p.model_version,
+        "input_ref": p.input_ref,
+    }
+
+
+def _pose_from_dict(d: dict | None) -> PoseEstimate | None:
+    from nesytamp.values import Modality
+
+    if d is None:
+        return None
+    return PoseEstimate(
+        tuple(d["pose"]), Modality(d["modality"]), d["model_version"], d["input_ref"]
+    )
+
+
+def _state_to_dict(s: SymbolicState) -> dict:
+    return {"truth": dict(s.truth), "values": {k: _pv_to_dict(v) for k, v in s.values.items()}}
+
+
+def _state_from_dict(d: dict) -> SymbolicState:
+    return SymbolicState(d["truth"], {k: _pv_from_dict(v) for k, v in d["values"].items()})
+
+
+def _outcome_to_dict(o: PrimitiveOutcome | None) -> dict | None:
+    if o is None:
+        return None
+    return {
+        "status": str(o.status),
+        "message": o.message,
+        "pose_estimate": _pose_to_dict(o.pose_estimate),
+        "input_refs": list(o.input_refs),
+        "sim_seconds": o.sim_seconds,
+        "tcp_after": None if o.tcp_after is None else list(vars(o.tcp_after).values()),
+    }
+
+
+def _outcome_from_dict(d: dict | None) -> PrimitiveOutcome | None:
+    from nesytamp.execution.backend import TcpPose
+    from nesytamp.execution.primitive import OutcomeStatus
+
+    if d is None:
+        return None
+    return PrimitiveOutcome(
+        OutcomeStatus(d["status"]),
+        d["message"],
+        _pose_from_dict(d["pose_estimate"]),
+        tuple(d["input_refs"]),
+        d["sim_seconds"],
+        None if d["tcp_after"] is None else TcpPose(*d["tcp_after"]),
+    )
+
+
+def trace_to_dict(trace: Trace) -> dict:
+    """A JSON-ready dict holding everything in the trace (``trace_from_dict`` inverts it)."""
+    steps = []
+    for s in trace.steps:
+        check = s.effect_check
+        steps.append(
+            {
+                "index": s.index,
+                "primitive": s.primitive,
+                "kind": str(s.kind),
+                "state_before": _state_to_dict(s.state_before),
+                "preconditions": {k: _pv_to_dict(v) for k, v in s.preconditions.items()},
+                "plan": list(s.plan),
+                "plan_index": s.plan_index,
+                "replans_before": s.replans_before,
+                "outcome": _outcome_to_dict(s.outcome),
+                "effect_check": None
+                if check is None
+                else {
+                    "expected": check.expected,
+                    "observed": {k: _pv_to_dict(v) for k, v in check.observed.items()},
+                    "ok": check.ok,
+                },
+                "pose_estimate": _pose_to_dict(s.pose_estimate),
+                "failed_preconditions": list(s.failed_preconditions),
+            }
+        )
+    return {
+        "task_id": trace.task_id,
+        "screw_id": trace.screw_id,
+        "status": str(trace.status),
+        "replans": trace.replans,
+        "plans": [list(p) for p in trace.plans],
+        "message": trace.message,
+        "final_pose": _pose_to_dict(trace.final_pose),
+        "meta": dict(trace.meta),
+        "steps": steps,
+    }
+
+
+def trace_from_dict(d: dict) -> Trace:
+    steps = []
+    for s in d["steps"]:
+        check = s["effect_check"]
+        steps.append(
+            StepRecord(
+                index=s["index"],
+                primitive=s["primitive"],
+                kind=StepKind(s["kind"]),
+                state_before=_state_from_dict(s["state_before"]),
+                preconditions={k: _pv_from_dict(v) for k, v in s["preconditions"].items()},
+                plan=tuple(s["plan"]),
+                plan_index=s["plan_index"],
+                replans_before=s["replans_before"],
+                outcome=_outcome_from_dict(s["outcome"]),
+                effect_check=None
+                if check is None
+                else EffectCheck(
+                    check["expected"],
+                    {k: _pv_from_dict(v) for k, v in check["observed"].items()},
+                    check["ok"],
+                ),
+                pose_estimate=_pose_from_dict(s["pose_estimate"]),
+                failed_preconditions=tuple(s["failed_preconditions"]),
+            )
+        )
+    return Trace(
+        task_id=d["task_id"],
+        screw_id=d["screw_id"],
+        steps=tuple(steps),
+        status=TaskStatus(d["status"]),
+        replans=d["replans"],
+        plans=tuple(tuple(p) for p in d["plans"]),
+        message=d["message"],
+        final_pose=_pose_from_dict(d["final_pose"]),
+        meta=dict(d["meta"]),
+    )

@@ -168,3 +168,13 @@ def test_flow_is_deterministic(domain, planner):
         return [(s.primitive, s.kind, s.state_before.key()) for s in trace.steps]
 
     assert once() == once()
+
+
+def test_trace_survives_a_json_round_trip(domain, planner):
+    import json
+
+    from nesytamp.trace import trace_from_dict, trace_to_dict
+
+    trace, _, _ = run(domain, planner, ScriptedPerception({"socketed": socketed_after(2)}))
+    again = trace_from_dict(json.loads(json.dumps(trace_to_dict(trace))))
+    assert again == trace
