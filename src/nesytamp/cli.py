@@ -1,0 +1,91 @@
+"""The one command-line entry point: ``nesytamp …``.
+
+Each command is one small function that parses its options and calls into the library; add a
+command with another ``@app.command()`` function, or a group with ``app.add_typer(sub, name=…)``.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+from nesytamp.domain import DomainError, load_domain
+from nesytamp.domain.literals import parse_literals
+from nesytamp.planning.planner import ENGINES, make_planner
+
+app = typer.Typer(no_args_is_help=True, add_completion=False, rich_markup_mode="markdown")
+
+
+@app.callback()
+def main() -> None:
+    """**nesytamp**: neuro-symbolic task-and-motion planning for robotic screw disassembly.
+
+    A PDDL planner sequences five primitives (Move, Mate_vision, Mate_force, Insert,
+    Disassemble) from a symbolic state. Neural predicates are perceived by vision and force
+    models; after Insert the force modality checks what vision claimed, and any failure makes
+    the robot replan from the state it perceives. A MuJoCo digital twin stands in for the cell.
+
+    Start with `nesytamp plan` (the plan for the paper's initial state S0), then run
+    `nesytamp COMMAND --help` for the options of any command below.
+    """
+
+
+def _fail(message: str) -> typer.Exit:
+    typer.echo(f"error: {message}", err=True)
+    return typer.Exit(code=2)
+
+
+PAPER_S0 = "have_coarse_pose,!pattern,!near_screw"
+
+
+@app.command()
+def plan(
+    state: Annotated[
+        str,
+        typer.Option(
+            "--state",
+            "-s",
+            help="True atoms, comma-separated; `!x`, `not x` or `¬x` for false. "
+            "Atoms not mentioned are false. Default: the paper's S0.",
+        ),
+    ] = PAPER_S0,
+    goal: Annotated[
+        str | None,
+        typer.Option("--goal", "-g", help="Goal literals, same syntax (default: the domain goal)."),
+    ] = None,
+    engine: Annotated[
+        str, typer.Option("--engine", "-e", help=f"Planning engine: {' or '.join(ENGINES)}.")
+    ] = "pyperplan",
+    domain_file: Annotated[
+        Path | None,
+        typer.Option("--domain", help="A PDDL domain file, with its `<stem>.json` beside it."),
+    ] = None,
+) -> None:
+    """Plan from a symbolic state to the goal and print the primitives.
+
+    Exit code 0 when a plan exists; 1 when the state has none (or the engine failed); 2 for a
+    bad argument such as an unknown predicate.
+    """
+    if engine not in ENGINES:
+        raise _fail(f"unknown engine {engine!r}; choose one of {', '.join(ENGINES)}")
+    try:
+        domain = load_domain(domain_file)
+        s0 = domain.state(parse_literals(state))
+        goal_map = domain.literals(parse_literals(goal)) if goal is not None else dict(domain.goal)
+        result = make_planner(domain, engine, cache=False).plan(s0, goal_map)
+    except DomainError as exc:
+        raise _fail(str(exc)) from exc
+    typer.echo(f"state:  {s0.describe()}")
+    typer.echo(f"goal:   {' ∧ '.join(n if v else f'¬{n}' for n, v in goal_map.items())}")
+    if result.solved:
+        typer.echo(f"plan ({len(result.steps)} steps):")
+        for i, step in enumerate(result.steps, start=1):
+            typer.echo(f"  {i}. {step}")
+    else:
+        detail = f" ({result.message})" if result.message else ""
+        typer.echo(f"no plan: {result.status.value}{detail}")
+    typer.echo(f"engine: {result.engine}, {result.seconds * 1e3:.2f} ms")
+    if not result.solved:
+        raise typer.Exit(code=1)
