@@ -23,6 +23,10 @@ created                REAL     Unix time (s) of the append
 consumed_by_version    TEXT     NULL while pending; the model version whose update used it
 =====================  =======  ===========================================================
 
+Table ``updates`` keeps the lineage of every model version an update produced (see
+``UpdateRecord``); it is written in the same transaction that marks the samples consumed, so
+"consumed" always names a version whose lineage is on disk.
+
 Thread safety: one connection guarded by a lock (operations are short; the trainer never holds
 it), so the task loop can append while the updater thread reads.
 """
@@ -57,6 +61,20 @@ CREATE TABLE IF NOT EXISTS samples (
 );
 CREATE INDEX IF NOT EXISTS samples_by_model ON samples (model, consumed_by_version, id);
 CREATE TABLE IF NOT EXISTS meta (key TEXT PRIMARY KEY, value TEXT NOT NULL);
+CREATE TABLE IF NOT EXISTS updates (
+    version TEXT PRIMARY KEY,
+    model TEXT NOT NULL,
+    parent_version TEXT,
+    status TEXT NOT NULL,
+    reason TEXT NOT NULL,
+    train_ids TEXT NOT NULL,
+    holdout_ids TEXT NOT NULL,
+    consumed_ids TEXT NOT NULL,
+    rule_mix TEXT NOT NULL,
+    metrics TEXT NOT NULL,
+    started REAL NOT NULL,
+    ended REAL NOT NULL
+);
 """
 
 
@@ -81,6 +99,26 @@ class ConsumeError(SampleBufferError, ValueError):
 
 class BufferSchemaError(SampleBufferError):
     """The database file was created with another schema version or another model set."""
+
+
+@dataclass(frozen=True)
+class UpdateRecord:
+    """Lineage of one model version produced by an update: the version it was fine-tuned from,
+    the buffer ids it trained on / was validated on / consumed, the rule mix of its training
+    samples, its metrics, whether it was promoted and why, and when (Unix seconds)."""
+
+    version: str
+    model: str
+    parent_version: str | None
+    status: str
+    reason: str
+    train_ids: tuple[int, ...]
+    holdout_ids: tuple[int, ...]
+    consumed_ids: tuple[int, ...]
+    rule_mix: Mapping[str, int]
+    metrics: Mapping[str, float]
+    started: float
+    ended: float
 
 
 @dataclass(frozen=True)
@@ -197,30 +235,92 @@ class SampleBuffer:
         All or nothing: an id that does not exist or is already consumed is a ``ConsumeError``
         and nothing changes.
         """
-        ids = sorted(set(int(i) for i in ids))
-        if not version:
-            raise ConsumeError("mark_consumed: empty version")
         with self._lock:
             self._db.execute("BEGIN IMMEDIATE")
             try:
-                changed = 0
-                for chunk in _chunks(ids, 500):
-                    marks = ",".join("?" * len(chunk))  # only placeholders are formatted in
-                    cur = self._db.execute(
-                        "UPDATE samples SET consumed_by_version = ? "
-                        f"WHERE id IN ({marks}) AND consumed_by_version IS NULL",
-                        (version, *chunk),
-                    )
-                    changed += cur.rowcount
-                if changed != len(ids):
-                    raise ConsumeError(
-                        f"mark_consumed({version!r}): {len(ids) - changed} of {len(ids)} ids "
-                        "do not exist or were already consumed"
-                    )
+                self._consume(ids, version)
                 self._db.execute("COMMIT")
             except BaseException:
                 self._db.execute("ROLLBACK")
                 raise
+
+    def record_update(self, rec: UpdateRecord) -> None:
+        """Write ``rec``'s lineage and mark its ``consumed_ids`` consumed by ``rec.version``,
+        in one transaction (a duplicate version or a bad id changes nothing)."""
+        self._check_model(rec.model)
+        row = (
+            rec.version,
+            rec.model,
+            rec.parent_version,
+            rec.status,
+            rec.reason,
+            json.dumps(list(rec.train_ids)),
+            json.dumps(list(rec.holdout_ids)),
+            json.dumps(list(rec.consumed_ids)),
+            json.dumps(dict(rec.rule_mix), sort_keys=True),
+            json.dumps(dict(rec.metrics), sort_keys=True),  # NaN allowed: a metric may be NaN
+            float(rec.started),
+            float(rec.ended),
+        )
+        with self._lock:
+            self._db.execute("BEGIN IMMEDIATE")
+            try:
+                self._consume(rec.consumed_ids, rec.version)
+                try:
+                    self._db.execute(f"INSERT INTO updates VALUES ({','.join('?' * 12)})", row)
+                except sqlite3.IntegrityError as e:
+                    raise ConsumeError(f"update {rec.version!r} already recorded: {e}") from e
+                self._db.execute("COMMIT")
+            except BaseException:
+                self._db.execute("ROLLBACK")
+                raise
+
+    def updates(self, model: str | None = None) -> list[UpdateRecord]:
+        """Lineage of every recorded update (of ``model``, or all), in the order written."""
+        q = "SELECT * FROM updates"
+        args: tuple[str, ...] = ()
+        if model is not None:
+            self._check_model(model)
+            q, args = q + " WHERE model = ?", (model,)
+        with self._lock:
+            rows = self._db.execute(q + " ORDER BY rowid", args).fetchall()
+        return [
+            UpdateRecord(
+                version=r[0],
+                model=r[1],
+                parent_version=r[2],
+                status=r[3],
+                reason=r[4],
+                train_ids=tuple(json.loads(r[5])),
+                holdout_ids=tuple(json.loads(r[6])),
+                consumed_ids=tuple(json.loads(r[7])),
+                rule_mix=json.loads(r[8]),
+                metrics=json.loads(r[9]),
+                started=r[10],
+                ended=r[11],
+            )
+            for r in rows
+        ]
+
+    def _consume(self, ids: Iterable[int], version: str) -> None:
+        """Inside a transaction: mark ``ids`` consumed or raise ``ConsumeError``."""
+        ids = sorted({int(i) for i in ids})
+        if not version:
+            raise ConsumeError("mark_consumed: empty version")
+        changed = 0
+        for chunk in _chunks(ids, 500):
+            marks = ",".join("?" * len(chunk))  # only placeholders are formatted in
+            cur = self._db.execute(
+                "UPDATE samples SET consumed_by_version = ? "
+                f"WHERE id IN ({marks}) AND consumed_by_version IS NULL",
+                (version, *chunk),
+            )
+            changed += cur.rowcount
+        if changed != len(ids):
+            raise ConsumeError(
+                f"mark_consumed({version!r}): {len(ids) - changed} of {len(ids)} ids "
+                "do not exist or were already consumed"
+            )
 
     # --- reading --------------------------------------------------------------------------
 
