@@ -289,3 +289,23 @@ def test_registered_rule_set_slots_in_and_its_samples_are_checked() -> None:
             BackwardFlow(DOMAIN, rules="test.echo", model="socketed").process(worked_case(DOMAIN))
     finally:
         del RULE_SETS["test.echo"]
+
+
+def test_only_estimates_a_mate_step_produced_are_labelled() -> None:
+    stale = PoseEstimate((0.11, 0.21, 0.05, 0.0), Modality.VISION, "vision_pose@0", "rgbd/stale")
+    b = TraceBuilder(DOMAIN).plan("Mate_vision", "Insert")
+    b.step("Mate_vision", {}, pose=VISION_POSE)
+    b.step("Insert", {}, pose=VISION_POSE, effect={"socketed": pv("socketed", 0.2, "f/1")})
+    b.plan("Mate_vision", "Insert")
+    # Not run (preconditions failed): it records the pose the tool was aligned to, not its own.
+    b.step(
+        "Mate_vision",
+        {"target_aim": pv("target_aim", 0.7, "r/2")},
+        pose=stale,
+        precondition_failed=("target_aim",),
+    )
+    b.plan("Mate_force", "Insert")
+    b.step("Mate_force", {}, pose=FORCE_POSE)
+    b.step("Insert", {}, pose=FORCE_POSE, effect={"socketed": pv("socketed", 0.9, "f/4")})
+    c = flow().process(b.build(TaskStatus.SUCCESS, FORCE_POSE))
+    assert [s.input_ref for s in c.samples if s.source_rule == CROSS_MODAL] == ["rgbd/1"]

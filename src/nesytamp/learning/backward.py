@@ -11,8 +11,9 @@ the same run:
 
   (a) ``paper.cross_modal``: the pose that finally succeeded (``Trace.final_pose``, the estimate
       the successful Insert was aligned to) is taken as ground truth for every earlier pose
-      estimate of the *other* modality, i.e. each estimate produced by a ``Mate_vision`` /
-      ``Mate_force`` step whose modality differs from the final pose's. Each gives
+      estimate of the *other* modality, i.e. each estimate produced by an executed
+      ``Mate_vision`` / ``Mate_force`` step (its ``outcome.pose_estimate``) whose modality
+      differs from the final pose's. Each gives
       ``Sample(model=<that modality's pose model>, input_ref=<its input>, label=<final pose>)``.
       Earlier estimates of the final pose's own modality are not corrected: the paper corrects
       "the other modality" only.
@@ -194,8 +195,12 @@ def cross_modal(trace: Trace, rule: str = CROSS_MODAL) -> tuple[RuleDecision, li
     seen: set[str] = set()
     no_input: list[int] = []
     for step in trace.steps:
-        est = step.pose_estimate
-        if step.primitive not in POSE_PRODUCERS or est is None:
+        if step.primitive not in POSE_PRODUCERS or step.kind is not StepKind.EXECUTED:
+            continue
+        # What the Mate primitive itself estimated (``StepRecord.pose_estimate`` falls back to
+        # the pose the tool was already aligned to when the primitive produced none).
+        est = step.outcome.pose_estimate if step.outcome is not None else None
+        if est is None:
             continue
         if est.modality is final.modality or est.modality not in (Modality.VISION, Modality.FORCE):
             continue
