@@ -1,0 +1,133 @@
+"""Screw mechanics of the pack: breakaway, thread coupling and release, as a per-step hook.
+
+Each screw is in one of three phases, decided from its joint state at every step (so the hook
+has no hidden memory and survives ``mj_resetData`` or a restored state):
+
+- ``SEATED`` (hinge angle below ``BREAKAWAY_ANGLE``): the hinge's dry friction (MuJoCo
+  ``frictionloss``, a constraint solved with the contacts) is the breakaway torque. A socket
+  pressing on the flats turns the screw only when the torque it transmits through contact
+  exceeds it. Frictionloss rather than an applied counter-torque because it is static friction
+  proper: it resists exactly what is applied, up to its bound, with no chatter.
+- ``RUNNING`` (turned past ``BREAKAWAY_ANGLE``, lift below the thread length): the thread has
+  cracked loose; the friction drops to the running torque and the equality keeps rotation and
+  lift coupled by the pitch.
+- ``RELEASED`` (lift reached the thread length): the thread equality is switched off
+  (``data.eq_active``), the friction drops to a small bearing value, and the lift's lower limit
+  moves up to the thread length: the loose screw rests on the end of its thread (or rides in the
+  socket) and no longer follows the thread.
+
+A screw cannot be driven into the cover in any phase: both joints have a lower limit of 0, and
+the cover does not collide with its own screws.
+"""
+
+from __future__ import annotations
+
+import enum
+import math
+
+import mujoco
+import numpy as np
+
+from nesytamp.sim.pack import FREE_TRAVEL, PackLayout
+
+# Turning a seated screw this far means the torque exceeded breakaway: the joint's soft friction
+# constraint lets a held screw creep by far less than this (see the breakaway test).
+BREAKAWAY_ANGLE = math.radians(2.0)
+# A screw counts as backed out when its lift is within this of the thread length (m).
+RELEASE_TOLERANCE = 2e-5
+# Friction of a free screw spinning in the socket or sitting in its hole (N·m).
+LOOSE_FRICTION_NM = 0.01
+
+
+class ScrewPhase(enum.StrEnum):
+    SEATED = "seated"
+    RUNNING = "running"
+    RELEASED = "released"
+
+
+class PackMechanics:
+    """The pack's screw mechanics on one compiled model. Call ``after_step`` after every
+    ``mj_step`` (CELL's scene does; so does the test rig)."""
+
+    def __init__(self, model: mujoco.MjModel, data: mujoco.MjData, layout: PackLayout) -> None:
+        self.layout = layout
+        screw = layout.screw
+        self._thread = screw.thread_length
+        self._release_at = screw.thread_length - RELEASE_TOLERANCE
+        self._breakaway = screw.breakaway_torque_nm
+        self._running = screw.running_torque_nm
+        self._free_range = (screw.thread_length, screw.thread_length + FREE_TRAVEL)
+        self._seated_range = (0.0, screw.thread_length + FREE_TRAVEL)
+        ids = layout.screw_ids
+        try:
+            rot = [model.joint(f"screw_{s}_rot") for s in ids]
+            lift = [model.joint(f"screw_{s}_lift") for s in ids]
+            eq = [model.equality(f"screw_{s}_thread").id for s in ids]
+        except KeyError as err:
+            raise KeyError(
+                f"model has no pack for this layout ({err}); was build_pack used?"
+            ) from None
+        self._rot_qpos = np.array([j.qposadr[0] for j in rot])
+        self._rot_dof = np.array([j.dofadr[0] for j in rot])
+        self._lift_qpos = np.array([j.qposadr[0] for j in lift])
+        self._lift_jnt = np.array([j.id for j in lift])
+        self._eq = np.array(eq)
+        self._phase = [ScrewPhase.SEATED] * len(ids)
+        self._index = {s: i for i, s in enumerate(ids)}
+        self._apply_all(model, data)
+
+    def phase(self, screw_id: str) -> ScrewPhase:
+        """The phase the screw was in at the last step."""
+        return self._phase[self._index_of(screw_id)]
+
+    def _index_of(self, screw_id: str) -> int:
+        try:
+            return self._index[screw_id]
+        except KeyError:
+            raise KeyError(f"unknown screw {screw_id!r}; known: {list(self._index)}") from None
+
+    def _classify(self, data: mujoco.MjData, i: int) -> ScrewPhase:
+        lift = data.qpos[self._lift_qpos[i]]
+        if lift >= self._release_at:
+            return ScrewPhase.RELEASED
+        # A released screw rests on its limit at the thread end, possibly a hair below it (soft
+        # limit); only a state reset brings it far below, and then it is seated again.
+        if self._phase[i] is ScrewPhase.RELEASED and lift > 0.5 * self._thread:
+            return ScrewPhase.RELEASED
+        if data.qpos[self._rot_qpos[i]] < BREAKAWAY_ANGLE:
+            return ScrewPhase.SEATED
+        return ScrewPhase.RUNNING
+
+    def _enter(self, model: mujoco.MjModel, data: mujoco.MjData, i: int, ph: ScrewPhase) -> None:
+        dof, jnt, eq = self._rot_dof[i], self._lift_jnt[i], self._eq[i]
+        if ph is ScrewPhase.RELEASED:
+            data.eq_active[eq] = 0
+            model.dof_frictionloss[dof] = LOOSE_FRICTION_NM
+            model.jnt_range[jnt] = self._free_range
+        else:
+            data.eq_active[eq] = 1
+            model.jnt_range[jnt] = self._seated_range
+            model.dof_frictionloss[dof] = (
+                self._breakaway if ph is ScrewPhase.SEATED else self._running
+            )
+        self._phase[i] = ph
+
+    def _apply_all(self, model: mujoco.MjModel, data: mujoco.MjData) -> None:
+        for i in range(len(self._phase)):
+            self._enter(model, data, i, self._classify(data, i))
+
+    def reset(self, model: mujoco.MjModel, data: mujoco.MjData) -> None:
+        """Re-derive every screw's phase from scratch. Call after ``mj_resetData`` or after
+        restoring a saved state, before the next step: a screw released before the reset has
+        its lift limit at the thread end, which would fling a re-seated screw upwards."""
+        self._phase = [ScrewPhase.SEATED] * len(self._phase)
+        self._apply_all(model, data)
+
+    def after_step(self, model: mujoco.MjModel, data: mujoco.MjData) -> None:
+        """Update every screw's phase from the state just stepped."""
+        for i, ph in enumerate(self._phase):
+            new = self._classify(data, i)
+            # A released screw stays released while its lift is held up by the moved limit;
+            # if the state was reset below the thread, it is seated again.
+            if new is not ph or data.eq_active[self._eq[i]] != (ph is not ScrewPhase.RELEASED):
+                self._enter(model, data, i, new)
