@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import hashlib
 from collections.abc import Iterable, Mapping
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from types import MappingProxyType
 from typing import Any
@@ -117,14 +117,14 @@ class Domain:
     metadata_path: Path
     name: str
     predicates: tuple[str, ...]
-    info: Mapping[str, PredicateInfo]
-    actions: Mapping[str, ActionSchema]
+    info: Mapping[str, PredicateInfo] = field(repr=False)
+    actions: Mapping[str, ActionSchema] = field(repr=False)
     goal: Mapping[str, bool]
     verified_effects: Mapping[str, tuple[str, ...]]
     digest: str
-    up_problem: Any
-    up_action_names: Mapping[str, str]
-    up_fluent_names: Mapping[str, str]
+    up_problem: Any = field(repr=False)
+    up_action_names: Mapping[str, str] = field(repr=False)
+    up_fluent_names: Mapping[str, str] = field(repr=False)
 
     def neural(self) -> tuple[str, ...]:
         """The neural predicates, in file order."""
