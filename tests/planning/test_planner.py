@@ -145,3 +145,14 @@ def test_threads_agree_with_sequential(domain, planner):
     for rows in results.values():
         for key, result in rows:
             assert (result.status, result.steps) == (by_state[key].status, by_state[key].steps)
+
+
+def test_steps_use_the_files_spelling(domain, tmp_path):
+    from nesytamp.domain import load_domain
+
+    pddl = domain.path.read_text().replace("(:action Mate_vision", "(:action MATE_Vision")
+    (tmp_path / "disassembly.pddl").write_text(pddl)
+    (tmp_path / "disassembly.json").write_text(domain.metadata_path.read_text())
+    respelt = load_domain(tmp_path / "disassembly.pddl")
+    steps = UPPlanner(respelt).plan(respelt.state(S0)).steps
+    assert steps == ("Move", "MATE_Vision", "Insert", "Disassemble")
