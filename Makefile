@@ -22,7 +22,9 @@ $(STAMP): pyproject.toml constraints.txt
 venv: $(STAMP)
 
 run: $(STAMP)
-	$(BIN)/nesytamp experiment
+	# Until the closed loop on the twin lands, the main job prints the paper's plans for S0 and S0'.
+	$(BIN)/nesytamp plan
+	$(BIN)/nesytamp plan --state "pattern,near_screw,have_coarse_pose"
 
 test: $(STAMP)
 	$(BIN)/ruff check src tests benchmarks
