@@ -1,0 +1,511 @@
+"""The cell's motion controller: Cartesian TCP motion, guarded moves, spindle turns, safety.
+
+How it works (per control tick, every ``control_period_steps`` physics steps = 500 Hz, the
+UR's real-time rate):
+
+1. A reference path gives the desired nominal TCP pose (straight line, trapezoidal speed).
+2. Differential IK (damped least squares on the nominal TCP: flange pose + nominal tool offset,
+   never the live ``socket_tip`` site, see ``kinematics``) turns it into joint references
+   q_ref, clipped to the UR10e's joint speeds. The Jacobian is refreshed every few ticks; the
+   pose error is re-evaluated every tick, so the reference converges exactly.
+3. Joint position servos (``ur10e.ServoGains``) track q_ref with velocity feed-forward, gravity
+   compensated by MuJoCo's ``gravcomp``. Their finite stiffness is the arm's compliance: a
+   guarded stop presses with about the threshold force, a 1 mm lateral push on a held socket
+   gives tens of newtons.
+4. Safety, every tick: the F/T force magnitude above ``force_cap_n`` is a protective stop
+   (FORCE_LIMIT: the references are frozen at the measured joint angles); a MuJoCo warning
+   counter that increased or a non-finite state is a FAULT (the simulator is unstable; the
+   result must not be trusted).
+
+Guarded moves add lateral admittance: the reference yields to the measured lateral force with
+``guard_lateral_stiffness_n_m``, as a UR in force mode with compliant x/y would, so a socket
+landing on the head's chamfer is centred by it instead of jamming. Spindle turns hold the TCP's
+x/y and regulate the axial force to ``spindle_press_n`` (axial admittance), so an engaged screw
+can rise out of its thread while the socket keeps pressing lightly on it.
+
+The controller never reads the pack's truth; it only sees joint encoders, the spindle encoder
+and motor torque, and the F/T sensor.
+"""
+
+from __future__ import annotations
+
+import enum
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from nesytamp.sim.kinematics import (
+    ArmKinematics,
+    rotation_error,
+    tool_down_rotation,
+    wrap_angle,
+)
+from nesytamp.sim.scene import Scene
+from nesytamp.sim.sensors import ForceTorqueSensor
+
+
+class Stop(enum.StrEnum):
+    """Why a controller motion ended (mapped 1:1 onto ``MotionStatus`` by the backend)."""
+
+    REACHED = "reached"
+    CONTACT = "contact"
+    FORCE_LIMIT = "force_limit"
+    TORQUE_LIMIT = "torque_limit"
+    TIMEOUT = "timeout"
+    FAULT = "fault"
+
+
+@dataclass(frozen=True)
+class ControllerConfig:
+    """Gains, limits and tolerances of the controller (SI units)."""
+
+    # --- timing ---
+    control_period_steps: int = 2  # physics steps per tick: 500 Hz at the 1 ms step
+    jacobian_refresh_ticks: int = 5  # Jacobian reused for this many ticks (quasi-Newton)
+    ik_damping: float = 1e-3  # DLS damping (m): negligible away from singularities
+    # --- Cartesian paths ---
+    accel_m_s2: float = 0.5  # path acceleration (UR default tool acceleration is 1.2 m/s²)
+    max_speed_m_s: float = 0.5
+    yaw_speed_rad_s: float = 1.0
+    # --- arrival ---
+    position_tolerance_m: float = 5e-5  # measured TCP within 0.05 mm of the target
+    yaw_tolerance_rad: float = 1e-3
+    settle_joint_speed: float = 2e-3  # rad/s: all joints slower than this
+    settle_timeout_s: float = 1.5
+    # --- safety ---
+    force_cap_n: float = 60.0  # protective stop above this contact force magnitude
+    # --- guarded moves ---
+    guard_lateral_stiffness_n_m: float = 3000.0  # lateral admittance while guarded
+    guard_lateral_filter: float = 0.05  # per-tick low-pass on the admittance offset
+    guard_max_lateral_m: float = 0.002  # the admittance yields at most this far
+    insert_torque_limit_nm: float = 1.5  # spindle torque while spinning in a guarded move
+    # --- spindle turns ---
+    spindle_press_n: float = 3.0  # axial force held on the screw while turning
+    spindle_admittance: float = 0.002  # m/s of axial yield per newton of force error
+    spindle_max_axial_speed: float = 0.02  # m/s
+    spindle_max_rise_m: float = 0.03  # the TCP rises at most this far during one turn command
+    spindle_max_sink_m: float = 0.001  # ... and sinks at most this far
+    stall_time_s: float = 0.1  # torque at its limit this long = stalled
+    spindle_tolerance_rad: float = 0.01
+    # --- logging ---
+    log_rate_hz: float = 100.0
+
+    def __post_init__(self) -> None:
+        if self.control_period_steps < 1 or self.jacobian_refresh_ticks < 1:
+            raise ValueError("ControllerConfig: periods must be >= 1")
+        for name in (
+            "accel_m_s2",
+            "max_speed_m_s",
+            "yaw_speed_rad_s",
+            "position_tolerance_m",
+            "settle_timeout_s",
+            "force_cap_n",
+            "guard_lateral_stiffness_n_m",
+            "spindle_admittance",
+            "stall_time_s",
+            "log_rate_hz",
+        ):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v > 0.0):
+                raise ValueError(f"ControllerConfig.{name} must be positive, got {v}")
+        if not (0.0 < self.guard_lateral_filter <= 0.3):
+            raise ValueError("ControllerConfig.guard_lateral_filter must lie in (0, 0.3]")
+
+
+@dataclass
+class MotionLog:
+    """What a motion leaves behind: samples at ``log_rate_hz`` and summary figures."""
+
+    wrench: list[np.ndarray]
+    tcp: list[tuple[float, float, float, float]]
+    max_force: float = 0.0
+    max_torque: float = 0.0
+    message: str = ""
+
+    @classmethod
+    def empty(cls) -> MotionLog:
+        return cls([], [])
+
+    def wrench_array(self) -> np.ndarray:
+        return np.array(self.wrench).reshape(-1, 6)
+
+    def tcp_array(self) -> np.ndarray:
+        return np.array(self.tcp).reshape(-1, 4)
+
+
+class _Path:
+    """Straight-line TCP path with a trapezoidal speed profile; yaw interpolated alongside."""
+
+    def __init__(
+        self, p0: np.ndarray, yaw0: float, p1: np.ndarray, yaw1: float, speed, accel, yaw_speed
+    ) -> None:
+        self.p0, self.delta = p0, p1 - p0
+        self.yaw0, self.dyaw = yaw0, wrap_angle(yaw1 - yaw0)
+        length = float(np.linalg.norm(self.delta))
+        # Duration from the slower of translation and rotation, as a trapezoid in s ∈ [0, 1].
+        t_lin = self._trapezoid_time(length, speed, accel)
+        t_rot = self._trapezoid_time(abs(self.dyaw), yaw_speed, 4.0 * yaw_speed)
+        self.duration = max(t_lin, t_rot, 1e-9)
+        # Normalised profile: peak rate v and acceleration a in s-units over `duration`.
+        self._ramp = min(0.5, (speed / accel) / self.duration) if length > 0 else 0.25
+        self._ramp = max(self._ramp, 1e-6)
+
+    @staticmethod
+    def _trapezoid_time(dist: float, v: float, a: float) -> float:
+        if dist <= 0.0:
+            return 0.0
+        if dist < v * v / a:  # triangular profile
+            return 2.0 * math.sqrt(dist / a)
+        return dist / v + v / a
+
+    def s(self, t: float) -> float:
+        """Path parameter at time t (0..1), trapezoidal in time with ramp fraction r."""
+        if t >= self.duration:
+            return 1.0
+        u, r = t / self.duration, self._ramp
+        vmax = 1.0 / (1.0 - r)  # peak ds/du so that the area is 1
+        if u < r:
+            return 0.5 * vmax * u * u / r
+        if u > 1.0 - r:
+            w = 1.0 - u
+            return 1.0 - 0.5 * vmax * w * w / r
+        return vmax * (u - 0.5 * r)
+
+    def at(self, t: float) -> tuple[np.ndarray, float]:
+        s = self.s(t)
+        return self.p0 + s * self.delta, self.yaw0 + s * self.dyaw
+
+
+class CellController:
+    """Drives the arm and spindle of a ``Scene``; the only writer of ``data.ctrl``."""
+
+    def __init__(self, scene: Scene, ft: ForceTorqueSensor, config: ControllerConfig) -> None:
+        self.scene = scene
+        self.ft = ft
+        self.config = config
+        cfg = scene.config
+        self.kin = ArmKinematics(cfg.base_pos, cfg.base_yaw, scene.nominal_tcp_offset)
+        ix = scene.index
+        self._ix = ix
+        gains = cfg.gains
+        self._ff = np.array(gains.kv) / np.array(gains.kp)  # velocity feed-forward through ctrl
+        self._spin_ff = cfg.spindle.kv / cfg.spindle.kp
+        self._spin_max_torque = cfg.spindle.max_torque_nm
+        self.dt = scene.timestep * config.control_period_steps
+        self._log_every = max(1, round(1.0 / (config.log_rate_hz * self.dt)))
+        self.q_ref = scene.data.qpos[ix.arm_qpos].copy()
+        self.spindle_ref = float(scene.data.qpos[ix.spindle_qpos])
+        self._warnings = scene.warning_count()
+        self.last_wrench = np.zeros(6)
+
+    # --- state -----------------------------------------------------------------------------
+    def sync(self) -> None:
+        """Take the current joint state as the reference (after a reset or a protective stop)."""
+        d, ix = self.scene.data, self._ix
+        self.q_ref = d.qpos[ix.arm_qpos].copy()
+        self.spindle_ref = float(d.qpos[ix.spindle_qpos])
+        self._warnings = self.scene.warning_count()
+        self._command(np.zeros(6), 0.0)
+
+    def joint_positions(self) -> np.ndarray:
+        return self.scene.data.qpos[self._ix.arm_qpos].copy()
+
+    def spindle_angle(self) -> float:
+        return float(self.scene.data.qpos[self._ix.spindle_qpos])
+
+    def measured_tcp(self) -> tuple[float, float, float, float]:
+        """Nominal TCP from the measured joint angles (what the robot believes)."""
+        return self.kin.tcp_pose(self.joint_positions())
+
+    def reference_tcp(self) -> tuple[float, float, float, float]:
+        return self.kin.tcp_pose(self.q_ref)
+
+    # --- low level -------------------------------------------------------------------------
+    def _command(self, qd_ref: np.ndarray, spin_rate: float) -> None:
+        d, ix = self.scene.data, self._ix
+        d.ctrl[ix.arm_act] = self.q_ref + self._ff * qd_ref
+        d.ctrl[ix.spindle_act] = self.spindle_ref + self._spin_ff * spin_rate
+
+    def _set_spindle_torque_limit(self, limit: float) -> None:
+        lim = min(float(limit), self._spin_max_torque)
+        self.scene.model.actuator_forcerange[self._ix.spindle_act] = (-lim, lim)
+
+    def _tick(self) -> Stop | None:
+        """Step the physics one control period; return FAULT/FORCE_LIMIT if safety trips."""
+        self.scene.step(self.config.control_period_steps)
+        d = self.scene.data
+        n = self.scene.warning_count()
+        if n != self._warnings:
+            self._warnings = n
+            return Stop.FAULT
+        if not (np.isfinite(d.qpos).all() and np.isfinite(d.qvel).all()):
+            return Stop.FAULT
+        self.last_wrench = self.ft.read()
+        if not np.isfinite(self.last_wrench).all():
+            return Stop.FAULT
+        return None
+
+    def _protective_stop(self) -> None:
+        self.sync()
+
+    def _ik_track(
+        self,
+        p_des: np.ndarray,
+        yaw_des: float,
+        tick: int,
+        jinv: np.ndarray | None,
+        v_ff: np.ndarray | None = None,
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Advance q_ref towards the pose; return (joint velocity feed-forward, Jacobian
+        pseudo-inverse used).
+
+        The feed-forward is the path's own twist ``v_ff`` (linear m/s, angular rad/s) mapped
+        to the joints, never the finite difference of q_ref: differencing the admittance and
+        IK corrections would kick the servos' damping with every noisy force sample."""
+        if jinv is None or tick % self.config.jacobian_refresh_ticks == 0:
+            jac, _, _ = self.kin.jacobian(self.q_ref)
+            lam2 = self.config.ik_damping**2
+            jinv = jac.T @ np.linalg.inv(jac @ jac.T + lam2 * np.eye(6))
+        p, r = self.kin.fk(self.q_ref)
+        e = np.empty(6)
+        e[:3] = p_des - p
+        e[3:] = rotation_error(tool_down_rotation(yaw_des), r)
+        dq = jinv @ e
+        vmax = self.kin.max_speed * self.dt
+        scale = float(np.max(np.abs(dq) / vmax))
+        if scale > 1.0:
+            dq /= scale
+        self.q_ref = np.clip(self.q_ref + dq, self.kin.lower, self.kin.upper)
+        if v_ff is None:
+            return np.zeros(6), jinv
+        qd = jinv @ v_ff
+        scale = float(np.max(np.abs(qd) / self.kin.max_speed))
+        return (qd / scale if scale > 1.0 else qd), jinv
+
+    def _log(self, log: MotionLog, tick: int, force_mag: float) -> None:
+        log.max_force = max(log.max_force, force_mag)
+        if tick % self._log_every == 0:
+            log.wrench.append(self.last_wrench.copy())
+            log.tcp.append(self.measured_tcp())
+
+    def _settled(self, p_goal: np.ndarray, yaw_goal: float) -> bool:
+        cfg = self.config
+        d, ix = self.scene.data, self._ix
+        if np.abs(d.qvel[ix.arm_dof]).max() > cfg.settle_joint_speed:
+            return False
+        x, y, z, yaw = self.measured_tcp()
+        err = math.dist((x, y, z), p_goal)
+        return err < cfg.position_tolerance_m and abs(wrap_angle(yaw - yaw_goal)) < (
+            cfg.yaw_tolerance_rad
+        )
+
+    # --- motions ---------------------------------------------------------------------------
+    def move_linear(
+        self,
+        target: tuple[float, float, float, float],
+        speed: float,
+        force_threshold: float | None = None,
+        spin_rate: float = 0.0,
+    ) -> tuple[Stop, MotionLog]:
+        """Straight-line move of the nominal TCP to ``target`` (x, y, z, yaw).
+
+        Without ``force_threshold`` it ends REACHED once the measured TCP has settled on the
+        target. With one, it is a guarded move: CONTACT as soon as the measured contact force
+        magnitude exceeds the threshold (the references stay where they were, so the tool keeps
+        pressing with about that force), REACHED if the target is reached first; the lateral
+        admittance is on and the spindle turns at ``spin_rate`` (rad/s) with the insert torque
+        limit. Either way FORCE_LIMIT / FAULT / TIMEOUT can end it.
+        """
+        cfg = self.config
+        guarded = force_threshold is not None
+        x0, y0, z0, yaw0 = self.reference_tcp()
+        p_goal = np.array(target[:3], dtype=float)
+        yaw_goal = float(target[3])
+        path = _Path(
+            np.array([x0, y0, z0]),
+            yaw0,
+            p_goal,
+            yaw_goal,
+            min(speed, cfg.max_speed_m_s),
+            cfg.accel_m_s2,
+            cfg.yaw_speed_rad_s,
+        )
+        yaw_goal = path.yaw0 + path.dyaw  # unwrapped goal, so the wrist turns the short way
+        log = MotionLog.empty()
+        if guarded or spin_rate != 0.0:
+            self._set_spindle_torque_limit(cfg.insert_torque_limit_nm)
+        offset = np.zeros(2)
+        jinv = None
+        t = 0.0
+        tick = 0
+        t_end = path.duration + cfg.settle_timeout_s
+        stop = Stop.TIMEOUT
+        while t < t_end:
+            p_des, yaw_des = path.at(t + self.dt)
+            p_nxt, yaw_nxt = path.at(t + 2.0 * self.dt)
+            v_ff = np.zeros(6)
+            v_ff[:3] = (p_nxt - p_des) / self.dt
+            v_ff[5] = (yaw_nxt - yaw_des) / self.dt
+            if guarded:
+                # Lateral admittance: yield to the measured lateral force (world frame).
+                c, s = math.cos(yaw_des), math.sin(yaw_des)
+                fx, fy = self.last_wrench[0], self.last_wrench[1]
+                want = np.array([c * fx - s * fy, s * fx + c * fy])
+                want /= cfg.guard_lateral_stiffness_n_m
+                offset += cfg.guard_lateral_filter * (want - offset)
+                norm = float(np.linalg.norm(offset))
+                if norm > cfg.guard_max_lateral_m:
+                    offset *= cfg.guard_max_lateral_m / norm
+                p_des = p_des.copy()
+                p_des[:2] += offset
+            qd, jinv = self._ik_track(p_des, yaw_des, tick, jinv, v_ff)
+            if spin_rate != 0.0:
+                self.spindle_ref += spin_rate * self.dt
+            self._command(qd, spin_rate)
+            fault = self._tick()
+            t += self.dt
+            tick += 1
+            if fault is not None:
+                stop = fault
+                break
+            f = float(np.linalg.norm(self.last_wrench[:3]))
+            self._log(log, tick, f)
+            if f > cfg.force_cap_n:
+                stop = Stop.FORCE_LIMIT
+                log.message = f"protective stop: contact force {f:.1f} N > cap {cfg.force_cap_n} N"
+                break
+            if guarded and f > force_threshold:
+                stop = Stop.CONTACT
+                log.message = f"contact: {f:.1f} N > threshold {force_threshold} N"
+                break
+            if t >= path.duration and self._settled(p_goal, yaw_goal):
+                stop = Stop.REACHED
+                break
+        if stop in (Stop.FORCE_LIMIT, Stop.FAULT):
+            self._protective_stop()
+        else:
+            if stop is Stop.TIMEOUT:
+                log.message = "target not reached within the settle timeout"
+            # Freeze: joints hold q_ref, spindle stops where it is (no wind-up after a stall).
+            self.spindle_ref = self.spindle_angle()
+            self._command(np.zeros(6), 0.0)
+        return stop, log
+
+    def rotate_spindle(
+        self, angle: float, speed: float, torque_limit: float
+    ) -> tuple[Stop, MotionLog, float]:
+        """Turn the socket by ``angle`` (rad, + = counter-clockwise from above) at ``speed``
+        (rad/s) with the spindle torque limited to ``torque_limit`` (N·m), the TCP x/y held and
+        its axial force regulated (the arm follows a screw that backs out).
+
+        Returns (stop, log, angle actually turned). TORQUE_LIMIT when the motor torque sat at
+        its limit for ``stall_time_s``; REACHED when the angle was turned.
+        """
+        cfg = self.config
+        self._set_spindle_torque_limit(torque_limit)
+        limit = min(torque_limit, self._spin_max_torque)
+        start = self.spindle_angle()
+        self.spindle_ref = start
+        goal = start + angle
+        rate = math.copysign(speed, angle) if angle != 0.0 else 0.0
+        x0, y0, z0, yaw0 = self.reference_tcp()
+        p_hold = np.array([x0, y0, z0])
+        log = MotionLog.empty()
+        d, act = self.scene.data, self._ix.spindle_act
+        stall_ticks = max(1, round(cfg.stall_time_s / self.dt))
+        saturated = 0
+        t, tick = 0.0, 0
+        t_end = abs(angle) / speed + cfg.settle_timeout_s
+        stop = Stop.TIMEOUT
+        jinv = None
+        while t < t_end:
+            # Spindle reference ramps to the goal, then holds.
+            if rate != 0.0:
+                nxt = self.spindle_ref + rate * self.dt
+                done_ramp = (nxt - goal) * rate >= 0.0
+                self.spindle_ref = goal if done_ramp else nxt
+                cur_rate = 0.0 if done_ramp else rate
+            else:
+                cur_rate = 0.0
+            # Axial admittance: rise when pushed harder than the press force, sink when less.
+            fz = self.last_wrench[2]
+            vz = cfg.spindle_admittance * (fz - cfg.spindle_press_n)
+            vz = max(-cfg.spindle_max_axial_speed, min(cfg.spindle_max_axial_speed, vz))
+            p_hold[2] = min(
+                z0 + cfg.spindle_max_rise_m,
+                max(z0 - cfg.spindle_max_sink_m, p_hold[2] + vz * self.dt),
+            )
+            qd, jinv = self._ik_track(p_hold, yaw0, tick, jinv)
+            self._command(qd, cur_rate)
+            fault = self._tick()
+            t += self.dt
+            tick += 1
+            if fault is not None:
+                stop = fault
+                break
+            torque = abs(float(d.actuator_force[act]))
+            log.max_torque = max(log.max_torque, torque)
+            f = float(np.linalg.norm(self.last_wrench[:3]))
+            self._log(log, tick, f)
+            if f > cfg.force_cap_n:
+                stop = Stop.FORCE_LIMIT
+                log.message = f"protective stop: contact force {f:.1f} N > cap {cfg.force_cap_n} N"
+                break
+            saturated = saturated + 1 if torque >= 0.98 * limit else 0
+            if saturated >= stall_ticks:
+                stop = Stop.TORQUE_LIMIT
+                log.message = f"spindle stalled at its torque limit {limit:.2f} N·m"
+                break
+            if cur_rate == 0.0 and abs(self.spindle_angle() - goal) < cfg.spindle_tolerance_rad:
+                stop = Stop.REACHED
+                break
+        turned = self.spindle_angle() - start
+        if stop in (Stop.FORCE_LIMIT, Stop.FAULT):
+            self._protective_stop()
+        else:
+            if stop is Stop.TIMEOUT:
+                log.message = "spindle did not reach its angle in time"
+            self.spindle_ref = self.spindle_angle()
+            self._command(np.zeros(6), 0.0)
+        return stop, log, turned
+
+    def move_joints(self, q_goal: np.ndarray, max_speed_fraction: float = 0.5) -> Stop:
+        """Joint-space move (home): linear interpolation at a fraction of the joint speeds."""
+        q0 = self.q_ref.copy()
+        dq = np.asarray(q_goal, dtype=float) - q0
+        vmax = self.kin.max_speed * max_speed_fraction
+        duration = max(float(np.max(np.abs(dq) / vmax)), self.dt)
+        t = 0.0
+        while t < duration + self.config.settle_timeout_s:
+            s = min(1.0, (t + self.dt) / duration)
+            # Smoothstep keeps the start and end velocities zero.
+            w = s * s * (3.0 - 2.0 * s)
+            q_new = q0 + w * dq
+            qd = (q_new - self.q_ref) / self.dt
+            self.q_ref = q_new
+            self._command(qd, 0.0)
+            fault = self._tick()
+            t += self.dt
+            if fault is not None:
+                self._protective_stop()
+                return fault
+            if float(np.linalg.norm(self.last_wrench[:3])) > self.config.force_cap_n:
+                self._protective_stop()
+                return Stop.FORCE_LIMIT
+            d = self.scene.data
+            if s >= 1.0 and np.abs(d.qvel[self._ix.arm_dof]).max() < self.config.settle_joint_speed:
+                return Stop.REACHED
+        return Stop.TIMEOUT
+
+    def hold(self, duration: float) -> Stop | None:
+        """Keep the current references for ``duration`` s (let the arm settle)."""
+        t = 0.0
+        self._command(np.zeros(6), 0.0)
+        while t < duration:
+            fault = self._tick()
+            t += self.dt
+            if fault is not None:
+                self._protective_stop()
+                return fault
+        return None
