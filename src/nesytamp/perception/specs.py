@@ -1,0 +1,293 @@
+"""The one registry of perception models: model name -> ``ModelSpec``.
+
+A model name is also the name of its learning buffer. Classifier models are named after the
+neural predicate they compute (``above_screw``, ``target_aim``, ``socketed``, ``disassembled``);
+the two pose estimators are ``vision_pose`` and ``force_pose``. ``check_domain`` verifies at
+start-up that every neural predicate of the domain has a classifier of its modality and that no
+classifier names a predicate the domain does not mark neural.
+"""
+
+from __future__ import annotations
+
+import enum
+import json
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field
+from types import MappingProxyType
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+import torch
+from torch import nn
+
+from nesytamp.execution.probes import ForceProbe, InsertRecord, UnscrewRecord, VisionCapture
+from nesytamp.perception import features as fx
+from nesytamp.perception.models import RGBDNet, TouchSetNet, VectorMLP
+from nesytamp.values import Modality
+
+if TYPE_CHECKING:
+    from nesytamp.domain import Domain
+
+
+class TaskType(enum.StrEnum):
+    POSE = "pose"  # regresses a pose target (see nesytamp.perception.features)
+    CLASSIFIER = "classifier"  # two logits -> [p0, p1] by softmax
+
+
+class UnknownModelError(KeyError):
+    """A model name that is not registered; the message lists the registered ones."""
+
+    def __str__(self) -> str:
+        return str(self.args[0])
+
+
+class PerceptionConfigError(ValueError):
+    """The model registry and the domain disagree (a neural predicate with no classifier of
+    its modality, or a classifier for a predicate that is not neural)."""
+
+
+# Record classes by store kind: what a stored sample of that kind decodes into.
+RECORD_TYPES: Mapping[str, type] = MappingProxyType(
+    {
+        VisionCapture.KIND: VisionCapture,
+        ForceProbe.KIND: ForceProbe,
+        InsertRecord.KIND: InsertRecord,
+        UnscrewRecord.KIND: UnscrewRecord,
+    }
+)
+
+Featurise = Callable[[Mapping[str, np.ndarray], Mapping[str, Any]], np.ndarray]
+Target = Callable[[tuple[float, ...], Mapping[str, Any]], np.ndarray]
+Decode = Callable[[np.ndarray, Mapping[str, Any]], tuple[float, ...]]
+
+
+@dataclass(frozen=True)
+class ModelSpec:
+    """Everything needed to build, feed and read one perception model.
+
+    ``record_kind`` is the sensor-store kind of its input; ``input_shape`` the featuriser's
+    output for one sample (no batch axis); ``featuriser`` + ``featuriser_config`` identify the
+    featurisation (stored in every checkpoint card and checked on load); ``log_key`` is the
+    ``TaskContext.logs`` key a force predicate reads its record from (``None`` for vision,
+    which captures a fresh frame).
+    """
+
+    name: str
+    task: TaskType
+    modality: Modality
+    record_kind: str
+    input_shape: tuple[int, ...]
+    output_dim: int
+    featuriser: str
+    featuriser_config: Mapping[str, Any]
+    architecture: Mapping[str, Any]
+    doc: str
+    build_fn: Callable[[], nn.Module] = field(repr=False)
+    featurise_fn: Featurise = field(repr=False)
+    target_fn: Target = field(repr=False)
+    decode_fn: Decode | None = field(default=None, repr=False)
+    log_key: str | None = None
+
+    def build(self) -> nn.Module:
+        """A freshly initialised module (uses torch's global RNG: seed it first)."""
+        return self.build_fn()
+
+    def skeleton(self) -> nn.Module:
+        """The module on the ``meta`` device: shapes without storage, and without touching
+        torch's RNG (so loading a checkpoint never perturbs a seeded run elsewhere). Fill it
+        with ``load_state_dict(state, assign=True)``."""
+        with torch.device("meta"):
+            return self.build_fn()
+
+    def from_state(self, state: Mapping[str, torch.Tensor]) -> nn.Module:
+        """A CPU module in eval mode holding ``state`` (strict: every tensor must fit)."""
+        module = self.skeleton()
+        module.load_state_dict(dict(state), strict=True, assign=True)
+        return module.eval()
+
+    def featurise(self, arrays: Mapping[str, np.ndarray], meta: Mapping[str, Any]) -> np.ndarray:
+        """One sample's input, float32 of ``input_shape``; FeatureError if it cannot be made."""
+        x = self.featurise_fn(arrays, meta)
+        if x.shape != self.input_shape or x.dtype != np.float32:
+            raise fx.FeatureError(
+                f"{self.name}: featuriser gave {x.shape} {x.dtype}, expected "
+                f"{self.input_shape} float32"
+            )
+        return x
+
+    def target(self, label: tuple[float, ...], meta: Mapping[str, Any]) -> np.ndarray:
+        """The training target for ``label`` (world pose or (0.0,)/(1.0,)) of a stored input."""
+        return self.target_fn(tuple(float(v) for v in label), meta)
+
+    def decode(self, out: np.ndarray, meta: Mapping[str, Any]) -> tuple[float, ...]:
+        """A pose model's output -> world pose [x, y, z, θ] (using the capture metadata)."""
+        if self.decode_fn is None:
+            raise TypeError(f"{self.name} is a {self.task.value}, it has no pose to decode")
+        return self.decode_fn(out, meta)
+
+    def record_type(self) -> type:
+        return RECORD_TYPES[self.record_kind]
+
+    def card_info(self) -> dict[str, Any]:
+        """What a checkpoint card records about this spec (and what loading checks), in its
+        JSON form (tuples become lists) so it compares equal after a round trip."""
+        info = {
+            "task": self.task.value,
+            "modality": self.modality.value,
+            "record_kind": self.record_kind,
+            "input_shape": list(self.input_shape),
+            "output_dim": self.output_dim,
+            "featuriser": self.featuriser,
+            "featuriser_config": dict(self.featuriser_config),
+            "architecture": dict(self.architecture),
+        }
+        return json.loads(json.dumps(info))
+
+
+def _vision(name: str, task: TaskType, out_dim: int, doc: str) -> ModelSpec:
+    cfg = fx.VisionFeatureConfig()
+    arch = {"class": "RGBDNet", "in_channels": fx.VISION_CHANNELS, "size": cfg.size, "width": 16}
+    pose = task is TaskType.POSE
+    return ModelSpec(
+        name=name,
+        task=task,
+        modality=Modality.VISION,
+        record_kind=VisionCapture.KIND,
+        input_shape=(fx.VISION_CHANNELS, cfg.size, cfg.size),
+        output_dim=out_dim,
+        featuriser="rgbd_crop_v1",
+        featuriser_config=MappingProxyType(cfg.to_dict()),
+        architecture=MappingProxyType({**arch, "out_dim": out_dim}),
+        doc=doc,
+        build_fn=lambda: RGBDNet(fx.VISION_CHANNELS, cfg.size, out_dim, width=16),
+        featurise_fn=lambda a, m: fx.rgbd_features(a, m, cfg),
+        target_fn=fx.vision_pose_target if pose else fx.class_target,
+        decode_fn=fx.vision_pose_decode if pose else None,
+    )
+
+
+def _vector(name: str, kind: str, dim: int, featurise: Featurise, log_key: str, doc: str):
+    return ModelSpec(
+        name=name,
+        task=TaskType.CLASSIFIER,
+        modality=Modality.FORCE,
+        record_kind=kind,
+        input_shape=(dim,),
+        output_dim=2,
+        featuriser=f"{kind}_vector_v1",
+        featuriser_config=MappingProxyType({}),
+        architecture=MappingProxyType(
+            {"class": "VectorMLP", "in_dim": dim, "hidden": 64, "out_dim": 2}
+        ),
+        doc=doc,
+        build_fn=lambda: VectorMLP(dim, 2, hidden=64),
+        featurise_fn=featurise,
+        target_fn=fx.class_target,
+        log_key=log_key,
+    )
+
+
+def _specs() -> dict[str, ModelSpec]:
+    probe_shape = (fx.PROBE_MAX_TOUCHES, fx.PROBE_TOUCH_FEATURES)
+    specs = [
+        _vision(
+            "vision_pose",
+            TaskType.POSE,
+            5,
+            "f_V: wrist RGB-D crop -> screw pose relative to the TCP [dx, dy, dz mm, cos 6Δθ, "
+            "sin 6Δθ].",
+        ),
+        _vision(
+            "above_screw",
+            TaskType.CLASSIFIER,
+            2,
+            "Vision: the tool hovers at approach height over the screw head, not in contact.",
+        ),
+        _vision(
+            "target_aim",
+            TaskType.CLASSIFIER,
+            2,
+            "Vision: the socket axis is within the screw's capture tolerance.",
+        ),
+        ModelSpec(
+            name="force_pose",
+            task=TaskType.POSE,
+            modality=Modality.FORCE,
+            record_kind=ForceProbe.KIND,
+            input_shape=probe_shape,
+            output_dim=3,
+            featuriser="probe_touch_set_v1",
+            featuriser_config=MappingProxyType({"max_touches": fx.PROBE_MAX_TOUCHES}),
+            architecture=MappingProxyType(
+                {
+                    "class": "TouchSetNet",
+                    "touch_features": fx.PROBE_TOUCH_FEATURES,
+                    "hidden": 64,
+                    "out_dim": 3,
+                }
+            ),
+            doc="f_F: exploratory touches -> head-top position relative to the probe centre (mm).",
+            build_fn=lambda: TouchSetNet(fx.PROBE_TOUCH_FEATURES, 3, hidden=64),
+            featurise_fn=fx.probe_features,
+            target_fn=fx.force_pose_target,
+            decode_fn=fx.force_pose_decode,
+        ),
+        _vector(
+            "socketed",
+            InsertRecord.KIND,
+            fx.INSERT_FEATURES,
+            fx.insert_features,
+            "Insert",
+            "Force: the socket is engaged on the head (Insert trace + lateral push test).",
+        ),
+        _vector(
+            "disassembled",
+            UnscrewRecord.KIND,
+            fx.UNSCREW_FEATURES,
+            fx.unscrew_features,
+            "Disassemble",
+            "Force: the screw is free of its thread (spindle torque / axial travel logs).",
+        ),
+    ]
+    return {s.name: s for s in specs}
+
+
+MODEL_SPECS: Mapping[str, ModelSpec] = MappingProxyType(_specs())
+
+
+def get_spec(name: str) -> ModelSpec:
+    """The spec of model ``name``; UnknownModelError listing the registered names."""
+    try:
+        return MODEL_SPECS[name]
+    except KeyError:
+        raise UnknownModelError(
+            f"unknown perception model {name!r}; registered: {sorted(MODEL_SPECS)}"
+        ) from None
+
+
+def check_domain(domain: Domain, specs: Mapping[str, ModelSpec] = MODEL_SPECS) -> None:
+    """Raise PerceptionConfigError unless the classifiers match the domain's neural predicates
+    one to one, each with the modality the domain metadata gives it."""
+    neural = set(domain.neural())
+    problems = []
+    for pred in sorted(neural):
+        spec = specs.get(pred)
+        if spec is None or spec.task is not TaskType.CLASSIFIER:
+            problems.append(f"neural predicate {pred!r} has no classifier model")
+        elif spec.modality is not domain.info[pred].modality:
+            problems.append(
+                f"{pred!r}: domain says {domain.info[pred].modality.value}, "
+                f"model is {spec.modality.value}"
+            )
+    for name, spec in specs.items():
+        if spec.task is TaskType.CLASSIFIER and name not in neural:
+            problems.append(f"classifier {name!r} is not a neural predicate of the domain")
+    if problems:
+        raise PerceptionConfigError(
+            f"perception models vs domain {domain.path.name}: " + "; ".join(problems)
+        )
+
+
+def probabilities(logits: torch.Tensor) -> torch.Tensor:
+    """Classifier logits (..., 2) -> [p0, p1] (softmax, float64 for a clean p0 + p1 = 1)."""
+    return torch.softmax(logits.double(), dim=-1)

@@ -1,0 +1,189 @@
+"""``SensorStore``: the durable store of every sensor input perception has read.
+
+The backward learning flow relabels inputs long after they were sensed; a ``Sample`` therefore
+carries only a reference (``input_ref``) into this store. One SQLite file in WAL mode with
+``synchronous=FULL``: ``put`` returns only after its transaction committed, so an acknowledged
+sample survives a crash of the process.
+
+Format (documented because other tools may read it):
+
+- table ``samples(ref TEXT PRIMARY KEY, kind TEXT, meta TEXT, created REAL)``: ``meta`` is a
+  JSON object (for an ``rgbd`` capture: ``tcp`` [x, y, z, yaw] and ``camera_pose`` at capture,
+  ``intrinsics``, ``stamp_s``, plus whatever the caller adds, e.g. ``task_id``);
+- table ``arrays(ref TEXT, name TEXT, data BLOB, PRIMARY KEY(ref, name))``: each array is the
+  bytes of ``np.save(..., allow_pickle=False)`` (the ``.npy`` format), read back with
+  ``allow_pickle=False``: object arrays are refused both ways, nothing is ever unpickled.
+
+A ref is ``"<kind>:<sha256 of kind, arrays and meta, 24 hex>"``: content-addressed, so the
+same input gives the same ref in a re-run with the same seed, and storing it twice is a no-op.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import io
+import json
+import sqlite3
+import threading
+import time
+from collections.abc import Iterator, Mapping
+from dataclasses import dataclass
+from pathlib import Path
+from types import MappingProxyType
+from typing import Any
+
+import numpy as np
+
+_SCHEMA = """
+CREATE TABLE IF NOT EXISTS samples (
+    ref TEXT PRIMARY KEY, kind TEXT NOT NULL, meta TEXT NOT NULL, created REAL NOT NULL);
+CREATE TABLE IF NOT EXISTS arrays (
+    ref TEXT NOT NULL, name TEXT NOT NULL, data BLOB NOT NULL, PRIMARY KEY (ref, name));
+CREATE INDEX IF NOT EXISTS samples_kind ON samples(kind);
+"""
+
+
+class StoreError(ValueError):
+    """An input the store refuses (object arrays, non-JSON meta) or a corrupt stored entry."""
+
+
+@dataclass(frozen=True)
+class StoredSample:
+    """One stored sensor input: its ``kind`` (e.g. ``"rgbd"``), named arrays (read-only) and
+    JSON metadata."""
+
+    ref: str
+    kind: str
+    arrays: Mapping[str, np.ndarray]
+    meta: Mapping[str, Any]
+
+
+def _npy_bytes(name: str, arr: np.ndarray) -> bytes:
+    arr = np.asarray(arr)
+    if arr.dtype.hasobject:
+        raise StoreError(f"array {name!r}: object arrays cannot be stored (no pickle)")
+    buf = io.BytesIO()
+    np.save(buf, arr, allow_pickle=False)
+    return buf.getvalue()
+
+
+def _from_npy(ref: str, name: str, data: bytes) -> np.ndarray:
+    try:
+        arr = np.load(io.BytesIO(data), allow_pickle=False)
+    except ValueError as exc:
+        raise StoreError(f"{ref}: array {name!r} is not a plain .npy array: {exc}") from None
+    arr.setflags(write=False)
+    return arr
+
+
+class SensorStore:
+    """A durable, thread-safe store of sensor inputs keyed by content-addressed refs.
+
+    Safe to share between the task loop and a background updater thread (one connection
+    behind a lock); another process may open the same file (WAL allows concurrent readers).
+    """
+
+    def __init__(self, path: Path | str) -> None:
+        self.path = Path(path)
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        self._lock = threading.Lock()
+        self._db = sqlite3.connect(self.path, check_same_thread=False, isolation_level=None)
+        self._db.execute("PRAGMA journal_mode=WAL")
+        self._db.execute("PRAGMA synchronous=FULL")
+        self._db.execute("PRAGMA busy_timeout=10000")
+        self._db.executescript(_SCHEMA)
+
+    # --------------------------------------------------------------------------- writing
+
+    def put(self, kind: str, arrays: Mapping[str, np.ndarray], meta: Mapping[str, Any]) -> str:
+        """Store one input and return its ref, after the transaction has committed."""
+        if not kind or ":" in kind:
+            raise StoreError(f"kind must be a non-empty name without ':', got {kind!r}")
+        try:
+            meta_text = json.dumps(dict(meta), sort_keys=True, allow_nan=False)
+        except (TypeError, ValueError) as exc:
+            raise StoreError(f"{kind}: meta is not plain finite JSON: {exc}") from None
+        blobs = {str(n): _npy_bytes(n, a) for n, a in sorted(arrays.items())}
+        h = hashlib.sha256(kind.encode())
+        for name, blob in blobs.items():
+            h.update(b"\0" + name.encode() + b"\0" + blob)
+        h.update(b"\0meta\0" + meta_text.encode())
+        ref = f"{kind}:{h.hexdigest()[:24]}"
+        with self._lock:
+            self._db.execute("BEGIN IMMEDIATE")
+            try:
+                cur = self._db.execute(
+                    "INSERT OR IGNORE INTO samples(ref, kind, meta, created) VALUES (?, ?, ?, ?)",
+                    (ref, kind, meta_text, time.time()),
+                )
+                if cur.rowcount:
+                    self._db.executemany(
+                        "INSERT INTO arrays(ref, name, data) VALUES (?, ?, ?)",
+                        [(ref, n, sqlite3.Binary(b)) for n, b in blobs.items()],
+                    )
+                self._db.execute("COMMIT")
+            except BaseException:
+                self._db.execute("ROLLBACK")
+                raise
+        return ref
+
+    def put_record(self, record: Any, **extra_meta: Any) -> str:
+        """Store a sensor record (anything with ``KIND`` and ``to_arrays()``, see
+        ``nesytamp.execution.probes``), adding ``extra_meta`` (e.g. ``task_id``) to its meta."""
+        arrays, meta = record.to_arrays()
+        clash = sorted(set(meta) & set(extra_meta))
+        if clash:
+            raise StoreError(f"{record.KIND}: extra meta {clash} would overwrite record fields")
+        return self.put(record.KIND, arrays, {**meta, **extra_meta})
+
+    # --------------------------------------------------------------------------- reading
+
+    def get(self, ref: str) -> StoredSample:
+        """The stored input ``ref``; KeyError naming it (and this store) when absent."""
+        with self._lock:
+            row = self._db.execute(
+                "SELECT kind, meta FROM samples WHERE ref = ?", (ref,)
+            ).fetchone()
+            rows = self._db.execute(
+                "SELECT name, data FROM arrays WHERE ref = ?", (ref,)
+            ).fetchall()
+        if row is None:
+            raise KeyError(f"sensor sample {ref!r} is not in the store {self.path}")
+        arrays = {name: _from_npy(ref, name, bytes(data)) for name, data in rows}
+        meta = json.loads(row[1])
+        return StoredSample(ref, row[0], MappingProxyType(arrays), MappingProxyType(meta))
+
+    def __contains__(self, ref: object) -> bool:
+        with self._lock:
+            return (
+                self._db.execute("SELECT 1 FROM samples WHERE ref = ?", (ref,)).fetchone()
+                is not None
+            )
+
+    def refs(self, kind: str | None = None) -> list[str]:
+        """All refs (of one kind, if given), in insertion order."""
+        sql = "SELECT ref FROM samples"
+        args: tuple[str, ...] = ()
+        if kind is not None:
+            sql, args = sql + " WHERE kind = ?", (kind,)
+        with self._lock:
+            return [r for (r,) in self._db.execute(sql + " ORDER BY rowid", args)]
+
+    def __len__(self) -> int:
+        with self._lock:
+            return int(self._db.execute("SELECT COUNT(*) FROM samples").fetchone()[0])
+
+    def __iter__(self) -> Iterator[str]:
+        return iter(self.refs())
+
+    # --------------------------------------------------------------------------- lifetime
+
+    def close(self) -> None:
+        with self._lock:
+            self._db.close()
+
+    def __enter__(self) -> SensorStore:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()

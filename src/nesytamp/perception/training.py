@@ -1,0 +1,345 @@
+"""Training: from scratch (pretraining) and fine-tuning the served version on new samples.
+
+Losses are the paper's: a pose model minimises the squared error of its target (the mean over
+target components of ``(target - output)^2``: ½‖p_true − p_B‖² up to a constant factor, in the
+target units of ``nesytamp.perception.features``: mm and the unit-circle angle code); a
+classifier minimises cross-entropy against its (possibly flipped) label. Adam, mini-batches.
+
+Determinism: the same seed, data and thread count give bit-identical weights. Initial weights
+come from torch's global RNG, seeded under a module lock (other threads' inference uses no
+RNG); batch order comes from a private ``torch.Generator``; the models have no dropout.
+``cfg.threads`` (None = leave torch's setting alone) calls ``torch.set_num_threads``, which is
+process-wide: set it in a dedicated training process, not next to a task loop.
+
+Fine-tuning (``finetune``) — the update procedure of the continual-learning loop: start from the
+weights currently served for the model, train ``FinetuneConfig.epochs`` epochs (default 20) of
+Adam at ``lr`` (default 3e-4, a tenth of the pretraining rate so a few dozen self-labelled
+samples adapt the model without erasing what pretraining taught it) over the new samples plus
+any ``replay`` samples, in batches of ``batch_size`` (default 16). It returns an unregistered
+``Candidate``; the caller registers, gates and promotes it.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import threading
+import time
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import asdict, dataclass
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from nesytamp.perception.registry import Candidate, LoadedModel, ModelRegistry
+from nesytamp.perception.specs import ModelSpec, TaskType, get_spec
+
+if TYPE_CHECKING:
+    from nesytamp.learning.samples import Sample
+    from nesytamp.perception.store import SensorStore
+
+_SEED_LOCK = threading.Lock()
+
+
+class TrainingError(ValueError):
+    """Training data that cannot train the model (empty, wrong shapes, wrong record kind)."""
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    """Pretraining hyper-parameters (from scratch)."""
+
+    epochs: int = 40
+    batch_size: int = 64
+    lr: float = 3e-3  # Adam; the small nets here train stably at this rate
+    weight_decay: float = 0.0
+    lr_decay: bool = True  # cosine decay to 5% of lr over the epochs: steadier final weights
+    threads: int | None = None
+
+    def __post_init__(self) -> None:
+        if self.epochs < 1 or self.batch_size < 1:
+            raise ValueError(f"TrainConfig: epochs and batch_size must be >= 1, got {self}")
+        if not (self.lr > 0 and self.weight_decay >= 0):
+            raise ValueError(f"TrainConfig: lr must be > 0 and weight_decay >= 0, got {self}")
+        if self.threads is not None and self.threads < 1:
+            raise ValueError(f"TrainConfig.threads: must be >= 1 or None, got {self.threads}")
+
+
+@dataclass(frozen=True)
+class FinetuneConfig:
+    """Continual-learning update hyper-parameters (see the module docstring)."""
+
+    epochs: int = 20
+    batch_size: int = 16
+    lr: float = 3e-4
+    weight_decay: float = 0.0
+    threads: int | None = None
+
+    def __post_init__(self) -> None:
+        TrainConfig(self.epochs, self.batch_size, self.lr, self.weight_decay, False, self.threads)
+
+    def as_train_config(self) -> TrainConfig:
+        return TrainConfig(
+            self.epochs, self.batch_size, self.lr, self.weight_decay, False, self.threads
+        )
+
+
+@dataclass(frozen=True)
+class ArrayDataset:
+    """Featurised inputs ``x`` (N, *input_shape) float32 and targets ``y``: (N, output_dim)
+    float32 for a pose model, (N,) int64 class indices for a classifier."""
+
+    x: np.ndarray
+    y: np.ndarray
+
+    def __post_init__(self) -> None:
+        if len(self.x) != len(self.y):
+            raise TrainingError(f"dataset: {len(self.x)} inputs but {len(self.y)} targets")
+        if not np.isfinite(self.x).all():
+            raise TrainingError("dataset: inputs contain NaN or Inf")
+
+    def __len__(self) -> int:
+        return len(self.x)
+
+    def digest(self) -> str:
+        """sha256 of inputs and targets: the card's ``training_data_hash``."""
+        h = hashlib.sha256()
+        for a in (self.x, self.y):
+            a = np.ascontiguousarray(a)
+            h.update(str((a.dtype.str, a.shape)).encode())
+            h.update(a.tobytes())
+        return h.hexdigest()
+
+    def check(self, spec: ModelSpec) -> None:
+        if len(self) == 0:
+            raise TrainingError(f"{spec.name}: empty dataset")
+        if tuple(self.x.shape[1:]) != spec.input_shape:
+            raise TrainingError(
+                f"{spec.name}: inputs are {self.x.shape[1:]}, the model needs {spec.input_shape}"
+            )
+        if spec.task is TaskType.POSE:
+            if self.y.shape[1:] != (spec.output_dim,):
+                raise TrainingError(
+                    f"{spec.name}: pose targets are {self.y.shape[1:]}, need ({spec.output_dim},)"
+                )
+        elif self.y.ndim != 1 or not np.isin(self.y, (0, 1)).all():
+            raise TrainingError(f"{spec.name}: classifier targets must be 0/1 class indices")
+
+    @classmethod
+    def concat(cls, parts: Sequence[ArrayDataset]) -> ArrayDataset:
+        return cls(np.concatenate([p.x for p in parts]), np.concatenate([p.y for p in parts]))
+
+
+def _tensors(spec: ModelSpec, data: ArrayDataset) -> tuple[torch.Tensor, torch.Tensor]:
+    x = torch.from_numpy(np.ascontiguousarray(data.x, dtype=np.float32))
+    if spec.task is TaskType.POSE:
+        y = torch.from_numpy(np.ascontiguousarray(data.y, dtype=np.float32))
+    else:
+        y = torch.from_numpy(np.ascontiguousarray(data.y, dtype=np.int64))
+    return x, y
+
+
+def _loss(spec: ModelSpec, out: torch.Tensor, y: torch.Tensor) -> torch.Tensor:
+    if spec.task is TaskType.POSE:
+        return F.mse_loss(out, y)
+    return F.cross_entropy(out, y)
+
+
+def evaluate(spec: ModelSpec, module: nn.Module, data: ArrayDataset) -> dict[str, float]:
+    """Loss and task metrics of ``module`` on ``data`` (eval mode, no gradients).
+
+    Classifier: ``loss``, ``accuracy``, ``ece`` (expected calibration error of the confidence
+    max(p0, p1) over 10 equal-width bins). Pose: ``loss``, ``err_xy_mm_median`` / ``_p95``
+    (planar distance; the target's xy is in mm, and a rotation preserves distances),
+    ``err_z_mm_median``, and for ``vision_pose`` ``err_theta_deg_median`` (hex angle, modulo
+    60°).
+    """
+    data.check(spec)
+    x, y = _tensors(spec, data)
+    was_training = module.training
+    module.eval()
+    with torch.inference_mode():
+        out = torch.cat([module(x[i : i + 256]) for i in range(0, len(x), 256)])
+        loss = float(_loss(spec, out, y))
+    module.train(was_training)
+    metrics = {"loss": loss, "n": float(len(x))}
+    if spec.task is TaskType.CLASSIFIER:
+        p = torch.softmax(out.double(), dim=1).numpy()
+        pred = p.argmax(axis=1)
+        conf = p.max(axis=1)
+        correct = pred == y.numpy()
+        bins = np.minimum((conf - 0.5) / 0.05, 9).astype(int)  # conf in [0.5, 1]: 10 bins
+        ece = sum(
+            abs(correct[bins == b].mean() - conf[bins == b].mean()) * (bins == b).mean()
+            for b in range(10)
+            if (bins == b).any()
+        )
+        metrics |= {"accuracy": float(correct.mean()), "ece": float(ece)}
+    else:
+        o, t = out.double().numpy(), y.double().numpy()
+        exy = np.hypot(o[:, 0] - t[:, 0], o[:, 1] - t[:, 1])
+        ez = np.abs(o[:, 2] - t[:, 2])
+        metrics |= {
+            "err_xy_mm_median": float(np.median(exy)),
+            "err_xy_mm_p95": float(np.percentile(exy, 95)),
+            "err_z_mm_median": float(np.median(ez)),
+        }
+        if spec.output_dim == 5:
+            d = np.arctan2(o[:, 4], o[:, 3]) - np.arctan2(t[:, 4], t[:, 3])
+            d = np.abs((d + np.pi) % (2 * np.pi) - np.pi) / 6.0  # 6θ space -> θ
+            metrics["err_theta_deg_median"] = float(np.degrees(np.median(d)))
+    return metrics
+
+
+def train(
+    model_name: str,
+    dataset: ArrayDataset,
+    cfg: TrainConfig,
+    seed: int,
+    init: Mapping[str, torch.Tensor] | nn.Module | None = None,
+    on_epoch: Callable[[int, float], None] | None = None,
+) -> tuple[nn.Module, dict[str, float]]:
+    """Train ``model_name`` on ``dataset``; returns (module in eval mode, metrics).
+
+    ``init``: start from these weights (a state dict or a module; copied, never modified)
+    instead of a fresh initialisation from ``seed``. ``on_epoch(epoch, mean_loss)`` is called
+    after each epoch (progress bars). Metrics: ``loss_initial`` / ``loss_final`` on the whole
+    dataset before / after, ``epochs``, ``n``, ``seconds``, plus ``evaluate``'s figures on the
+    training data prefixed ``train_``.
+    """
+    spec = get_spec(model_name)
+    dataset.check(spec)
+    if cfg.threads is not None:
+        torch.set_num_threads(cfg.threads)
+    if init is None:
+        with _SEED_LOCK:
+            torch.manual_seed(seed)
+            module = spec.build()
+    else:
+        state = init.state_dict() if isinstance(init, nn.Module) else init
+        module = spec.from_state({k: v.detach().clone() for k, v in state.items()})
+    t0 = time.perf_counter()
+    x, y = _tensors(spec, dataset)
+    loss_initial = evaluate(spec, module, dataset)["loss"]
+    gen = torch.Generator().manual_seed(seed)
+    opt = torch.optim.Adam(module.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
+    steps_per_epoch = -(-len(x) // cfg.batch_size)
+    total = cfg.epochs * steps_per_epoch
+    sched = (
+        torch.optim.lr_scheduler.LambdaLR(
+            opt, lambda s: 0.05 + 0.95 * 0.5 * (1 + np.cos(np.pi * min(s, total) / total))
+        )
+        if cfg.lr_decay
+        else None
+    )
+    module.train()
+    for epoch in range(cfg.epochs):
+        order = torch.randperm(len(x), generator=gen)
+        running = 0.0
+        for i in range(0, len(x), cfg.batch_size):
+            idx = order[i : i + cfg.batch_size]
+            opt.zero_grad(set_to_none=True)
+            loss = _loss(spec, module(x[idx]), y[idx])
+            loss.backward()
+            opt.step()
+            if sched is not None:
+                sched.step()
+            running += loss.item() * len(idx)
+        if on_epoch is not None:
+            on_epoch(epoch, running / len(x))
+    module.eval()
+    final = evaluate(spec, module, dataset)
+    metrics = {
+        "loss_initial": loss_initial,
+        "loss_final": final["loss"],
+        "epochs": float(cfg.epochs),
+        "n": float(len(x)),
+        "seconds": time.perf_counter() - t0,
+        **{f"train_{k}": v for k, v in final.items() if k not in ("loss", "n")},
+    }
+    return module, metrics
+
+
+def dataset_from_samples(
+    spec: ModelSpec, samples: Sequence[Sample], store: SensorStore
+) -> ArrayDataset:
+    """Featurise the stored inputs of ``samples`` and turn their labels into targets (a world
+    pose label becomes the model's relative target using the capture metadata)."""
+    xs, ys = [], []
+    for s in samples:
+        if s.model != spec.name:
+            raise TrainingError(f"sample for {s.model!r} given to {spec.name!r} ({s.input_ref})")
+        stored = store.get(s.input_ref)
+        if stored.kind != spec.record_kind:
+            raise TrainingError(
+                f"{spec.name}: input {s.input_ref} is a {stored.kind!r} record, "
+                f"the model reads {spec.record_kind!r}"
+            )
+        xs.append(spec.featurise(stored.arrays, stored.meta))
+        ys.append(spec.target(s.label, stored.meta))
+    if not xs:
+        raise TrainingError(f"{spec.name}: no samples")
+    return ArrayDataset(np.stack(xs), np.stack(ys))
+
+
+def finetune(
+    registry: ModelRegistry,
+    model_name: str,
+    samples: Sequence[Sample],
+    store: SensorStore,
+    cfg: FinetuneConfig,
+    seed: int,
+    replay: Sequence[Sample] | None = None,
+) -> Candidate:
+    """Fine-tune the served version of ``model_name`` on ``samples`` (+ ``replay``).
+
+    Returns an unregistered Candidate whose parent is the served version. Metrics:
+    ``loss_before`` / ``loss_after`` on the new samples, ``n_new``, ``n_replay``, ``seconds``.
+    Safe to call from a background thread while the task loop keeps using the served model.
+    """
+    spec = registry.spec(model_name)
+    base: LoadedModel = registry.current(model_name)
+    new = dataset_from_samples(spec, samples, store)
+    parts = [new]
+    if replay:
+        parts.append(dataset_from_samples(spec, replay, store))
+    data = ArrayDataset.concat(parts)
+    before = evaluate(spec, base.module, new)["loss"]
+    module, metrics = train(model_name, data, cfg.as_train_config(), seed, init=base.module)
+    after = evaluate(spec, module, new)["loss"]
+    return Candidate(
+        model=model_name,
+        parent_version=base.version,
+        state={k: v.detach().clone() for k, v in module.state_dict().items()},
+        training_data_hash=data.digest(),
+        metrics={
+            "loss_before": before,
+            "loss_after": after,
+            "n_new": float(len(new)),
+            "n_replay": float(len(data) - len(new)),
+            "seconds": metrics["seconds"],
+        },
+        train_config={"kind": "finetune", "seed": seed, **asdict(cfg)},
+    )
+
+
+def candidate_from_training(
+    model_name: str,
+    module: nn.Module,
+    data: ArrayDataset,
+    metrics: Mapping[str, float],
+    cfg: TrainConfig,
+    seed: int,
+    extra_config: Mapping[str, Any] | None = None,
+) -> Candidate:
+    """Wrap a model trained from scratch (pretraining) as a root Candidate (no parent)."""
+    return Candidate(
+        model=model_name,
+        parent_version=None,
+        state={k: v.detach().clone() for k, v in module.state_dict().items()},
+        training_data_hash=data.digest(),
+        metrics=dict(metrics),
+        train_config={"kind": "pretrain", "seed": seed, **asdict(cfg), **(extra_config or {})},
+    )

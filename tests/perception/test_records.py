@@ -1,0 +1,64 @@
+"""Sensor records: validation names the field; to_arrays/from_arrays round trips."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from nesytamp.execution.probes import ForceProbe, UnscrewRecord, sensor_to_world
+from tests.perception import synth
+
+
+@pytest.mark.parametrize("kind", sorted(synth.RECORDS))
+def test_round_trip_through_arrays(kind):
+    rec = synth.RECORDS[kind](np.random.default_rng(1))
+    arrays, meta = rec.to_arrays()
+    back = type(rec).from_arrays(arrays, meta)
+    a2, m2 = back.to_arrays()
+    assert m2 == meta
+    assert sorted(a2) == sorted(arrays)
+    for name in arrays:
+        np.testing.assert_array_equal(a2[name], arrays[name])
+
+
+def test_force_probe_validation_names_the_field():
+    p = synth.force_probe(np.random.default_rng(0), k=4)
+    bad_wrench = np.array(p.contact_wrench)
+    bad_wrench[2, 3] = np.nan
+    with pytest.raises(ValueError, match=r"ForceProbe\.contact_wrench: contains NaN"):
+        ForceProbe(p.center, p.offsets, p.contact_tcp, bad_wrench, p.contacted)
+    with pytest.raises(ValueError, match=r"ForceProbe\.contact_tcp: shape must be \(4, 4\)"):
+        ForceProbe(p.center, p.offsets, p.contact_tcp[:3], p.contact_wrench, p.contacted)
+    with pytest.raises(ValueError, match=r"ForceProbe\.center"):
+        ForceProbe((0, 0, 0), p.offsets, p.contact_tcp, p.contact_wrench, p.contacted)
+    with pytest.raises(ValueError, match="at least one touch"):
+        ForceProbe(p.center, np.zeros((0, 2)), np.zeros((0, 4)), np.zeros((0, 6)), np.zeros(0))
+
+
+def test_records_are_read_only():
+    p = synth.force_probe(np.random.default_rng(0))
+    with pytest.raises(ValueError):
+        p.offsets[0, 0] = 1.0
+
+
+def test_unscrew_validation():
+    with pytest.raises(ValueError, match=r"UnscrewRecord\.statuses"):
+        UnscrewRecord(np.ones(3), np.ones(3), np.zeros(3), ("reached", "bogus", "reached"))
+    with pytest.raises(ValueError, match=r"UnscrewRecord\.torque: shape"):
+        UnscrewRecord(np.ones(3), np.ones(2), np.zeros(3), ("reached",) * 3)
+
+
+def test_sensor_to_world_rotates_lateral_components_only():
+    w = np.array([1.0, 0.0, 5.0, 0.0, 2.0, 0.3])
+    out = sensor_to_world(w, math.pi / 2)
+    np.testing.assert_allclose(out, [0.0, 1.0, 5.0, -2.0, 0.0, 0.3], atol=1e-12)
+
+
+def test_push_test_rule_follows_resistance():
+    rng = np.random.default_rng(3)
+    engaged = synth.insert_record(rng, engaged=True).push
+    loose = synth.insert_record(rng, engaged=False).push
+    assert (engaged.resistance_n() > 10).all() and engaged.paper_rule_engaged()
+    assert not loose.paper_rule_engaged()
