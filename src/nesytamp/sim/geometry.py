@@ -376,7 +376,8 @@ def add_hex_head(
     The hexagonal prism is the union of three boxes, each spanning one pair of opposite flats
     (across_flats wide, one side length s/√3 long) and turned by 0°, 60°, 120°; their corners are
     exactly the hexagon's vertices. Geoms are named ``{name}0``, ``{name}1``, ``{name}2``; the mass
-    is ``screw.mass_kg`` shared between them.
+    is ``screw.mass_kg`` shared between them. ``material`` (a material name in the spec), if
+    given, replaces ``rgba``.
     """
     s = screw.across_flats
     k = screw.head_height
@@ -387,11 +388,13 @@ def add_hex_head(
             size=[0.5 * s, 0.5 * s / math.sqrt(3.0), 0.5 * k],
             pos=[0.0, 0.0, -0.5 * k],
             quat=_yaw_quat(i * math.pi / 3.0),
-            rgba=list(rgba),
             mass=screw.mass_kg / 3.0,
         )
+        # A geom's own rgba would override its material's colour: set one or the other.
         if material is not None:
             g.material = material
+        else:
+            g.rgba = list(rgba)
         _steel(g)
 
 

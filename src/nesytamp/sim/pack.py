@@ -56,7 +56,7 @@ ROT_UPPER = 1.0e4  # rad
 HOUSING_RGBA = (0.10, 0.12, 0.15, 1.0)  # anodised housing, darker than the cover
 COVER_RGBA = (0.22, 0.23, 0.25, 1.0)  # dark grey powder-coated cover
 SEAT_RGBA = (0.05, 0.05, 0.06, 1.0)  # countersink ring around each hole: marks empty holes too
-SCREW_RGBA = (0.80, 0.81, 0.84, 1.0)  # zinc-plated steel
+SCREW_RGBA = (0.66, 0.67, 0.70, 1.0)  # zinc-plated steel: bright, specular, below saturation
 
 
 def _positive(name: str, value: float) -> None:
@@ -197,12 +197,17 @@ def build_pack(spec: mujoco.MjSpec, layout: PackLayout) -> None:
     ``screw_sK_head0..2``, the visual shank ``screw_sK_shank``, a site ``screw_sK_axis`` at the
     head top centre, and the thread equality ``screw_sK_thread``.
 
-    Names already present in ``spec`` raise ``ValueError`` (a second pack needs another spec).
+    Also adds the materials ``pack_screw_steel`` and ``pack_cover_coat``. Names already present
+    in ``spec`` raise ``ValueError`` (a second pack needs another spec).
     """
     if any(b.name == "pack" for b in spec.bodies):
         raise ValueError("build_pack: the spec already has a body named 'pack'")
     screw = layout.screw
     placement = screw_placement(layout)
+    steel = spec.add_material(name="pack_screw_steel", rgba=list(SCREW_RGBA))
+    steel.specular, steel.shininess, steel.metallic, steel.roughness = 0.8, 0.7, 1.0, 0.3
+    coat = spec.add_material(name="pack_cover_coat", rgba=list(COVER_RGBA))
+    coat.specular, coat.shininess, coat.metallic, coat.roughness = 0.15, 0.2, 0.0, 0.8
     pack = spec.worldbody.add_body(name="pack", pos=[layout.centre_x, layout.centre_y, 0.0])
     sx, sy = layout.cover_size
     top = layout.cover_top_z
@@ -220,7 +225,7 @@ def build_pack(spec: mujoco.MjSpec, layout: PackLayout) -> None:
         type=mujoco.mjtGeom.mjGEOM_BOX,
         size=[0.5 * sx, 0.5 * sy, 0.5 * ct],
         pos=[0.0, 0.0, top - 0.5 * ct],
-        rgba=list(COVER_RGBA),
+        material="pack_cover_coat",
     )
     cover.solref = list(LIMIT_SOLREF)
     lift_per_rad = screw.lift_per_rad
@@ -269,14 +274,14 @@ def build_pack(spec: mujoco.MjSpec, layout: PackLayout) -> None:
             solref_limit=list(LIMIT_SOLREF),
             solimp_limit=list(LIMIT_SOLIMP),
         )
-        add_hex_head(body, screw, f"screw_{sid}_head", rgba=SCREW_RGBA)
+        add_hex_head(body, screw, f"screw_{sid}_head", material="pack_screw_steel")
         shank_len = screw.thread_length + 0.004
         body.add_geom(
             name=f"screw_{sid}_shank",
             type=mujoco.mjtGeom.mjGEOM_CYLINDER,
             size=[0.5 * screw.shank_diameter, 0.5 * shank_len],
             pos=[0.0, 0.0, -screw.head_height - 0.5 * shank_len],
-            rgba=list(SCREW_RGBA),
+            material="pack_screw_steel",
             contype=0,
             conaffinity=0,
             mass=0.0,

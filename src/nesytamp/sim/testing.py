@@ -41,6 +41,19 @@ class RigConfig:
     carriage_mass: float = 0.5
 
 
+def _look_at(forward: np.ndarray) -> list[float]:
+    """Quaternion of a camera looking along ``forward`` (its -z axis), image x horizontal."""
+    z = -forward / np.linalg.norm(forward)
+    x = np.cross([0.0, 0.0, 1.0], z)
+    if np.linalg.norm(x) < 1e-9:
+        x = np.array([0.0, 1.0, 0.0])
+    x /= np.linalg.norm(x)
+    y = np.cross(z, x)
+    q = np.zeros(4)
+    mujoco.mju_mat2Quat(q, np.column_stack([x, y, z]).ravel())
+    return q.tolist()
+
+
 def build_rig_spec(layout: PackLayout, rig: RigConfig = RigConfig()) -> mujoco.MjSpec:
     """An MjSpec with the pack of ``layout`` and the floating socket sized for its screw, the
     carriage starting 50 mm above the first screw's nominal pose."""
@@ -70,6 +83,11 @@ def build_rig_spec(layout: PackLayout, rig: RigConfig = RigConfig()) -> mujoco.M
             conaffinity=0,
             group=3,
         )
+    # A wrist camera on the carriage (it does not spin), 60 mm to the side and 60 mm above the
+    # socket tip, looking at the tool axis 30 mm below the tip; for the disturbance tests.
+    cam_z = -sock.length + 0.06
+    look = np.array([-0.06, 0.0, -0.09])
+    body.add_camera(name="wrist_cam", pos=[0.06, 0.0, cam_z], quat=_look_at(look), fovy=58.0)
     spin = body.add_body(name="spindle_body", gravcomp=1.0)
     spin.add_joint(name="spindle", type=mujoco.mjtJoint.mjJNT_HINGE, axis=[0, 0, 1], armature=1e-3)
     spin.add_geom(

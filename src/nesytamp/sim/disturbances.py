@@ -1,0 +1,457 @@
+"""The paper's disturbances (§IV-B), parameterised, seeded and scheduled over tasks.
+
+Four kinds, each switched off by zero magnitudes (``DisturbanceConfig()`` is the undisturbed
+twin):
+
+- **lighting**: per task, each of the lights ``key_light`` and ``fill_light`` gets a small random
+  intensity scale, direction tilt and colour tint about the current lighting *regime*; with
+  probability ``light_switch_prob`` per task the regime switches suddenly (a lamp turned on, off,
+  or moved): new intensity scales, directions and tints, and possibly the fill light off. Regime
+  0 (before the first switch) is the nominal lighting.
+- **camera displacement**: from task ``camera_onset_task`` on, the wrist camera ``wrist_cam`` sits
+  ``camera_shift_mm`` off its nominal mounting (in a direction drawn once per seed) and is turned
+  by ``camera_rotation_deg`` (about an axis drawn once per seed), and stays so: the paper's layout
+  change. The framework still believes the nominal extrinsics.
+- **tool wear**: the socket's axis drifts laterally from the nominal TCP, by
+  ``min(tool_wear_mm_per_task · task_index, tool_wear_max_mm)`` in a direction (in the tool
+  frame) drawn once per seed. The controller keeps the nominal TCP offset, so it does not know.
+- **coarse-pose noise**: the pack sits off its drawing by a per-task offset (``coarse_sigma_mm``
+  in x and y, ``coarse_sigma_deg`` of yaw about the pack's origin; normal, clipped at 3σ), and
+  optionally every screw head is re-drawn at a uniform random hex angle (a freshly fastened
+  pack). This is done physically, by moving the pack's bodies: the task's coarse pose is the
+  layout's nominal pose unchanged (``PackLayout.nominal_pose``), and the truth (``PackOracle``)
+  differs from it by what the pack really does. Images, contacts and oracles all agree.
+
+``DisturbanceSchedule(config, seed).at(i)`` is a pure function of (config, seed, i): every draw
+comes from a generator seeded by (seed, kind, i) (or (seed, kind) for per-run draws), so states
+can be computed in any order. ``apply_disturbance(model, state)`` writes a state into a compiled
+model; the first call on a model records its nominal values, and every later call starts from
+them, so applying ``DisturbanceState.nominal()`` restores the model exactly. Apply it between
+tasks, not during contact: moving the pack or the tool teleports them.
+"""
+
+from __future__ import annotations
+
+import math
+import weakref
+from dataclasses import dataclass, field, fields
+
+import mujoco
+import numpy as np
+
+LIGHT_NAMES = ("key_light", "fill_light")
+CAMERA_NAME = "wrist_cam"
+SOCKET_BODY = "socket"
+SPINDLE_JOINT = "spindle"
+PACK_BODY = "pack"
+CLIP_SIGMA = 3.0  # coarse-pose offsets are clipped at this many standard deviations
+
+
+class DisturbanceConfigError(ValueError):
+    """A ``DisturbanceConfig`` field is out of range; the message names the field."""
+
+
+@dataclass(frozen=True)
+class DisturbanceConfig:
+    """Magnitudes and rates of the disturbances. All zero (the default) = the nominal twin."""
+
+    # --- lighting: per-task jitter about the current regime (relative / degrees) -------------
+    light_intensity_jitter: float = 0.0  # scale drawn in [1 - j, 1 + j]; j < 1
+    light_direction_jitter_deg: float = 0.0  # each light's direction tilted by up to this
+    light_colour_jitter: float = 0.0  # per-channel tint in [1 - c, 1 + c]; c < 1
+    # --- lighting: sudden switches to a new regime --------------------------------------------
+    light_switch_prob: float = 0.0  # probability per task that the lighting switches
+    light_switch_intensity: tuple[float, float] = (0.4, 1.6)  # regime scale range (log-uniform)
+    light_switch_direction_deg: float = 25.0  # regime tilt of each light, up to this
+    light_switch_colour: float = 0.25  # regime tint per channel, up to this
+    light_switch_off_prob: float = 0.2  # chance that a regime has the fill light off
+    # --- camera displacement (extrinsic offset that appears and persists) --------------------
+    camera_shift_mm: float = 0.0
+    camera_rotation_deg: float = 0.0
+    camera_onset_task: int = 0
+    # --- tool wear (TCP drift growing with the task index) ------------------------------------
+    tool_wear_mm_per_task: float = 0.0
+    tool_wear_max_mm: float = 0.0
+    # --- coarse-pose noise (the pack sits off its drawing, per task) -------------------------
+    coarse_sigma_mm: float = 0.0
+    coarse_sigma_deg: float = 0.0
+    hex_angles_per_task: bool = False
+
+    def __post_init__(self) -> None:
+        for f in fields(self):
+            v = getattr(self, f.name)
+            if f.name == "hex_angles_per_task":
+                if not isinstance(v, bool):
+                    raise DisturbanceConfigError(f"{f.name} must be a bool, got {v!r}")
+                continue
+            if f.name == "camera_onset_task":
+                if isinstance(v, bool) or not isinstance(v, int) or v < 0:
+                    raise DisturbanceConfigError(f"{f.name} must be an int >= 0, got {v!r}")
+                continue
+            values = v if isinstance(v, tuple) else (v,)
+            for x in values:
+                if isinstance(x, bool) or not isinstance(x, int | float):
+                    raise DisturbanceConfigError(f"{f.name} must be a number, got {v!r}")
+                if not math.isfinite(x):
+                    raise DisturbanceConfigError(f"{f.name} must be finite, got {v!r}")
+                if x < 0.0:
+                    raise DisturbanceConfigError(f"{f.name} must be >= 0, got {v!r}")
+        for name in ("light_switch_prob", "light_switch_off_prob"):
+            if getattr(self, name) > 1.0:
+                raise DisturbanceConfigError(f"{name} is a probability in [0, 1]")
+        for name in ("light_intensity_jitter", "light_colour_jitter", "light_switch_colour"):
+            if getattr(self, name) >= 1.0:
+                raise DisturbanceConfigError(f"{name} must be < 1 (a light cannot go negative)")
+        lo, hi = self.light_switch_intensity
+        if not (0.0 < lo <= hi):
+            raise DisturbanceConfigError(
+                f"light_switch_intensity must be (lo, hi) with 0 < lo <= hi, got {(lo, hi)}"
+            )
+        for name in ("light_direction_jitter_deg", "light_switch_direction_deg"):
+            if getattr(self, name) > 90.0:
+                raise DisturbanceConfigError(f"{name} above 90° would point a light upwards")
+        if self.camera_rotation_deg > 30.0 or self.camera_shift_mm > 100.0:
+            raise DisturbanceConfigError(
+                "camera displacement beyond 100 mm / 30° is no small offset"
+            )
+        if (self.tool_wear_mm_per_task > 0.0) != (self.tool_wear_max_mm > 0.0):
+            raise DisturbanceConfigError(
+                "tool_wear_mm_per_task and tool_wear_max_mm must both be zero or both positive"
+            )
+        if self.tool_wear_max_mm > 20.0 or self.coarse_sigma_mm > 20.0:
+            raise DisturbanceConfigError("tool wear / coarse noise beyond 20 mm misses the pack")
+        if self.coarse_sigma_deg > 10.0:
+            raise DisturbanceConfigError("coarse_sigma_deg beyond 10° is not a coarse-pose error")
+
+
+PRESETS: dict[str, DisturbanceConfig] = {}
+# Coarse-pose noise is the condition the framework exists for (the paper's coarse pose comes
+# from an imprecise global view), so every preset but "nominal" has it; "coarse" has only it.
+_COARSE = dict(coarse_sigma_mm=3.0, coarse_sigma_deg=1.0, hex_angles_per_task=True)
+_LIGHTING = dict(
+    light_intensity_jitter=0.15,
+    light_direction_jitter_deg=10.0,
+    light_colour_jitter=0.08,
+    light_switch_prob=0.05,
+)
+_CAMERA = dict(camera_shift_mm=3.0, camera_rotation_deg=2.0, camera_onset_task=60)
+# 0.01 mm per task reaches 2.5 mm after 250 tasks, past the socket's 1 mm capture tolerance
+# early on (task 100), so uncorrected vision poses start to fail.
+_TOOL_WEAR = dict(tool_wear_mm_per_task=0.01, tool_wear_max_mm=2.5)
+PRESETS["nominal"] = DisturbanceConfig()
+PRESETS["coarse"] = DisturbanceConfig(**_COARSE)
+PRESETS["lighting"] = DisturbanceConfig(**_COARSE, **_LIGHTING)
+PRESETS["camera"] = DisturbanceConfig(**_COARSE, **_CAMERA)
+PRESETS["tool_wear"] = DisturbanceConfig(**_COARSE, **_TOOL_WEAR)
+PRESETS["all"] = DisturbanceConfig(**_COARSE, **_LIGHTING, **_CAMERA, **_TOOL_WEAR)
+
+
+def preset(name: str) -> DisturbanceConfig:
+    """A named disturbance scenario; raises KeyError listing the names."""
+    try:
+        return PRESETS[name]
+    except KeyError:
+        raise KeyError(f"unknown disturbance preset {name!r}; known: {sorted(PRESETS)}") from None
+
+
+@dataclass(frozen=True)
+class LightState:
+    """One light relative to its nominal settings: diffuse and specular are scaled by
+    ``intensity`` and the diffuse tinted per channel by ``tint``; the direction is turned by the
+    rotation vector ``dir_rotation`` (axis·angle, rad, world frame); ``active`` = switched on."""
+
+    name: str
+    intensity: float = 1.0
+    tint: tuple[float, float, float] = (1.0, 1.0, 1.0)
+    dir_rotation: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    active: bool = True
+
+
+@dataclass(frozen=True)
+class DisturbanceState:
+    """What the disturbances do at one task. Offsets are relative to the model's nominal values.
+
+    camera_shift: translation (m) of ``wrist_cam`` in its parent body's frame; camera_rotation:
+    rotation vector (rad) applied in the camera's own frame. tool_offset: translation (m) of the
+    spindle/socket in its parent's (tool housing) frame. pack_offset: (dx, dy, dyaw) of the pack
+    body (m, m, rad; yaw about the pack origin). hex_angles: per screw body (in the model's order
+    of ``screw_*`` bodies under ``pack``) the hex angle to set, or None to keep the built ones.
+    """
+
+    task_index: int
+    lights: tuple[LightState, ...] = field(default_factory=tuple)
+    lighting_regime: int = 0
+    camera_shift: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    camera_rotation: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    tool_offset: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    pack_offset: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    hex_angles: tuple[float, ...] | None = None
+
+    @classmethod
+    def nominal(cls, task_index: int = 0) -> DisturbanceState:
+        """No disturbance: applying it restores the model's nominal values."""
+        return cls(task_index=task_index, lights=tuple(LightState(n) for n in LIGHT_NAMES))
+
+    @property
+    def tool_wear_m(self) -> float:
+        """Lateral TCP drift (m)."""
+        return math.hypot(self.tool_offset[0], self.tool_offset[1])
+
+
+# Stream ids keep the kinds' random draws independent of each other.
+_LIGHT_JITTER, _LIGHT_SWITCH, _LIGHT_REGIME, _CAMERA_S, _WEAR_S, _COARSE_S, _HEX_S = range(7)
+
+
+def _rng(seed: int, stream: int, index: int | None = None) -> np.random.Generator:
+    key = [seed, 0xD157, stream] if index is None else [seed, 0xD157, stream, index]
+    return np.random.default_rng(np.random.SeedSequence(key))
+
+
+def _random_unit(rng: np.random.Generator, dim: int) -> np.ndarray:
+    v = rng.normal(size=dim)
+    return v / np.linalg.norm(v)
+
+
+def _tilt(rng: np.random.Generator, max_deg: float) -> tuple[float, float, float]:
+    """A rotation vector of random axis and angle uniform in [0, max_deg]."""
+    if max_deg <= 0.0:
+        return (0.0, 0.0, 0.0)
+    angle = math.radians(max_deg) * rng.uniform()
+    return tuple(float(v) for v in _random_unit(rng, 3) * angle)
+
+
+def _tint(rng: np.random.Generator, c: float) -> np.ndarray:
+    return 1.0 + c * rng.uniform(-1.0, 1.0, size=3) if c > 0.0 else np.ones(3)
+
+
+class DisturbanceSchedule:
+    """The disturbance state of every task of one run, from ``config`` and ``seed``."""
+
+    def __init__(self, config: DisturbanceConfig, seed: int) -> None:
+        if not isinstance(config, DisturbanceConfig):
+            raise TypeError(f"config must be a DisturbanceConfig, got {type(config).__name__}")
+        if isinstance(seed, bool) or not isinstance(seed, int | np.integer) or seed < 0:
+            raise ValueError(f"seed must be an int >= 0, got {seed!r}")
+        self.config = config
+        self.seed = int(seed)
+        c = config
+        # Per-run draws: where the camera goes, which way the tool wears.
+        rng = _rng(self.seed, _CAMERA_S)
+        shift_dir = _random_unit(rng, 3)
+        rot_axis = _random_unit(rng, 3)
+        self._camera_shift = tuple(float(v) for v in shift_dir * c.camera_shift_mm * 1e-3)
+        self._camera_rot = tuple(float(v) for v in rot_axis * math.radians(c.camera_rotation_deg))
+        wear_dir = _random_unit(_rng(self.seed, _WEAR_S), 2)
+        self._wear_dir = (float(wear_dir[0]), float(wear_dir[1]))
+
+    def _regime_start(self, index: int) -> int:
+        """The task index at which the regime in force at ``index`` began (0 = nominal)."""
+        p = self.config.light_switch_prob
+        if p <= 0.0:
+            return 0
+        for j in range(index, 0, -1):
+            if _rng(self.seed, _LIGHT_SWITCH, j).uniform() < p:
+                return j
+        return 0
+
+    def _lights(self, index: int) -> tuple[tuple[LightState, ...], int]:
+        c = self.config
+        start = self._regime_start(index)
+        base = {n: (1.0, np.ones(3), (0.0, 0.0, 0.0), True) for n in LIGHT_NAMES}
+        if start > 0:
+            rng = _rng(self.seed, _LIGHT_REGIME, start)
+            lo, hi = c.light_switch_intensity
+            fill_off = rng.uniform() < c.light_switch_off_prob
+            for n in LIGHT_NAMES:
+                scale = math.exp(rng.uniform(math.log(lo), math.log(hi)))
+                tint = _tint(rng, c.light_switch_colour)
+                tilt = _tilt(rng, c.light_switch_direction_deg)
+                base[n] = (scale, tint, tilt, not (fill_off and n == "fill_light"))
+        rng = _rng(self.seed, _LIGHT_JITTER, index)
+        out = []
+        for n in LIGHT_NAMES:
+            scale, tint, tilt, active = base[n]
+            j = c.light_intensity_jitter
+            scale *= 1.0 + j * rng.uniform(-1.0, 1.0) if j > 0.0 else 1.0
+            tint = tint * _tint(rng, c.light_colour_jitter)
+            jitter = _tilt(rng, c.light_direction_jitter_deg)
+            # Compose the regime's tilt and the jitter as rotations.
+            q = np.zeros(4)
+            mujoco.mju_mulQuat(
+                q, _quat_from_rotvec(np.asarray(jitter)), _quat_from_rotvec(np.asarray(tilt))
+            )
+            out.append(
+                LightState(
+                    name=n,
+                    intensity=float(scale),
+                    tint=tuple(float(v) for v in tint),
+                    dir_rotation=tuple(float(v) for v in _rotvec_from_quat(q)),
+                    active=bool(active),
+                )
+            )
+        return tuple(out), start
+
+    def at(self, task_index: int) -> DisturbanceState:
+        """The disturbances in force during task ``task_index`` (0-based)."""
+        if isinstance(task_index, bool) or not isinstance(task_index, int | np.integer):
+            raise TypeError(f"task_index must be an int, got {task_index!r}")
+        i = int(task_index)
+        if i < 0:
+            raise ValueError(f"task_index must be >= 0, got {i}")
+        c = self.config
+        lights, regime = self._lights(i)
+        on = i >= c.camera_onset_task
+        cam_shift = self._camera_shift if on else (0.0, 0.0, 0.0)
+        cam_rot = self._camera_rot if on else (0.0, 0.0, 0.0)
+        wear = min(c.tool_wear_mm_per_task * i, c.tool_wear_max_mm) * 1e-3
+        tool = (wear * self._wear_dir[0], wear * self._wear_dir[1], 0.0)
+        rng = _rng(self.seed, _COARSE_S, i)
+        dxy = np.clip(rng.normal(size=2), -CLIP_SIGMA, CLIP_SIGMA) * c.coarse_sigma_mm * 1e-3
+        dyaw = float(np.clip(rng.normal(), -CLIP_SIGMA, CLIP_SIGMA)) * math.radians(
+            c.coarse_sigma_deg
+        )
+        hex_angles = None
+        if c.hex_angles_per_task:
+            hrng = _rng(self.seed, _HEX_S, i)
+            hex_angles = tuple(float(a) for a in hrng.uniform(-math.pi / 6, math.pi / 6, 64))
+        return DisturbanceState(
+            task_index=i,
+            lights=lights,
+            lighting_regime=regime,
+            camera_shift=cam_shift,
+            camera_rotation=cam_rot,
+            tool_offset=tool,
+            pack_offset=(float(dxy[0]), float(dxy[1]), dyaw),
+            hex_angles=hex_angles,
+        )
+
+
+def _quat_from_rotvec(v: np.ndarray) -> np.ndarray:
+    q = np.zeros(4)
+    angle = float(np.linalg.norm(v))
+    if angle == 0.0:
+        q[0] = 1.0
+        return q
+    mujoco.mju_axisAngle2Quat(q, v / angle, angle)
+    return q
+
+
+def _rotvec_from_quat(q: np.ndarray) -> np.ndarray:
+    v = np.zeros(3)
+    mujoco.mju_quat2Vel(v, q, 1.0)
+    return v
+
+
+def _yaw_quat(angle: float) -> np.ndarray:
+    return np.array([math.cos(angle / 2.0), 0.0, 0.0, math.sin(angle / 2.0)])
+
+
+@dataclass
+class _Nominal:
+    lights: dict[str, tuple[int, np.ndarray, np.ndarray, np.ndarray, int]]
+    camera: tuple[int, np.ndarray, np.ndarray]
+    tool: tuple[int, np.ndarray]
+    pack: tuple[int, np.ndarray, np.ndarray]
+    screws: list[tuple[int, np.ndarray]]
+
+
+_NOMINAL: weakref.WeakKeyDictionary[mujoco.MjModel, _Nominal] = weakref.WeakKeyDictionary()
+
+
+def _tool_body(model: mujoco.MjModel) -> int:
+    """The body a tool-wear offset moves: the one carrying the spindle hinge if the socket hangs
+    from it (so the drift is fixed in the tool frame and does not spin with the socket), else
+    the socket body itself."""
+    sock = model.body(SOCKET_BODY).id
+    try:
+        spindle_body = int(model.jnt_bodyid[model.joint(SPINDLE_JOINT).id])
+    except KeyError:
+        return sock
+    b = sock
+    while b > 0:
+        if b == spindle_body:
+            return b
+        b = int(model.body_parentid[b])
+    return sock
+
+
+def _capture(model: mujoco.MjModel) -> _Nominal:
+    try:
+        lights = {}
+        for n in LIGHT_NAMES:
+            lid = model.light(n).id
+            lights[n] = (
+                lid,
+                model.light_diffuse[lid].copy(),
+                model.light_specular[lid].copy(),
+                model.light_dir[lid].copy(),
+                int(model.light_active[lid]),
+            )
+        cam = model.camera(CAMERA_NAME).id
+        tool = _tool_body(model)
+        pack = model.body(PACK_BODY).id
+    except KeyError as err:
+        raise KeyError(
+            f"apply_disturbance needs lights {LIGHT_NAMES}, camera {CAMERA_NAME!r}, bodies "
+            f"{SOCKET_BODY!r} and {PACK_BODY!r}: {err}"
+        ) from None
+    screws = [
+        (b, model.body_quat[b].copy())
+        for b in range(model.nbody)
+        if model.body_parentid[b] == pack and model.body(b).name.startswith("screw_")
+    ]
+    return _Nominal(
+        lights=lights,
+        camera=(cam, model.cam_pos[cam].copy(), model.cam_quat[cam].copy()),
+        tool=(tool, model.body_pos[tool].copy()),
+        pack=(pack, model.body_pos[pack].copy(), model.body_quat[pack].copy()),
+        screws=screws,
+    )
+
+
+def nominal_values(model: mujoco.MjModel) -> _Nominal:
+    """The model's nominal values as recorded by the first ``apply_disturbance`` (recording
+    them now if none was applied yet)."""
+    nom = _NOMINAL.get(model)
+    if nom is None:
+        nom = _capture(model)
+        _NOMINAL[model] = nom
+    return nom
+
+
+def apply_disturbance(model: mujoco.MjModel, state: DisturbanceState) -> None:
+    """Write ``state`` into the compiled ``model`` (in place), relative to its nominal values.
+
+    The first call on a model records the nominal values, so call it first on an undisturbed
+    model. Call ``mj_forward`` afterwards for positions to follow. Pack mechanics and oracles
+    are unaffected: they read the live state.
+    """
+    nom = nominal_values(model)
+    by_name = {ls.name: ls for ls in state.lights}
+    for n, (lid, diffuse, specular, direction, active) in nom.lights.items():
+        ls = by_name.get(n, LightState(n))
+        model.light_diffuse[lid] = diffuse * ls.intensity * np.asarray(ls.tint)
+        model.light_specular[lid] = specular * ls.intensity
+        rot = np.zeros(9)
+        mujoco.mju_quat2Mat(rot, _quat_from_rotvec(np.asarray(ls.dir_rotation)))
+        model.light_dir[lid] = rot.reshape(3, 3) @ direction
+        model.light_active[lid] = active if ls.active else 0
+    cam, cam_pos, cam_quat = nom.camera
+    model.cam_pos[cam] = cam_pos + np.asarray(state.camera_shift)
+    q = np.zeros(4)
+    mujoco.mju_mulQuat(q, cam_quat, _quat_from_rotvec(np.asarray(state.camera_rotation)))
+    model.cam_quat[cam] = q
+    tool, tool_pos = nom.tool
+    model.body_pos[tool] = tool_pos + np.asarray(state.tool_offset)
+    pack, pack_pos, pack_quat = nom.pack
+    dx, dy, dyaw = state.pack_offset
+    model.body_pos[pack] = pack_pos + np.array([dx, dy, 0.0])
+    q = np.zeros(4)
+    mujoco.mju_mulQuat(q, _yaw_quat(dyaw), pack_quat)
+    model.body_quat[pack] = q
+    if state.hex_angles is not None and len(state.hex_angles) < len(nom.screws):
+        raise ValueError(
+            f"state has {len(state.hex_angles)} hex angles for {len(nom.screws)} screws"
+        )
+    for k, (b, quat) in enumerate(nom.screws):
+        model.body_quat[b] = quat if state.hex_angles is None else _yaw_quat(state.hex_angles[k])
