@@ -42,7 +42,9 @@ class PredicateValue:
 
     def __post_init__(self) -> None:
         if not (0.0 <= self.p_true <= 1.0) or math.isnan(self.p_true):
-            raise ValueError(f"predicate {self.name!r}: p_true must be in [0, 1], got {self.p_true}")
+            raise ValueError(
+                f"predicate {self.name!r}: p_true must be in [0, 1], got {self.p_true}"
+            )
         if self.value != (self.p_true >= 0.5):
             raise ValueError(
                 f"predicate {self.name!r}: value={self.value} disagrees with p_true={self.p_true}"
@@ -129,7 +131,9 @@ class PoseEstimate:
     def __post_init__(self) -> None:
         pose = tuple(float(v) for v in self.pose)
         if len(pose) != 4 or not all(math.isfinite(v) for v in pose):
-            raise ValueError(f"pose estimate must be 4 finite numbers [x, y, z, θ], got {self.pose}")
+            raise ValueError(
+                f"pose estimate must be 4 finite numbers [x, y, z, θ], got {self.pose}"
+            )
         object.__setattr__(self, "pose", pose)
 
     @property

@@ -24,7 +24,7 @@ import numpy as np
 
 @dataclass(frozen=True)
 class TcpPose:
-    """Socket-tip pose in the world frame: position (m) and yaw about the vertical tool axis (rad)."""
+    """Socket-tip pose, world frame: position (m) and yaw about the vertical tool axis (rad)."""
 
     x: float
     y: float
