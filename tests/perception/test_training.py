@@ -14,6 +14,7 @@ from nesytamp.perception.store import SensorStore
 from nesytamp.perception.training import (
     ArrayDataset,
     FinetuneConfig,
+    HeldOutEvaluator,
     TrainConfig,
     TrainingError,
     candidate_from_training,
@@ -152,3 +153,16 @@ def test_pose_samples_are_turned_into_relative_targets(tmp_path):
     )
     np.testing.assert_allclose(data.y[0], fx.vision_pose_target(label, store.get(ref).meta))
     assert data.y[0][2] == pytest.approx(-30.0, abs=1e-3)
+
+
+def test_held_out_evaluator_and_lineage(served):
+    reg, store = served
+    samples = _flipped_samples(store, 12, seed=7)
+    cand = finetune(reg, "socketed", samples[:8], store, FinetuneConfig(epochs=15), seed=0)
+    ev = HeldOutEvaluator(reg, store)
+    # Held-out samples of the same shifted condition: the candidate must be better on them.
+    assert ev.candidate_loss(cand, samples[8:]) < ev.served_loss("socketed", samples[8:])
+    lineage = {"train_sample_ids": [1, 2], "metrics": {"holdout": float("nan")}}
+    v = reg.register(cand, lineage)
+    card = reg.card("socketed", v)
+    assert card.lineage == {"train_sample_ids": [1, 2], "metrics": {"holdout": None}}

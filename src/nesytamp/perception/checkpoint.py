@@ -23,6 +23,7 @@ import contextlib
 import datetime as dt
 import hashlib
 import json
+import math
 import os
 import struct
 import uuid
@@ -62,7 +63,9 @@ class ModelCard:
     ``card_info()`` (task, modality, featuriser + config, architecture), checked on load;
     ``train_config`` the training hyper-parameters; ``code_version`` the package version (and
     git commit when run from a checkout); ``weights_sha256`` / ``tensors`` (name -> [dtype,
-    shape]) bind the card to its weights file.
+    shape]) bind the card to its weights file; ``lineage`` is what the continual updater
+    records about how the version came to be (training/held-out sample ids, rule mix, gate
+    decision); non-finite numbers in it are stored as null.
     """
 
     model: str
@@ -76,6 +79,7 @@ class ModelCard:
     code_version: str
     weights_sha256: str = ""
     tensors: Mapping[str, list[Any]] = field(default_factory=dict)
+    lineage: Mapping[str, Any] = field(default_factory=dict)
     format: int = CARD_FORMAT
 
     def to_json(self) -> str:
@@ -97,6 +101,20 @@ class ModelCard:
         if data.get("format", CARD_FORMAT) != CARD_FORMAT:
             raise CheckpointError(path, f"card format {data['format']} (supported: {CARD_FORMAT})")
         return cls(**data)
+
+
+def jsonable(obj: Any) -> Any:
+    """``obj`` as plain JSON data: tuples -> lists, numpy scalars -> Python numbers, NaN/Inf ->
+    None (a card must stay valid JSON whatever a metric turned out to be)."""
+    if isinstance(obj, Mapping):
+        return {str(k): jsonable(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [jsonable(v) for v in obj]
+    if hasattr(obj, "item") and callable(obj.item):  # numpy / torch scalars
+        obj = obj.item()
+    if isinstance(obj, float) and not math.isfinite(obj):
+        return None
+    return obj
 
 
 def code_version() -> str:

@@ -38,6 +38,7 @@ from nesytamp.perception.checkpoint import (
     CheckpointError,
     ModelCard,
     code_version,
+    jsonable,
     load_checkpoint,
     save_checkpoint,
     utc_now,
@@ -247,9 +248,10 @@ class ModelRegistry:
 
     # --------------------------------------------------------------------------- versions
 
-    def register(self, candidate: Candidate) -> str:
+    def register(self, candidate: Candidate, lineage: Mapping[str, Any] | None = None) -> str:
         """Write ``candidate`` as the next version of its model; returns the version name.
-        Its parent must be a version of this registry (or None)."""
+        Its parent must be a version of this registry (or None). ``lineage`` (JSON-able: e.g.
+        the continual updater's sample ids, rule mix, gate decision) goes into the card."""
         spec = self.spec(candidate.model)
         with self._lock:
             existing = self.versions(spec.name)
@@ -265,10 +267,11 @@ class ModelRegistry:
                 parent_version=candidate.parent_version,
                 created=utc_now(),
                 training_data_hash=candidate.training_data_hash,
-                metrics={k: float(v) for k, v in candidate.metrics.items()},
+                metrics=jsonable({k: float(v) for k, v in candidate.metrics.items()}),
                 spec=spec.card_info(),
-                train_config=dict(candidate.train_config),
+                train_config=jsonable(candidate.train_config),
                 code_version=code_version(),
+                lineage=jsonable(lineage or {}),
             )
             save_checkpoint(self.root / spec.name / version, candidate.state, card)
         return version

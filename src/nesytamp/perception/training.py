@@ -343,3 +343,23 @@ def candidate_from_training(
         metrics=dict(metrics),
         train_config={"kind": "pretrain", "seed": seed, **asdict(cfg), **(extra_config or {})},
     )
+
+
+class HeldOutEvaluator:
+    """Held-out loss for the continual updater's gate (``learning.updater.Evaluator``): the
+    training loss of ``evaluate`` (MSE of the pose target / cross-entropy) of the served model
+    and of a candidate on the same samples, inputs read from ``store``. Lower is better."""
+
+    def __init__(self, registry: ModelRegistry, store: SensorStore) -> None:
+        self.registry = registry
+        self.store = store
+
+    def served_loss(self, model_name: str, samples: Sequence[Sample]) -> float:
+        served = self.registry.current(model_name)
+        data = dataset_from_samples(served.spec, samples, self.store)
+        return evaluate(served.spec, served.module, data)["loss"]
+
+    def candidate_loss(self, candidate: Candidate, samples: Sequence[Sample]) -> float:
+        spec = self.registry.spec(candidate.model)
+        data = dataset_from_samples(spec, samples, self.store)
+        return evaluate(spec, candidate.loaded(spec).module, data)["loss"]
