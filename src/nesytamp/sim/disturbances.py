@@ -157,13 +157,17 @@ def preset(name: str) -> DisturbanceConfig:
 @dataclass(frozen=True)
 class LightState:
     """One light relative to its nominal settings: diffuse and specular are scaled by
-    ``intensity`` and the diffuse tinted per channel by ``tint``; the direction is turned by the
-    rotation vector ``dir_rotation`` (axis·angle, rad, world frame); ``active`` = switched on."""
+    ``intensity`` and the diffuse tinted per channel by ``tint``; ``active`` = switched on.
+
+    ``tilt`` (rad) turns the light's direction away from its nominal one: a vector in the plane
+    perpendicular to the nominal direction, in the basis (u, d × u) where u is the horizontal
+    unit vector d × z (d the nominal direction); its norm is the angle between the nominal and
+    the disturbed direction."""
 
     name: str
     intensity: float = 1.0
     tint: tuple[float, float, float] = (1.0, 1.0, 1.0)
-    dir_rotation: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    tilt: tuple[float, float] = (0.0, 0.0)
     active: bool = True
 
 
@@ -212,12 +216,12 @@ def _random_unit(rng: np.random.Generator, dim: int) -> np.ndarray:
     return v / np.linalg.norm(v)
 
 
-def _tilt(rng: np.random.Generator, max_deg: float) -> tuple[float, float, float]:
-    """A rotation vector of random axis and angle uniform in [0, max_deg]."""
+def _tilt(rng: np.random.Generator, max_deg: float) -> np.ndarray:
+    """A tilt vector (see ``LightState.tilt``) of random direction and norm up to max_deg."""
     if max_deg <= 0.0:
-        return (0.0, 0.0, 0.0)
+        return np.zeros(2)
     angle = math.radians(max_deg) * rng.uniform()
-    return tuple(float(v) for v in _random_unit(rng, 3) * angle)
+    return _random_unit(rng, 2) * angle
 
 
 def _tint(rng: np.random.Generator, c: float) -> np.ndarray:
@@ -257,7 +261,7 @@ class DisturbanceSchedule:
     def _lights(self, index: int) -> tuple[tuple[LightState, ...], int]:
         c = self.config
         start = self._regime_start(index)
-        base = {n: (1.0, np.ones(3), (0.0, 0.0, 0.0), True) for n in LIGHT_NAMES}
+        base = {n: (1.0, np.ones(3), np.zeros(2), True) for n in LIGHT_NAMES}
         if start > 0:
             rng = _rng(self.seed, _LIGHT_REGIME, start)
             lo, hi = c.light_switch_intensity
@@ -274,18 +278,14 @@ class DisturbanceSchedule:
             j = c.light_intensity_jitter
             scale *= 1.0 + j * rng.uniform(-1.0, 1.0) if j > 0.0 else 1.0
             tint = tint * _tint(rng, c.light_colour_jitter)
-            jitter = _tilt(rng, c.light_direction_jitter_deg)
-            # Compose the regime's tilt and the jitter as rotations.
-            q = np.zeros(4)
-            mujoco.mju_mulQuat(
-                q, _quat_from_rotvec(np.asarray(jitter)), _quat_from_rotvec(np.asarray(tilt))
-            )
+            # The jitter adds to the regime's tilt (small angles compose as vectors).
+            tilt = tilt + _tilt(rng, c.light_direction_jitter_deg)
             out.append(
                 LightState(
                     name=n,
                     intensity=float(scale),
                     tint=tuple(float(v) for v in tint),
-                    dir_rotation=tuple(float(v) for v in _rotvec_from_quat(q)),
+                    tilt=(float(tilt[0]), float(tilt[1])),
                     active=bool(active),
                 )
             )
@@ -336,10 +336,19 @@ def _quat_from_rotvec(v: np.ndarray) -> np.ndarray:
     return q
 
 
-def _rotvec_from_quat(q: np.ndarray) -> np.ndarray:
-    v = np.zeros(3)
-    mujoco.mju_quat2Vel(v, q, 1.0)
-    return v
+def _tilted(direction: np.ndarray, tilt: np.ndarray) -> np.ndarray:
+    """``direction`` turned by the tilt vector (see ``LightState.tilt``)."""
+    angle = float(np.linalg.norm(tilt))
+    d = direction / np.linalg.norm(direction)
+    if angle == 0.0:
+        return direction.copy()
+    u = np.cross(d, [0.0, 0.0, 1.0])
+    if np.linalg.norm(u) < 1e-9:  # a light pointing straight down or up
+        u = np.array([1.0, 0.0, 0.0])
+    u /= np.linalg.norm(u)
+    w = np.cross(d, u)
+    towards = (tilt[0] * u + tilt[1] * w) / angle
+    return math.cos(angle) * d + math.sin(angle) * towards
 
 
 def _yaw_quat(angle: float) -> np.ndarray:
@@ -432,9 +441,7 @@ def apply_disturbance(model: mujoco.MjModel, state: DisturbanceState) -> None:
         ls = by_name.get(n, LightState(n))
         model.light_diffuse[lid] = diffuse * ls.intensity * np.asarray(ls.tint)
         model.light_specular[lid] = specular * ls.intensity
-        rot = np.zeros(9)
-        mujoco.mju_quat2Mat(rot, _quat_from_rotvec(np.asarray(ls.dir_rotation)))
-        model.light_dir[lid] = rot.reshape(3, 3) @ direction
+        model.light_dir[lid] = _tilted(direction, np.asarray(ls.tilt, dtype=float))
         model.light_active[lid] = active if ls.active else 0
     cam, cam_pos, cam_quat = nom.camera
     model.cam_pos[cam] = cam_pos + np.asarray(state.camera_shift)
