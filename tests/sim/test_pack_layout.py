@@ -107,6 +107,7 @@ def test_pack_idles_without_warnings_and_screws_stay_seated():
     rig = SocketRig(PackLayout())
     rig.step(5000)
     assert rig.warnings() == {}
+    assert rig.data.ncon == 0  # seated heads are excluded from colliding with their cover
     for sid in rig.layout.screw_ids:
         assert abs(rig.data.joint(f"screw_{sid}_rot").qpos[0]) < 1e-6
         assert abs(rig.oracle.unscrew_travel(sid)) < 1e-6

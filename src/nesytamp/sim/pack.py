@@ -13,8 +13,11 @@ cover. The joint equality ``screw_sK_thread`` couples them, lift = pitch/(2π)·
 thread; ``PackMechanics`` holds a seated screw by its breakaway torque and releases the coupling
 once the screw has backed out its thread length.
 
-Screw and pack bodies are parent and child, so MuJoCo never collides a screw with the cover (the
-shank is a visual geom inside the cover); the socket collides with both.
+A seated head rests on the cover but never collides with it: ``build_pack`` excludes every
+screw/pack body pair from collision (MuJoCo's parent-child filter does not act on children of a
+body welded to the world), so the joints' limits alone hold a screw, and the 12 box-box
+contacts per seated head (a third of the step time) are never computed. The shank is a visual
+geom inside the cover. The socket collides with both heads and cover.
 """
 
 from __future__ import annotations
@@ -292,6 +295,7 @@ def build_pack(spec: mujoco.MjSpec, layout: PackLayout) -> None:
             size=[0.0005, 0.0005, 0.0005],
             rgba=[0.0, 1.0, 0.0, 0.0],
         )
+        spec.add_exclude(bodyname1="pack", bodyname2=f"screw_{sid}")
         eq = spec.add_equality(
             name=f"screw_{sid}_thread",
             type=mujoco.mjtEq.mjEQ_JOINT,
