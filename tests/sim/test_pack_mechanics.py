@@ -231,3 +231,20 @@ def test_same_commands_same_trajectory():
         return np.concatenate([rig.data.qpos, rig.data.qvel, rig.force()])
 
     assert np.array_equal(run(), run())
+
+
+def test_every_screw_of_the_pack_comes_out_from_its_oracle_pose():
+    rig = SocketRig(PackLayout(pack_seed=3), RigConfig(spindle_torque_limit=12.0))
+    for sid in rig.layout.screw_ids:
+        _lower(rig, sid, spin=1.0, seconds=1.0)
+        assert rig.oracle.is_engaged(sid), sid
+        x, y, z, _ = rig.oracle.screw_pose(sid)
+        rig.command((x, y, z - PRESS_DEPTH), 15.0)
+        t_end = rig.data.time + 5.0
+        while not rig.oracle.is_removed(sid) and rig.data.time < t_end:
+            rig.step(20)
+        assert rig.oracle.is_removed(sid), sid
+        rig.command((x, y, z + 0.03), 0.0)
+        rig.step(300)
+    assert all(rig.oracle.is_removed(s) for s in rig.layout.screw_ids)
+    assert rig.warnings() == {}
