@@ -14,16 +14,19 @@ Procedure of one update of model M (paper §IV-B "Continual Learning Trigger", t
    gate, samples whose buffer id is a multiple of ``holdout_every`` (default 5: 20 %,
    deterministic and stable across restarts) are held out; the gate evaluates on every
    held-out sample of M in the buffer, from this and earlier updates.
-3. Fine-tuning — ``trainer(registry, M, samples, store, cfg, seed, replay)`` starts from the
+3. Fine-tuning — ``trainer(registry, M, samples, store, cfg, seed, replay)`` (shipped:
+   ``perception.training.finetune``, wired by ``perception_updater``) starts from the
    served version's weights and fine-tunes on the training samples (inputs read from the sensor
    store by ``input_ref``). Learning rate, epochs, batch size, optimiser and loss are those of
    ``cfg``, the perception package's ``FinetuneConfig`` (``nesytamp.perception.training``),
    documented there; ``replay`` (off in paper mode) supplies earlier data to mix in. The seed is
    derived from the updater's seed, M and the number of M's updates so far: same seed, same
    samples → same candidate.
-4. Gate (``gate=True``) — the candidate is promoted only if its held-out loss is not worse than
-   the served model's (``candidate <= served``); with no held-out sample it is rejected, since
-   nothing shows it is not worse.
+4. Gate (``gate=True``) — the candidate is promoted only if its held-out loss (shipped:
+   ``perception.training.HeldOutEvaluator``: the training loss, MSE of the pose target or
+   cross-entropy, on the held-out inputs) is not worse than the served model's
+   (``candidate <= served``); with no held-out sample it is rejected, since nothing shows it
+   is not worse.
 5. Register and promote — the candidate is registered whatever the gate decided (every version
    is kept), with its lineage: parent version, the sample ids used for training and for
    validation, the rule mix, metrics and the gate decision. If accepted, the registry promotes
@@ -53,6 +56,7 @@ from typing import Any, Protocol
 
 from nesytamp.learning.buffer import SampleBuffer, StoredSample, UpdateRecord
 from nesytamp.learning.samples import Sample
+from nesytamp.perception.training import FinetuneConfig, HeldOutEvaluator, finetune
 
 
 class Trainer(Protocol):
@@ -72,13 +76,14 @@ class Trainer(Protocol):
 
 
 class Registry(Protocol):
-    """Versioned models with atomic promotion (``nesytamp.perception`` ``ModelRegistry``)."""
+    """Versioned models with atomic promotion (``nesytamp.perception.registry.ModelRegistry``).
+    ``current_version`` is None when nothing was ever promoted."""
 
-    def current_version(self, name: str) -> str: ...
+    def current_version(self, name: str) -> str | None: ...
 
     def register(self, candidate: Any, lineage: Mapping[str, Any]) -> str: ...
 
-    def promote(self, name: str, version: str) -> None: ...
+    def promote(self, name: str, version: str) -> Any: ...
 
 
 class Evaluator(Protocol):
@@ -128,6 +133,10 @@ class UpdateEvent:
     @property
     def n_samples(self) -> int:
         return len(self.train_ids)
+
+
+class UpdateError(RuntimeError):
+    """An update cannot proceed (no served model, samples missing from the buffer, ...)."""
 
 
 class UpdateFailedError(RuntimeError):
@@ -330,12 +339,14 @@ class ContinualUpdater:
                     self._updates_of[job.model] += 1
                 del self._jobs[job.model]
 
-    def _update(self, job: _Job, parent: str, t0_wall: float, t0: float) -> UpdateEvent:
+    def _update(self, job: _Job, parent: str | None, t0_wall: float, t0: float) -> UpdateEvent:
         model = job.model
+        if parent is None:
+            raise UpdateError(f"update of {model}: no version of it is served (pretrain first)")
         by_id: dict[int, StoredSample] = {s.id: s for s in self.buffer.all(model)}
         missing = [i for i in job.ids if i not in by_id]
         if missing:
-            raise RuntimeError(f"update of {model}: snapshotted samples vanished: {missing[:5]}")
+            raise UpdateError(f"update of {model}: snapshotted samples vanished: {missing[:5]}")
         snapshot = [by_id[i] for i in job.ids]
         if self.gate:
             train = [s for s in snapshot if s.id % self.holdout_every]
@@ -344,12 +355,14 @@ class ContinualUpdater:
         else:
             train, held = snapshot, []
         if not train:
-            raise RuntimeError(f"update of {model}: no training samples in the snapshot")
+            raise UpdateError(f"update of {model}: no training samples in the snapshot")
         seed = self._update_seed(model)
         replay = self.replay(model) if self.replay is not None else None
         candidate = self.trainer(
             self.registry, model, [s.sample for s in train], self.store, self.cfg, seed, replay
         )
+        # The version the trainer actually started from (the served one may have changed).
+        parent = getattr(candidate, "parent_version", parent)
         metrics: dict[str, float] = {"seed": float(seed)}
         metrics.update(_numeric(getattr(candidate, "metrics", {}) or {}))
         if self.gate:
@@ -425,6 +438,33 @@ class ContinualUpdater:
         with self._lock:
             k = self._updates_of[model]
         return (self.seed * 1_000_003 + zlib.crc32(model.encode()) * 101 + k) % 2**31
+
+
+def perception_updater(
+    buffer: SampleBuffer,
+    registry: Any,
+    store: Any,
+    threshold: int = 75,
+    gate: bool = False,
+    cfg: FinetuneConfig | None = None,
+    seed: int = 0,
+    **options: Any,
+) -> ContinualUpdater:
+    """The shipped wiring: ``perception.training.finetune`` as the trainer, ``FinetuneConfig``
+    (its defaults unless ``cfg``) and, for the gate, ``HeldOutEvaluator`` on the same registry
+    and sensor store. ``options`` go to ``ContinualUpdater`` (replay, models, ...)."""
+    return ContinualUpdater(
+        buffer,
+        registry,
+        finetune,
+        store,
+        threshold,
+        gate,
+        cfg=cfg if cfg is not None else FinetuneConfig(),
+        seed=seed,
+        evaluator=HeldOutEvaluator(registry, store) if gate else None,
+        **options,
+    )
 
 
 def _numeric(d: Mapping[str, Any]) -> dict[str, float]:
