@@ -20,6 +20,7 @@ from nesytamp.learning.buffer import (
     InvalidSampleError,
     SampleBuffer,
     UnknownModelError,
+    UpdateRecord,
 )
 from nesytamp.learning.samples import Sample, model_kinds
 
@@ -94,6 +95,30 @@ def test_bad_input_is_typed_and_writes_nothing(tmp_path: Path) -> None:
         assert buf.count() == 0
         with pytest.raises(ValueError, match="finite"):
             Sample("vision_pose", "r", (math.inf, 0, 0, 0), "r", "t")
+
+
+def test_update_lineage_is_keyed_by_model_and_version(tmp_path: Path) -> None:
+    def rec(model: str, ids: list[int]) -> UpdateRecord:
+        return UpdateRecord(
+            "v0002", model, "v0001", "promoted", "gate off", tuple(ids), (), tuple(ids),
+            {"paper.flip_lowest_confidence": len(ids)}, {"loss_after": 0.1}, 1.0, 2.0,
+        )  # fmt: skip
+
+    with SampleBuffer(tmp_path / "b.sqlite", MODELS) as buf:
+        a = buf.append_many([flip_sample(0), flip_sample(1)])
+        b = buf.append_many([flip_sample(2, "socketed")])
+        buf.record_update(rec("target_aim", a))
+        buf.record_update(rec("socketed", b))  # same version name, other model: fine
+        with pytest.raises(ConsumeError, match="already recorded"):
+            c = buf.append(flip_sample(3))
+            buf.record_update(rec("target_aim", [c]))
+        assert buf.count_pending("target_aim") == 1  # the failed record consumed nothing
+        assert [(r.model, r.consumed_ids) for r in buf.updates()] == [
+            ("target_aim", tuple(a)),
+            ("socketed", tuple(b)),
+        ]
+        assert buf.updates("socketed")[0].rule_mix == {"paper.flip_lowest_confidence": 1}
+        assert {s.consumed_by_version for s in buf.all("target_aim")[:2]} == {"v0002"}
 
 
 def test_reopening_with_other_models_is_refused(tmp_path: Path) -> None:

@@ -237,3 +237,19 @@ def test_seeds_are_deterministic_and_config_is_validated(tmp_path: Path) -> None
         ContinualUpdater(buf, ScriptedRegistry(), ScriptedTrainer(), None, threshold=0)
     with pytest.raises(ValueError, match="no buffer"):
         ContinualUpdater(buf, ScriptedRegistry(), ScriptedTrainer(), None, models=["x"])
+
+
+def test_lineage_write_failure_after_promotion_is_surfaced_not_hidden(tmp_path: Path) -> None:
+    up, reg, tr = make(tmp_path, threshold=3)
+    ids = up.submit([flip(i) for i in range(3)])
+    up.buffer.mark_consumed([ids[0]], "someone-else")  # while the trainer is still blocked
+    tr.release.set()
+    with pytest.raises(UpdateFailedError, match="promoted, then raised: ConsumeError"):
+        up.wait_idle(10.0)
+    (ev,) = up.events()
+    # The model *was* promoted: the event and the iteration say so, with the failure attached.
+    assert ev.status is UpdateStatus.PROMOTED and ev.failure is not None
+    assert reg.current_version("target_aim") == "target_aim@1" and up.iteration == 1
+    assert "NOT recorded" in ev.reason
+    assert up.buffer.count_pending("target_aim") == 2  # all-or-nothing: left pending
+    assert up.buffer.updates("target_aim") == []

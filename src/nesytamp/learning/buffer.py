@@ -44,7 +44,7 @@ from pathlib import Path
 
 from nesytamp.learning.samples import LabelKind, Sample, check_label
 
-SCHEMA_VERSION = 1
+SCHEMA_VERSION = 2  # 2: updates keyed by (model, version)
 
 _SCHEMA = """
 CREATE TABLE IF NOT EXISTS samples (
@@ -62,7 +62,7 @@ CREATE TABLE IF NOT EXISTS samples (
 CREATE INDEX IF NOT EXISTS samples_by_model ON samples (model, consumed_by_version, id);
 CREATE TABLE IF NOT EXISTS meta (key TEXT PRIMARY KEY, value TEXT NOT NULL);
 CREATE TABLE IF NOT EXISTS updates (
-    version TEXT PRIMARY KEY,
+    version TEXT NOT NULL,
     model TEXT NOT NULL,
     parent_version TEXT,
     status TEXT NOT NULL,
@@ -73,7 +73,8 @@ CREATE TABLE IF NOT EXISTS updates (
     rule_mix TEXT NOT NULL,
     metrics TEXT NOT NULL,
     started REAL NOT NULL,
-    ended REAL NOT NULL
+    ended REAL NOT NULL,
+    PRIMARY KEY (model, version)
 );
 """
 
@@ -269,7 +270,9 @@ class SampleBuffer:
                 try:
                     self._db.execute(f"INSERT INTO updates VALUES ({','.join('?' * 12)})", row)
                 except sqlite3.IntegrityError as e:
-                    raise ConsumeError(f"update {rec.version!r} already recorded: {e}") from e
+                    raise ConsumeError(
+                        f"update {rec.model} {rec.version!r} already recorded: {e}"
+                    ) from e
                 self._db.execute("COMMIT")
             except BaseException:
                 self._db.execute("ROLLBACK")

@@ -32,9 +32,10 @@ Procedure of one update of model M (paper §IV-B "Continual Learning Trigger", t
    validation, the rule mix, metrics and the gate decision. If accepted, the registry promotes
    it atomically (the loop sees the old or the new version, never a mix). The snapshot's
    samples are then marked consumed by the candidate's version and the lineage is written to
-   the buffer's database in the same transaction. A rejected candidate consumes its samples
-   too (they stay in the buffer, e.g. for replay); otherwise the same data would re-trigger
-   the same rejected update after every task.
+   the buffer's database in the same transaction. (A crash between promotion and that write
+   leaves the lineage in the registry's card and the samples pending: they are used again.)
+   A rejected candidate consumes its samples too (they stay in the buffer, e.g. for replay);
+   otherwise the same data would re-trigger the same rejected update after every task.
 
 An iteration (paper Table IV) is an update applied, i.e. promoted: ``iteration`` counts them.
 A failure inside the background thread is recorded as a FAILED ``UpdateEvent`` with its cause
@@ -140,12 +141,15 @@ class UpdateError(RuntimeError):
 
 
 class UpdateFailedError(RuntimeError):
-    """A background update raised; ``event`` records it and ``__cause__`` is the exception."""
+    """A background update raised; ``event`` records it and ``__cause__`` is the exception.
+    Usually ``event.status`` is FAILED (nothing promoted or consumed); if only writing the
+    lineage to the buffer failed, the event is PROMOTED/REJECTED with ``failure`` set."""
 
     def __init__(self, event: UpdateEvent) -> None:
         f = event.failure
+        what = "failed" if event.status is UpdateStatus.FAILED else f"{event.status}, then raised"
         super().__init__(
-            f"background update of {event.model!r} failed: "
+            f"background update of {event.model!r} {what}: "
             f"{f.type if f else '?'}: {f.message if f else event.reason}"
         )
         self.event = event
@@ -327,13 +331,13 @@ class ContinualUpdater:
                     rule_mix={},
                     metrics={},
                     iteration=self.iteration,
-                    failure=UpdateFailure(
-                        type(exc).__name__, str(exc), "".join(traceback.format_exception(exc))
-                    ),
+                    failure=_failure(exc),
                 )
                 with self._lock:
                     self._unsurfaced.append((event, exc))
             with self._lock:
+                if job.error is not None and event.status is not UpdateStatus.FAILED:
+                    self._unsurfaced.append((event, job.error))
                 self._events.append(event)
                 if event.status is not UpdateStatus.FAILED:
                     self._updates_of[job.model] += 1
@@ -384,22 +388,31 @@ class ContinualUpdater:
             self.registry.promote(model, version)
         status = UpdateStatus.PROMOTED if accepted else UpdateStatus.REJECTED
         ended = time.time()
-        self.buffer.record_update(
-            UpdateRecord(
-                version=version,
-                model=model,
-                parent_version=parent,
-                status=str(status),
-                reason=reason,
-                train_ids=tuple(s.id for s in train),
-                holdout_ids=tuple(s.id for s in held),
-                consumed_ids=job.ids,
-                rule_mix=rule_mix,
-                metrics=metrics,
-                started=t0_wall,
-                ended=ended,
+        failure: UpdateFailure | None = None
+        try:
+            self.buffer.record_update(
+                UpdateRecord(
+                    version=version,
+                    model=model,
+                    parent_version=parent,
+                    status=str(status),
+                    reason=reason,
+                    train_ids=tuple(s.id for s in train),
+                    holdout_ids=tuple(s.id for s in held),
+                    consumed_ids=job.ids,
+                    rule_mix=rule_mix,
+                    metrics=metrics,
+                    started=t0_wall,
+                    ended=ended,
+                )
             )
-        )
+        except Exception as exc:
+            # The version is registered (its card holds the lineage) and, if accepted, served:
+            # the event says so, so ``iteration`` matches what the loop runs on. The samples
+            # stay pending (used again by the next update); the loop is told.
+            failure = _failure(exc)
+            reason += f"; lineage/consumption NOT recorded in the buffer: {failure.message}"
+            job.error = exc  # surfaced by _run once the event exists
         with self._lock:
             iteration = sum(1 for e in self._events if e.status is UpdateStatus.PROMOTED)
         return UpdateEvent(
@@ -416,6 +429,7 @@ class ContinualUpdater:
             rule_mix=rule_mix,
             metrics=metrics,
             iteration=iteration + int(accepted),
+            failure=failure,
         )
 
     def _gate(
@@ -465,6 +479,10 @@ def perception_updater(
         evaluator=HeldOutEvaluator(registry, store) if gate else None,
         **options,
     )
+
+
+def _failure(exc: BaseException) -> UpdateFailure:
+    return UpdateFailure(type(exc).__name__, str(exc), "".join(traceback.format_exception(exc)))
 
 
 def _numeric(d: Mapping[str, Any]) -> dict[str, float]:
