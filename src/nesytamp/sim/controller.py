@@ -17,9 +17,12 @@ UR's real-time rate):
    counter that increased or a non-finite state is a FAULT (the simulator is unstable; the
    result must not be trusted).
 
-Guarded moves add lateral admittance: the reference yields to the measured lateral force with
-``guard_lateral_stiffness_n_m``, as a UR in force mode with compliant x/y would, so a socket
-landing on the head's chamfer is centred by it instead of jamming. Spindle turns hold the TCP's
+Guarded moves that spin the socket (Insert) add lateral admittance: the reference yields to the
+measured lateral force with ``guard_lateral_stiffness_n_m``, as a UR in force mode with
+compliant x/y would, so a socket landing on the head's chamfer is centred by it instead of
+jamming; if the spindle stalls at ``insert_torque_limit_nm`` (the hex caught a seated head) the
+spin stops and the descent goes on. Guarded moves without spin stay stiff (a lateral probe of an
+engaged socket then meets tens of newtons within a millimetre). Spindle turns hold the TCP's
 x/y and regulate the axial force to ``spindle_press_n`` (axial admittance), so an engaged screw
 can rise out of its thread while the socket keeps pressing lightly on it.
 
@@ -79,13 +82,14 @@ class ControllerConfig:
     guard_lateral_stiffness_n_m: float = 3000.0  # lateral admittance while guarded
     guard_lateral_filter: float = 0.05  # per-tick low-pass on the admittance offset
     guard_max_lateral_m: float = 0.002  # the admittance yields at most this far
-    insert_torque_limit_nm: float = 1.5  # spindle torque while spinning in a guarded move
+    insert_torque_limit_nm: float = 0.5  # spindle torque while spinning in a guarded move
     # --- spindle turns ---
     spindle_press_n: float = 3.0  # axial force held on the screw while turning
     spindle_admittance: float = 0.002  # m/s of axial yield per newton of force error
     spindle_max_axial_speed: float = 0.02  # m/s
     spindle_max_rise_m: float = 0.03  # the TCP rises at most this far during one turn command
     spindle_max_sink_m: float = 0.001  # ... and sinks at most this far
+    spindle_accel_rad_s2: float = 60.0  # spindle speed ramps (0 → 2 turns/s in 0.2 s)
     stall_time_s: float = 0.1  # torque at its limit this long = stalled
     spindle_tolerance_rad: float = 0.01
     # --- logging ---
@@ -104,6 +108,7 @@ class ControllerConfig:
             "guard_lateral_stiffness_n_m",
             "spindle_admittance",
             "stall_time_s",
+            "spindle_accel_rad_s2",
             "log_rate_hz",
         ):
             v = getattr(self, name)
@@ -289,10 +294,13 @@ class CellController:
             log.wrench.append(self.last_wrench.copy())
             log.tcp.append(self.measured_tcp())
 
+    def _at_rest(self) -> bool:
+        d, ix = self.scene.data, self._ix
+        return float(np.abs(d.qvel[ix.arm_dof]).max()) <= self.config.settle_joint_speed
+
     def _settled(self, p_goal: np.ndarray, yaw_goal: float) -> bool:
         cfg = self.config
-        d, ix = self.scene.data, self._ix
-        if np.abs(d.qvel[ix.arm_dof]).max() > cfg.settle_joint_speed:
+        if not self._at_rest():
             return False
         x, y, z, yaw = self.measured_tcp()
         err = math.dist((x, y, z), p_goal)
@@ -313,12 +321,14 @@ class CellController:
         Without ``force_threshold`` it ends REACHED once the measured TCP has settled on the
         target. With one, it is a guarded move: CONTACT as soon as the measured contact force
         magnitude exceeds the threshold (the references stay where they were, so the tool keeps
-        pressing with about that force), REACHED if the target is reached first; the lateral
-        admittance is on and the spindle turns at ``spin_rate`` (rad/s) with the insert torque
-        limit. Either way FORCE_LIMIT / FAULT / TIMEOUT can end it.
+        pressing with about that force), REACHED when the path is done and the arm at rest
+        first. With ``spin_rate`` (rad/s) the spindle turns with the insert torque limit and
+        the lateral admittance is on. Either way FORCE_LIMIT / FAULT / TIMEOUT can end it.
         """
         cfg = self.config
         guarded = force_threshold is not None
+        compliant = guarded and spin_rate != 0.0
+        spinning = spin_rate != 0.0
         x0, y0, z0, yaw0 = self.reference_tcp()
         p_goal = np.array(target[:3], dtype=float)
         yaw_goal = float(target[3])
@@ -333,8 +343,13 @@ class CellController:
         )
         yaw_goal = path.yaw0 + path.dyaw  # unwrapped goal, so the wrist turns the short way
         log = MotionLog.empty()
-        if guarded or spin_rate != 0.0:
+        if spinning:
             self._set_spindle_torque_limit(cfg.insert_torque_limit_nm)
+        spin_limit = min(cfg.insert_torque_limit_nm, self._spin_max_torque)
+        stall_ticks = max(1, round(cfg.stall_time_s / self.dt))
+        saturated = 0
+        act = self._ix.spindle_act
+        data = self.scene.data
         offset = np.zeros(2)
         jinv = None
         t = 0.0
@@ -347,7 +362,7 @@ class CellController:
             v_ff = np.zeros(6)
             v_ff[:3] = (p_nxt - p_des) / self.dt
             v_ff[5] = (yaw_nxt - yaw_des) / self.dt
-            if guarded:
+            if compliant:
                 # Lateral admittance: yield to the measured lateral force (world frame).
                 c, s = math.cos(yaw_des), math.sin(yaw_des)
                 fx, fy = self.last_wrench[0], self.last_wrench[1]
@@ -360,9 +375,9 @@ class CellController:
                 p_des = p_des.copy()
                 p_des[:2] += offset
             qd, jinv = self._ik_track(p_des, yaw_des, tick, jinv, v_ff)
-            if spin_rate != 0.0:
+            if spinning:
                 self.spindle_ref += spin_rate * self.dt
-            self._command(qd, spin_rate)
+            self._command(qd, spin_rate if spinning else 0.0)
             fault = self._tick()
             t += self.dt
             tick += 1
@@ -379,9 +394,26 @@ class CellController:
                 stop = Stop.CONTACT
                 log.message = f"contact: {f:.1f} N > threshold {force_threshold} N"
                 break
-            if t >= path.duration and self._settled(p_goal, yaw_goal):
-                stop = Stop.REACHED
-                break
+            if spinning:
+                torque = abs(float(data.actuator_force[act]))
+                log.max_torque = max(log.max_torque, torque)
+                saturated = saturated + 1 if torque >= 0.98 * spin_limit else 0
+                if saturated >= stall_ticks:
+                    # The socket found a stop (the hex engaged a seated screw, or it jams):
+                    # stop spinning, like a slipping clutch, and keep lowering.
+                    spinning = False
+                    self.spindle_ref = self.spindle_angle()
+                    log.message = "spindle stalled at the insert torque limit; spin stopped"
+            if t >= path.duration:
+                if guarded and self._at_rest():
+                    # In contact the arm cannot sit exactly on the target (it deflects
+                    # under load): a guarded move has arrived when its path is done and
+                    # the arm is at rest.
+                    stop = Stop.REACHED
+                    break
+                if not guarded and self._settled(p_goal, yaw_goal):
+                    stop = Stop.REACHED
+                    break
         if stop in (Stop.FORCE_LIMIT, Stop.FAULT):
             self._protective_stop()
         else:
@@ -409,6 +441,7 @@ class CellController:
         self.spindle_ref = start
         goal = start + angle
         rate = math.copysign(speed, angle) if angle != 0.0 else 0.0
+        cur_rate = 0.0
         x0, y0, z0, yaw0 = self.reference_tcp()
         p_hold = np.array([x0, y0, z0])
         log = MotionLog.empty()
@@ -416,16 +449,25 @@ class CellController:
         stall_ticks = max(1, round(cfg.stall_time_s / self.dt))
         saturated = 0
         t, tick = 0.0, 0
-        t_end = abs(angle) / speed + cfg.settle_timeout_s
+        t_end = abs(angle) / speed + speed / cfg.spindle_accel_rad_s2 + cfg.settle_timeout_s
         stop = Stop.TIMEOUT
         jinv = None
         while t < t_end:
-            # Spindle reference ramps to the goal, then holds.
+            # Spindle reference: trapezoidal speed profile to the goal, then hold (an abrupt
+            # stop at full speed would slam a loose screw against the socket's flats).
             if rate != 0.0:
-                nxt = self.spindle_ref + rate * self.dt
-                done_ramp = (nxt - goal) * rate >= 0.0
-                self.spindle_ref = goal if done_ramp else nxt
-                cur_rate = 0.0 if done_ramp else rate
+                remaining = (goal - self.spindle_ref) * math.copysign(1.0, rate)
+                v = min(
+                    abs(rate),
+                    abs(cur_rate) + cfg.spindle_accel_rad_s2 * self.dt,
+                    math.sqrt(2.0 * cfg.spindle_accel_rad_s2 * max(remaining, 0.0)),
+                )
+                step = v * self.dt
+                if step >= remaining:
+                    self.spindle_ref, cur_rate, rate = goal, 0.0, 0.0
+                else:
+                    self.spindle_ref += math.copysign(step, rate)
+                    cur_rate = math.copysign(v, rate)
             else:
                 cur_rate = 0.0
             # Axial admittance: rise when pushed harder than the press force, sink when less.

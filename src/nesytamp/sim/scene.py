@@ -261,7 +261,7 @@ class Scene:
 
     def warning_count(self) -> int:
         """Sum of all MuJoCo warning counters since the last reset (0 = healthy)."""
-        return int(sum(int(w.number) for w in self.data.warning))
+        return int(self.data.warning.number.sum())
 
     def warnings(self) -> dict[str, int]:
         """Non-zero warning counters by name."""

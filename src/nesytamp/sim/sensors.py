@@ -57,11 +57,12 @@ class ForceTorqueSensor:
         """The noise-free contact wrench [Fx, Fy, Fz, Tx, Ty, Tz] (N, N·m), sensor frame."""
         d = self._scene.data
         r = d.site_xmat[self._site].reshape(3, 3)
-        weight = self._mass * self._gravity  # world frame
-        arm = d.subtree_com[self._body] - d.site_xpos[self._site]
+        wx, wy, wz = self._mass * self._gravity  # weight, world frame
+        ax, ay, az = d.subtree_com[self._body] - d.site_xpos[self._site]
         # Holding the payload still, the flange supplies -weight and -(arm × weight).
-        f_static = -(r.T @ weight)
-        t_static = -(r.T @ np.cross(arm, weight))
+        f_static = -(r.T @ np.array([wx, wy, wz]))
+        moment = np.array([ay * wz - az * wy, az * wx - ax * wz, ax * wy - ay * wx])
+        t_static = -(r.T @ moment)
         sd = d.sensordata
         out = np.empty(6)
         out[:3] = f_static - sd[self._f]

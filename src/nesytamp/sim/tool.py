@@ -98,7 +98,7 @@ class SpindleSpec:
     kp: float = 60.0  # N·m/rad
     kv: float = 1.0  # N·m·s/rad
     max_torque_nm: float = 15.0  # the drive's absolute ceiling
-    max_speed_rad_s: float = 12.0  # ~115 rpm at the socket
+    max_speed_rad_s: float = 20.0  # ~190 rpm at the socket
     float_travel_m: float = 0.006  # spring-loaded axial travel of the spindle
     float_stiffness_n_m: float = 3000.0
     float_preload_n: float = 4.0  # the socket does not yield below this axial force
