@@ -25,6 +25,8 @@ from nesytamp.learning.buffer import (
 from nesytamp.learning.samples import Sample, model_kinds
 
 MODELS = model_kinds(load_domain().neural())
+# Kill-mid-append repetitions; a reliability run raises it (e.g. NESYTAMP_BUFFER_KILL_RUNS=500).
+KILL_RUNS = int(os.environ.get("NESYTAMP_BUFFER_KILL_RUNS", "20"))
 
 
 def pose_sample(i: int, model: str = "vision_pose") -> Sample:
@@ -173,7 +175,7 @@ def test_sigkill_mid_append_loses_no_acknowledged_sample(tmp_path: Path) -> None
     ctx = mp.get_context("fork")  # the child needs no re-import; it opens its own connection
     path = tmp_path / "kill.sqlite"
     acknowledged: set[int] = set()
-    for run in range(20):
+    for run in range(KILL_RUNS):
         parent, child = ctx.Pipe(duplex=False)
         proc = ctx.Process(target=_append_forever, args=(str(path), child, bool(run % 2)))
         proc.start()

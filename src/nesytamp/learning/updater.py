@@ -237,7 +237,7 @@ class ContinualUpdater:
         for a background failure not yet reported (``on_failure="raise"``)."""
         self._surface()
         if self._closed:
-            raise RuntimeError("updater: closed")
+            raise UpdateError("updater: closed, no more updates are started")
         started = []
         for model in self.models:
             with self._lock:
