@@ -203,6 +203,7 @@ class CellController:
         self.spindle_ref = float(scene.data.qpos[ix.spindle_qpos])
         self._warnings = scene.warning_count()
         self.last_wrench = np.zeros(6)
+        self._ik_last = (np.zeros(3), 0.0)
 
     # --- state -----------------------------------------------------------------------------
     def sync(self) -> None:
@@ -268,14 +269,21 @@ class CellController:
         The feed-forward is the path's own twist ``v_ff`` (linear m/s, angular rad/s) mapped
         to the joints, never the finite difference of q_ref: differencing the admittance and
         IK corrections would kick the servos' damping with every noisy force sample."""
+        e = np.zeros(6)
         if jinv is None or tick % self.config.jacobian_refresh_ticks == 0:
-            jac, _, _ = self.kin.jacobian(self.q_ref)
+            # Full step: fresh Jacobian and the true pose error of the reference.
+            jac, p, r = self.kin.jacobian(self.q_ref)
             lam2 = self.config.ik_damping**2
             jinv = jac.T @ np.linalg.inv(jac @ jac.T + lam2 * np.eye(6))
-        p, r = self.kin.fk(self.q_ref)
-        e = np.empty(6)
-        e[:3] = p_des - p
-        e[3:] = rotation_error(tool_down_rotation(yaw_des), r)
+            e[:3] = p_des - p
+            e[3:] = rotation_error(tool_down_rotation(yaw_des), r)
+        else:
+            # In between: map only the change of the desired pose (quasi-Newton); whatever
+            # this leaves is removed at the next full step.
+            lp, lyaw = self._ik_last
+            e[:3] = p_des - lp
+            e[5] = yaw_des - lyaw
+        self._ik_last = (p_des.copy(), yaw_des)
         dq = jinv @ e
         vmax = self.kin.max_speed * self.dt
         scale = float(np.max(np.abs(dq) / vmax))

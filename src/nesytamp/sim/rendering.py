@@ -47,7 +47,14 @@ class CameraRenderer:
         self.model = model
         self.camera_id = model.camera(camera).id
         self.height, self.width = height, width
-        self._renderer = mujoco.Renderer(model, height=height, width=width)
+        try:
+            self._renderer = mujoco.Renderer(model, height=height, width=width)
+        except mujoco.FatalError as err:
+            raise RuntimeError(
+                "offscreen rendering needs MUJOCO_GL=egl (or osmesa) in the environment before "
+                "mujoco is first imported (importing nesytamp.sim first sets it): "
+                f"{err}"
+            ) from err
         self._far = float(model.vis.map.zfar * model.stat.extent)
 
     def rgb(self, data: mujoco.MjData) -> np.ndarray:

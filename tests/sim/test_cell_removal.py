@@ -1,0 +1,75 @@
+"""Scripted removals from the oracle's screw pose: the physics must take every screw out."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from nesytamp.execution.backend import MotionStatus
+from nesytamp.sim.scripted import scripted_removal
+from nesytamp.sim.twin import Twin
+
+
+@pytest.fixture(scope="module")
+def twin() -> Twin:
+    t = Twin.create(seed=2)
+    yield t
+    t.close()
+
+
+def _remove(twin: Twin, index: int, sid: str):
+    task = twin.new_task(index, sid)
+    assert task.screw_id == sid
+    assert not twin.oracle.is_removed(sid)
+    report = scripted_removal(twin.backend, twin.oracle.screw_pose(sid))
+    return report
+
+
+def _check(twin: Twin, sid: str, report) -> None:
+    o = twin.oracle
+    assert report.ok, f"{sid}: {report.failed_step}: {report.steps[-1][1].message}"
+    assert o.is_removed(sid)
+    assert o.unscrew_travel(sid) >= twin.layout.screw.thread_length - 1e-4
+    # The others stayed put.
+    for other in twin.layout.screw_ids:
+        if other != sid:
+            assert o.unscrew_travel(other) == pytest.approx(0.0, abs=1e-5)
+    insert = report.result("insert")
+    assert insert.status in (MotionStatus.REACHED, MotionStatus.CONTACT)
+    unscrew = report.result("unscrew")
+    # Breakaway then running torque came through the socket (the engine's contact forces).
+    assert report.result("breakaway").max_torque_nm > 0.8 * twin.layout.screw.breakaway_torque_nm
+    assert unscrew.max_torque_nm < twin.layout.screw.breakaway_torque_nm
+    # The arm followed the screw up by about the thread length.
+    travel = report.result("breakaway").axial_travel_m + unscrew.axial_travel_m
+    assert travel == pytest.approx(twin.layout.screw.thread_length, abs=1.5e-3)
+    turned = report.result("breakaway").angle_rad + unscrew.angle_rad
+    assert turned / (2 * math.pi) == pytest.approx(7.0 - 0.5 + 30.0 / 360.0, abs=0.02)
+    assert twin.scene.warnings() == {}
+
+
+def test_scripted_removal_of_one_screw_takes_a_realistic_robot_time(twin):
+    report = _remove(twin, 0, "s1")
+    _check(twin, "s1", report)
+    # Approach, insert, ~6.6 turns at 2 turns/s and a lift: several seconds of robot time.
+    assert 5.0 < report.sim_seconds < 15.0
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("sid", ["s0", "s2", "s3", "s4", "s5", "s6", "s7"])
+def test_scripted_removal_of_every_screw(twin, sid):
+    index = int(sid[1:])
+    report = _remove(twin, index, sid)
+    _check(twin, sid, report)
+
+
+def test_new_task_refastens_the_pack_and_gives_the_drawing_pose(twin):
+    _check(twin, "s1", _remove(twin, 0, "s1"))
+    task = twin.new_task(1, "s1")
+    assert not twin.oracle.is_removed("s1")
+    assert twin.oracle.unscrew_travel("s1") == pytest.approx(0.0, abs=1e-9)
+    assert task.coarse_pose == twin.layout.nominal_pose("s1")
+    assert np.allclose(twin.backend.joint_positions(), twin.home_q, atol=1e-9)
+    assert twin.backend.time_s() > 5.0  # the clock ran on
