@@ -1,0 +1,264 @@
+"""The paper's five primitives (Table II) as motion programs on a ``RobotBackend``.
+
+Each is registered under its PDDL name in ``PRIMITIVES``; ``make_primitives(config)`` builds the
+set the forward flow needs. A primitive never plans and never checks preconditions (the flow
+does), never raises for an ordinary outcome (a motion that ends on a limit is a FAILED outcome,
+a sensor/simulator fault a FAULT outcome), and leaves what it sensed in ``ctx.logs`` under its
+own name for perception to read (``Insert`` → ``InsertRecord``, ``Disassemble`` →
+``UnscrewRecord``, ``Mate_force`` → ``ForceProbe``).
+
+Heights are relative to the screw pose the tool is aligned to (``ctx.pose_estimate``, z = top
+of the head): *hover* = the socket tip ``hover_m`` above it, where the wrist camera sees the
+head and where Move and the Mate primitives leave the tool (the state ``above_screw``).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass
+
+from nesytamp.execution.backend import MotionResult, MotionStatus, TcpPose
+from nesytamp.execution.primitive import (
+    OutcomeStatus,
+    Primitive,
+    PrimitiveOutcome,
+    TaskContext,
+)
+from nesytamp.execution.probes import ProbeMotionError, run_force_probe, run_insert, run_unscrew
+from nesytamp.values import Modality, PoseEstimate
+
+
+@dataclass(frozen=True)
+class PrimitiveConfig:
+    """Motion parameters of the five primitives (SI units).
+
+    ``hover_m``: socket tip above the head top while hovering (camera view distance follows from
+    the camera mounting); ``probe_*``: the Mate_force search (touches within a disc around the
+    current estimate, as the paper group's cell used 4 random contacts within 2 mm);
+    ``unscrew_turns``: how far Disassemble turns (thread length / pitch plus a margin).
+    """
+
+    hover_m: float = 0.03
+    travel_speed_m_s: float = 0.15
+    approach_speed_m_s: float = 0.05
+    probe_touches: int = 6
+    probe_radius_m: float = 0.0025
+    insert_spin_rad_s: float = 2.0
+    insert_force_n: float = 12.0
+    unscrew_turns: float = 7.0
+    unscrew_speed_rad_s: float = 12.0
+    unscrew_torque_limit_nm: float = 10.0
+    retract_m: float = 0.03
+
+    def __post_init__(self) -> None:
+        for name in (
+            "hover_m",
+            "travel_speed_m_s",
+            "approach_speed_m_s",
+            "probe_radius_m",
+            "insert_spin_rad_s",
+            "insert_force_n",
+            "unscrew_turns",
+            "unscrew_speed_rad_s",
+            "unscrew_torque_limit_nm",
+            "retract_m",
+        ):
+            value = getattr(self, name)
+            if not (isinstance(value, int | float) and math.isfinite(value) and value > 0):
+                raise ValueError(f"PrimitiveConfig.{name} must be a finite number > 0, got {value}")
+        if self.probe_touches < 1:
+            raise ValueError(
+                f"PrimitiveConfig.probe_touches must be >= 1, got {self.probe_touches}"
+            )
+
+
+def hover_pose(pose: tuple[float, float, float, float], hover_m: float) -> TcpPose:
+    """The TCP pose hovering ``hover_m`` above screw pose [x, y, z, θ], socket at angle θ."""
+    x, y, z, theta = pose
+    return TcpPose(x, y, z + hover_m, theta)
+
+
+def _outcome(result: MotionResult, what: str, ctx: TaskContext, t0: float, **kw):
+    """FAILED / FAULT outcome for a motion that did not end as planned, else None."""
+    if result.ok:
+        return None
+    status = OutcomeStatus.FAULT if result.status is MotionStatus.FAULT else OutcomeStatus.FAILED
+    return PrimitiveOutcome(
+        status,
+        f"{what}: {result.status.value}: {result.message}",
+        sim_seconds=ctx.backend.time_s() - t0,
+        tcp_after=ctx.backend.tcp_pose(),
+        **kw,
+    )
+
+
+def _probe_failure(exc: ProbeMotionError, ctx: TaskContext, t0: float) -> PrimitiveOutcome:
+    status = OutcomeStatus.FAULT if exc.status is MotionStatus.FAULT else OutcomeStatus.FAILED
+    return PrimitiveOutcome(
+        status, str(exc), sim_seconds=ctx.backend.time_s() - t0, tcp_after=ctx.backend.tcp_pose()
+    )
+
+
+def _done(ctx: TaskContext, t0: float, **kw) -> PrimitiveOutcome:
+    return PrimitiveOutcome(
+        OutcomeStatus.DONE,
+        sim_seconds=ctx.backend.time_s() - t0,
+        tcp_after=ctx.backend.tcp_pose(),
+        **kw,
+    )
+
+
+def _lift_then_move(ctx: TaskContext, target: TcpPose, cfg: PrimitiveConfig) -> MotionResult:
+    """Rise vertically to the target's height first when the tool is lower (it may be resting
+    on a head after a failed Insert), then move across: never drag the socket sideways."""
+    here = ctx.backend.tcp_pose()
+    if here.z < target.z - 1e-4:
+        up = ctx.backend.move_tcp(
+            TcpPose(here.x, here.y, target.z, here.yaw), cfg.approach_speed_m_s
+        )
+        if not up.ok:
+            return up
+    return ctx.backend.move_tcp(target, cfg.travel_speed_m_s)
+
+
+@dataclass
+class Move:
+    """Move the tool to hover above the screw's coarse pose (the pack layout's position).
+
+    The coarse pose becomes the task's current estimate (modality SYMBOLIC: no sensor made it).
+    """
+
+    config: PrimitiveConfig
+    name: str = "Move"
+
+    def execute(self, ctx: TaskContext) -> PrimitiveOutcome:
+        t0 = ctx.backend.time_s()
+        coarse = PoseEstimate(ctx.task.coarse_pose, Modality.SYMBOLIC)
+        res = _lift_then_move(ctx, hover_pose(coarse.pose, self.config.hover_m), self.config)
+        if (failed := _outcome(res, "Move", ctx, t0)) is not None:
+            return failed
+        ctx.pose_estimate = coarse
+        return _done(ctx, t0)
+
+
+@dataclass
+class MateVision:
+    """Hover above the current estimate, estimate the precise screw pose from one wrist RGB-D
+    frame (f_V) and re-align the tool axis over it, at hover height and the estimated hex angle."""
+
+    config: PrimitiveConfig
+    name: str = "Mate_vision"
+
+    def execute(self, ctx: TaskContext) -> PrimitiveOutcome:
+        t0 = ctx.backend.time_s()
+        start = ctx.pose_estimate.pose if ctx.pose_estimate else ctx.task.coarse_pose
+        res = _lift_then_move(ctx, hover_pose(start, self.config.hover_m), self.config)
+        if (failed := _outcome(res, "Mate_vision hover", ctx, t0)) is not None:
+            return failed
+        frame = ctx.backend.capture_rgbd()
+        estimate = ctx.perception.estimate_pose_vision(frame, ctx)
+        res = ctx.backend.move_tcp(
+            hover_pose(estimate.pose, self.config.hover_m), self.config.approach_speed_m_s
+        )
+        if failed := _outcome(res, "Mate_vision align", ctx, t0, pose_estimate=estimate):
+            return failed
+        ctx.pose_estimate = estimate
+        return _done(ctx, t0, pose_estimate=estimate, input_refs=(estimate.input_ref or "",))
+
+
+@dataclass
+class MateForce:
+    """Estimate the precise screw pose from exploratory contacts around the current estimate
+    (f_F over a ``ForceProbe``) and re-align the tool axis over it at hover height."""
+
+    config: PrimitiveConfig
+    name: str = "Mate_force"
+
+    def execute(self, ctx: TaskContext) -> PrimitiveOutcome:
+        t0 = ctx.backend.time_s()
+        center = ctx.pose_estimate.pose if ctx.pose_estimate else ctx.task.coarse_pose
+        res = _lift_then_move(ctx, hover_pose(center, self.config.hover_m), self.config)
+        if (failed := _outcome(res, "Mate_force hover", ctx, t0)) is not None:
+            return failed
+        try:
+            probe = run_force_probe(
+                ctx.backend,
+                center,
+                ctx.rng,
+                n_touches=self.config.probe_touches,
+                radius_m=self.config.probe_radius_m,
+            )
+        except ProbeMotionError as exc:
+            return _probe_failure(exc, ctx, t0)
+        ctx.logs[self.name] = probe
+        estimate = ctx.perception.estimate_pose_force(probe, ctx)
+        res = _lift_then_move(ctx, hover_pose(estimate.pose, self.config.hover_m), self.config)
+        if failed := _outcome(res, "Mate_force align", ctx, t0, pose_estimate=estimate):
+            return failed
+        ctx.pose_estimate = estimate
+        return _done(ctx, t0, pose_estimate=estimate, input_refs=(estimate.input_ref or "",))
+
+
+@dataclass
+class Insert:
+    """Lower the socket along its axis onto the estimated pose while rotating, so the hex
+    drops in at a matching angle; then the lateral push test. Whether it engaged is not decided
+    here: the flow's effect check asks force perception (``socketed``) — the cross-validation."""
+
+    config: PrimitiveConfig
+    name: str = "Insert"
+
+    def execute(self, ctx: TaskContext) -> PrimitiveOutcome:
+        t0 = ctx.backend.time_s()
+        if ctx.pose_estimate is None:
+            return PrimitiveOutcome(OutcomeStatus.FAILED, "Insert: no pose estimate to insert at")
+        try:
+            record = run_insert(
+                ctx.backend,
+                ctx.pose_estimate.pose,
+                force_threshold_n=self.config.insert_force_n,
+                spin_rad_s=self.config.insert_spin_rad_s,
+            )
+        except ProbeMotionError as exc:
+            return _probe_failure(exc, ctx, t0)
+        ctx.logs[self.name] = record
+        return _done(ctx, t0, pose_estimate=ctx.pose_estimate)
+
+
+@dataclass
+class Disassemble:
+    """Turn the socket counter-clockwise until the screw is out of its thread (a fixed number of
+    turns beyond the thread length, stopping early on the torque limit), then lift the tool."""
+
+    config: PrimitiveConfig
+    name: str = "Disassemble"
+
+    def execute(self, ctx: TaskContext) -> PrimitiveOutcome:
+        t0 = ctx.backend.time_s()
+        try:
+            record = run_unscrew(
+                ctx.backend,
+                2 * math.pi * self.config.unscrew_turns,
+                speed_rad_s=self.config.unscrew_speed_rad_s,
+                torque_limit_nm=self.config.unscrew_torque_limit_nm,
+            )
+        except ProbeMotionError as exc:
+            return _probe_failure(exc, ctx, t0)
+        ctx.logs[self.name] = record
+        return _done(ctx, t0, pose_estimate=ctx.pose_estimate)
+
+
+PRIMITIVES: dict[str, Callable[[PrimitiveConfig], Primitive]] = {
+    "Move": Move,
+    "Mate_vision": MateVision,
+    "Mate_force": MateForce,
+    "Insert": Insert,
+    "Disassemble": Disassemble,
+}
+
+
+def make_primitives(config: PrimitiveConfig | None = None) -> dict[str, Primitive]:
+    """One instance of every registered primitive, keyed by its PDDL name."""
+    config = config or PrimitiveConfig()
+    return {name: factory(config) for name, factory in PRIMITIVES.items()}
