@@ -15,6 +15,7 @@ and costs twice as much), elliptic friction cones for the socket's flat-on-flat 
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import mujoco
@@ -114,8 +115,8 @@ def _add_cell(spec: mujoco.MjSpec, config: SceneConfig) -> None:
         cutoff=70.0,
         attenuation=[1.0, 0.0, 0.0],
     )
-    eye = np.array([cx + 0.75, cy - 1.05, 0.75])
-    target = np.array([cx - 0.25, cy, 0.18])
+    eye = np.array([cx + 0.55, cy - 0.75, 0.55])
+    target = np.array([cx - 0.15, cy, 0.16])
     fwd = target - eye
     z = -fwd / np.linalg.norm(fwd)
     x = np.cross([0.0, 0.0, 1.0], z)
@@ -223,6 +224,8 @@ class Scene:
         self.index = CellIndex.resolve(self.model)
         self.layout = self.config.layout
         self.mechanics = PackMechanics(self.model, self.data, self.layout)
+        self._observers: list[tuple[int, Callable[[Scene], None]]] = []
+        self._steps = 0
         mujoco.mj_forward(self.model, self.data)
 
     @property
@@ -234,11 +237,32 @@ class Scene:
         return float(self.data.time)
 
     def step(self, n: int = 1) -> None:
-        """Advance the physics by ``n`` steps, running the pack's mechanics after each."""
+        """Advance the physics by ``n`` steps, running the pack's mechanics after each (and
+        the observers, if any, every their period)."""
         model, data, hook = self.model, self.data, self.mechanics.after_step
+        if not self._observers:
+            for _ in range(n):
+                mujoco.mj_step(model, data)
+                hook(model, data)
+            self._steps += n
+            return
         for _ in range(n):
             mujoco.mj_step(model, data)
             hook(model, data)
+            self._steps += 1
+            for period, fn in self._observers:
+                if self._steps % period == 0:
+                    fn(self)
+
+    def add_observer(self, period_steps: int, fn: Callable[[Scene], None]) -> None:
+        """Call ``fn(scene)`` every ``period_steps`` physics steps (e.g. to film the demo).
+        Observers must not change the state."""
+        if period_steps < 1:
+            raise ValueError(f"observer period must be >= 1 step, got {period_steps}")
+        self._observers.append((int(period_steps), fn))
+
+    def clear_observers(self) -> None:
+        self._observers.clear()
 
     def reset(self, arm_q: np.ndarray) -> None:
         """Reset the whole cell to its initial state (screws seated, clock 0) with the arm at
