@@ -7,9 +7,10 @@ else (controller, backend, oracles) reads the same ``model``/``data`` and never 
 World frame: z up, metres; the table top is z = 0 (the pack's convention); the robot base sits
 on the table at ``SceneConfig.base_pos`` and faces +x, towards the pack.
 
-Physics: timestep 1 ms with ``implicitfast`` (the stiff servos and the steel contact solref
-0.002 s of the pack are stable at this step; 0.5 ms gave no different outcome in the tests
-and costs twice as much), elliptic friction cones for the socket's flat-on-flat contacts.
+Physics: timestep 1 ms with ``implicitfast`` (the stiff servos and the pack's steel contact
+solref of 0.002 s are stable at this step; a scripted removal at 0.5 ms gives the same outcome
+and peak forces within ~2 N, at half the speed), pyramidal friction cones (MuJoCo's default,
+as the pack's own rig uses; elliptic cones doubled the contact cost for no change in outcome).
 """
 
 from __future__ import annotations
@@ -62,7 +63,7 @@ def _add_cell(spec: mujoco.MjSpec, config: SceneConfig) -> None:
     spec.compiler.degree = False  # every angle in this package is in radians
     spec.option.timestep = config.timestep
     spec.option.integrator = mujoco.mjtIntegrator.mjINT_IMPLICITFAST
-    spec.option.cone = mujoco.mjtCone.mjCONE_ELLIPTIC
+    spec.option.cone = mujoco.mjtCone.mjCONE_PYRAMIDAL
     # Software rendering: no shadow maps (the default 4096² map costs ~35 ms a frame).
     spec.visual.quality.shadowsize = 0
     spec.visual.quality.offsamples = 4
