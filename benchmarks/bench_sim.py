@@ -83,6 +83,17 @@ def run() -> str:
         frame_ms.append((time.perf_counter() - t) * 1e3)
 
     # --- complete removals -------------------------------------------------------------------
+    # Time spent inside Scene.step (physics + pack hook) during the removals, measured in the
+    # loop itself: stepping interleaved with the controller runs slower than in isolation.
+    inner = {"s": 0.0}
+    plain_step = twin.scene.step
+
+    def timed_step(n: int = 1) -> None:
+        t = time.perf_counter()
+        plain_step(n)
+        inner["s"] += time.perf_counter() - t
+
+    twin.scene.step = timed_step
     rows = []
     for k, sid in enumerate(twin.layout.screw_ids):
         twin.new_task(k, sid)
@@ -92,6 +103,7 @@ def run() -> str:
         wall = time.perf_counter() - t
         nsteps = round(twin.scene.time / twin.scene.timestep) - steps0
         rows.append((sid, rep.ok and o.is_removed(sid), rep.sim_seconds, wall, nsteps))
+    twin.scene.step = plain_step
     twin.close()
 
     sims = [r[2] for r in rows]
@@ -100,11 +112,13 @@ def run() -> str:
     total_steps = sum(r[4] for r in rows)
     us_per_step = sum(walls) / total_steps * 1e6
     med = statistics.median(rtfs)
+    cone = "elliptic" if model.opt.cone == 1 else "pyramidal"
+    step_share = inner["s"] / sum(walls)
     lines = [
         "## Digital twin: physics, RGB-D, complete removal",
         "",
         f"Full cell: {model.nbody} bodies, {model.nv} DoF, {model.ngeom} geoms, timestep "
-        f"{model.opt.timestep * 1e3:.1f} ms, implicitfast, elliptic cones; controller at "
+        f"{model.opt.timestep * 1e3:.1f} ms, implicitfast, {cone} friction cones; controller at "
         f"{1.0 / (b.controller.dt):.0f} Hz; one core.",
         "",
         "| physics | µs/step (mj_step) | µs/step (+ pack hook) | steps/s (+ hook) |",
@@ -128,15 +142,15 @@ def run() -> str:
         lines.append(
             f"| {sid} | {'yes' if ok else 'NO'} | {sim:.2f} | {wall:.3f} | {sim / wall:.1f} |"
         )
-    physics_share = (0.5 * (rest_full + turn_full)) / us_per_step
     lines += [
         "",
         f"Median real-time factor {med:.1f}x (budget ≥ {RTF_BUDGET:.0f}x: "
         f"{'within' if med >= RTF_BUDGET else 'NOT within'}); mean robot time per removal "
-        f"{statistics.mean(sims):.2f} s, mean wall {statistics.mean(walls):.3f} s; "
-        f"{us_per_step:.0f} µs of wall time per 1 ms physics step overall, of which physics + "
-        f"pack hook ≈ {100 * min(physics_share, 1.0):.0f} % (mean of the two rows above), the "
-        "rest the Python controller (IK, F/T model, safety checks, logging at 500 Hz).",
+        f"{statistics.mean(sims):.2f} s, mean wall {statistics.mean(walls):.3f} s. Per 1 ms "
+        f"physics step {us_per_step:.0f} µs of wall time: {us_per_step * step_share:.0f} µs "
+        f"inside `Scene.step` (mj_step + the pack's `after_step` hook, measured in the loop), "
+        f"{us_per_step * (1 - step_share):.0f} µs in the Python controller (IK, F/T model, "
+        "safety checks, logging; 500 Hz, i.e. every second step).",
     ]
     return "\n".join(lines) + "\n"
 

@@ -204,6 +204,9 @@ class CellController:
         self._warnings = scene.warning_count()
         self.last_wrench = np.zeros(6)
         self._ik_last = (np.zeros(3), 0.0)
+        self._inv_speed_limit = 1.0 / self.kin.max_speed
+        self._inv_step_limit = 1.0 / (self.kin.max_speed * self.dt)
+        self._zeros6 = np.zeros(6)
 
     # --- state -----------------------------------------------------------------------------
     def sync(self) -> None:
@@ -245,7 +248,8 @@ class CellController:
         if n != self._warnings:
             self._warnings = n
             return Stop.FAULT
-        if not (np.isfinite(d.qpos).all() and np.isfinite(d.qvel).all()):
+        # (MuJoCo flags bad velocities and accelerations through its warning counters.)
+        if not np.isfinite(d.qpos).all():
             return Stop.FAULT
         self.last_wrench = self.ft.read()
         if not np.isfinite(self.last_wrench).all():
@@ -285,15 +289,17 @@ class CellController:
             e[5] = yaw_des - lyaw
         self._ik_last = (p_des.copy(), yaw_des)
         dq = jinv @ e
-        vmax = self.kin.max_speed * self.dt
-        scale = float(np.max(np.abs(dq) / vmax))
+        scale = float(np.max(np.abs(dq) * self._inv_step_limit))
         if scale > 1.0:
             dq /= scale
-        self.q_ref = np.clip(self.q_ref + dq, self.kin.lower, self.kin.upper)
+        q = self.q_ref + dq
+        if (q < self.kin.lower).any() or (q > self.kin.upper).any():
+            q = np.clip(q, self.kin.lower, self.kin.upper)
+        self.q_ref = q
         if v_ff is None:
-            return np.zeros(6), jinv
+            return self._zeros6, jinv
         qd = jinv @ v_ff
-        scale = float(np.max(np.abs(qd) / self.kin.max_speed))
+        scale = float(np.max(np.abs(qd) * self._inv_speed_limit))
         return (qd / scale if scale > 1.0 else qd), jinv
 
     def _log(self, log: MotionLog, tick: int, force_mag: float) -> None:

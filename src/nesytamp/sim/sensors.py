@@ -46,29 +46,35 @@ class ForceTorqueSensor:
         self._rng = rng
         self._sigma = np.array([noise.force_n] * 3 + [noise.torque_nm] * 3)
         ix = scene.index
-        self._f = slice(ix.ft_force, ix.ft_force + 3)
-        self._t = slice(ix.ft_torque, ix.ft_torque + 3)
         self._body = ix.tool_housing_body
         self._site = scene.model.site("ft_site").id
         self._mass = float(scene.model.body_subtreemass[self._body])
-        self._gravity = scene.model.opt.gravity.copy()
+        self._weight = tuple(float(v) for v in self._mass * scene.model.opt.gravity)
+        if ix.ft_torque != ix.ft_force + 3:
+            raise ValueError("ft_force and ft_torque must be consecutive sensors")
+        self._ft = slice(ix.ft_force, ix.ft_force + 6)
+        self._noise = np.zeros((0, 6))
+        self._next = 0
 
     def exact(self) -> np.ndarray:
         """The noise-free contact wrench [Fx, Fy, Fz, Tx, Ty, Tz] (N, N·m), sensor frame."""
         d = self._scene.data
         r = d.site_xmat[self._site].reshape(3, 3)
-        wx, wy, wz = self._mass * self._gravity  # weight, world frame
+        wx, wy, wz = self._weight  # world frame
         ax, ay, az = d.subtree_com[self._body] - d.site_xpos[self._site]
-        # Holding the payload still, the flange supplies -weight and -(arm × weight).
-        f_static = -(r.T @ np.array([wx, wy, wz]))
-        moment = np.array([ay * wz - az * wy, az * wx - ax * wz, ax * wy - ay * wx])
-        t_static = -(r.T @ moment)
-        sd = d.sensordata
-        out = np.empty(6)
-        out[:3] = f_static - sd[self._f]
-        out[3:] = t_static - sd[self._t]
-        return out
+        # Holding the payload still, the flange supplies -weight and -(arm × weight); both
+        # rotated into the sensor frame at once (row vectors times R = (Rᵀ v)ᵀ).
+        static = (
+            np.array([[wx, wy, wz], [ay * wz - az * wy, az * wx - ax * wz, ax * wy - ay * wx]]) @ r
+        )
+        return -static.ravel() - self._scene.data.sensordata[self._ft]
 
     def read(self) -> np.ndarray:
         """One noisy sample."""
-        return self.exact() + self._sigma * self._rng.standard_normal(6)
+        if self._next >= len(self._noise):
+            # Draw noise in blocks: the same seeded stream, a fraction of the call overhead.
+            self._noise = self._rng.standard_normal((512, 6)) * self._sigma
+            self._next = 0
+        n = self._noise[self._next]
+        self._next += 1
+        return self.exact() + n
