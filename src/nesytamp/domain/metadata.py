@@ -68,6 +68,8 @@ def validate(
         data = json.loads(text)
     except json.JSONDecodeError as exc:
         raise DomainError(f"{file}: line {exc.lineno}: invalid JSON: {exc.msg}") from exc
+    except RecursionError:  # the decoder recurses once per nesting level
+        raise DomainError(f"{file}: invalid JSON: nested too deeply to read") from None
     if not isinstance(data, dict):
         raise fail("(top level)", "must be a JSON object")
     extra = sorted(set(data) - _TOP_KEYS)

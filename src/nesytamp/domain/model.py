@@ -163,7 +163,12 @@ class Domain:
         else:
             if isinstance(true_atoms, str):
                 raise DomainError(f"give a collection of atom names, not the string {true_atoms!r}")
-            true = set(true_atoms)
+            try:
+                true = set(true_atoms)
+            except TypeError as exc:  # not iterable, or an unhashable item
+                raise DomainError(
+                    f"{self.path.name}: true atoms must be a collection of names: {exc}"
+                ) from None
             self._check_names(true, "predicate")
         return {p: p in true for p in self.predicates}
 
@@ -182,7 +187,9 @@ class Domain:
         return out
 
     def _check_names(self, names: Iterable[str], what: str) -> None:
-        unknown = sorted(n for n in names if n not in self.info)
+        # Sorted by repr: a caller's non-string "names" (None, 3, b"x") must be reported as
+        # unknown, not make the sort itself fail.
+        unknown = sorted((n for n in names if n not in self.info), key=repr)
         if unknown:
             raise DomainError(
                 f"{self.path.name}: unknown {what} {', '.join(map(repr, unknown))}; "
