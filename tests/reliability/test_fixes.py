@@ -29,3 +29,20 @@ def test_deeply_nested_metadata_json_is_a_domain_error(domain) -> None:
 def test_state_from_non_string_or_unhashable_names_is_a_domain_error(domain, atoms) -> None:
     with pytest.raises(DomainError, match=r"unknown predicate|collection of names"):
         domain.state(atoms)
+
+
+@pytest.mark.parametrize(
+    "fields",
+    [
+        {"coarse_sigma_mm": (1.0, 2.0)},  # a pair where a number belongs
+        {"light_switch_intensity": 1.0},  # a number where the pair belongs
+        {"light_switch_intensity": (0.5,)},
+        {"light_switch_intensity": (0.5, 1.0, 2.0)},
+        {"light_switch_direction_deg": ()},
+    ],
+)
+def test_disturbance_config_shape_errors_are_typed(fields) -> None:
+    from nesytamp.sim.disturbances import DisturbanceConfig, DisturbanceConfigError
+
+    with pytest.raises(DisturbanceConfigError, match=next(iter(fields))):
+        DisturbanceConfig(**fields)

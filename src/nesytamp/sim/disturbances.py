@@ -88,7 +88,11 @@ class DisturbanceConfig:
                 if isinstance(v, bool) or not isinstance(v, int) or v < 0:
                     raise DisturbanceConfigError(f"{f.name} must be an int >= 0, got {v!r}")
                 continue
-            values = v if isinstance(v, tuple) else (v,)
+            # Only light_switch_intensity is a pair; a tuple anywhere else is not a number.
+            pair = f.name == "light_switch_intensity"
+            if pair and not (isinstance(v, tuple) and len(v) == 2):
+                raise DisturbanceConfigError(f"{f.name} must be a (lo, hi) pair, got {v!r}")
+            values = v if pair else (v,)
             for x in values:
                 if isinstance(x, bool) or not isinstance(x, int | float):
                     raise DisturbanceConfigError(f"{f.name} must be a number, got {v!r}")
