@@ -46,3 +46,76 @@ def test_disturbance_config_shape_errors_are_typed(fields) -> None:
 
     with pytest.raises(DisturbanceConfigError, match=next(iter(fields))):
         DisturbanceConfig(**fields)
+
+
+def _registry_with_one_version(root):
+    import torch
+
+    from nesytamp.perception.registry import Candidate, ModelRegistry
+    from nesytamp.perception.specs import MODEL_SPECS
+
+    registry = ModelRegistry(root)
+    torch.manual_seed(0)
+    state = MODEL_SPECS["socketed"].build().state_dict()
+    version = registry.register(Candidate("socketed", None, state, "test"))
+    registry.promote("socketed", version)
+    return registry, root / "socketed" / version
+
+
+@pytest.mark.parametrize(
+    ("field", "value"),
+    [
+        ("weights_sha256", {"a": 1}),
+        ("spec", 5),
+        ("tensors", [["x", 1]]),
+        ("tensors", {"net.0.weight": "F32"}),
+        ("metrics", {"loss": "low"}),
+        ("parent_version", 3),
+        ("format", "1"),
+    ],
+)
+def test_card_fields_of_the_wrong_type_are_checkpoint_errors(tmp_path, field, value) -> None:
+    import json
+
+    from nesytamp.perception.checkpoint import CheckpointError, load_checkpoint
+    from nesytamp.perception.specs import MODEL_SPECS
+
+    _, d = _registry_with_one_version(tmp_path)
+    card = json.loads((d / "card.json").read_text())
+    card[field] = value
+    (d / "card.json").write_text(json.dumps(card))
+    with pytest.raises(CheckpointError, match=field.rstrip("s")):
+        load_checkpoint(d, MODEL_SPECS["socketed"])
+
+
+def test_deeply_nested_card_and_pointer_are_checkpoint_errors(tmp_path) -> None:
+    from nesytamp.perception.checkpoint import CheckpointError, load_checkpoint
+    from nesytamp.perception.registry import ModelRegistry
+    from nesytamp.perception.specs import MODEL_SPECS
+
+    _, d = _registry_with_one_version(tmp_path)
+    (d.parent / "CURRENT.json").write_text('{"version": ' + "[" * 100_000 + "}")
+    with pytest.raises(CheckpointError, match="pointer"):
+        ModelRegistry(tmp_path).current("socketed")
+    (d / "card.json").write_text('{"metrics": ' + "[" * 100_000 + "}")
+    with pytest.raises(CheckpointError, match="nested too deeply"):
+        load_checkpoint(d, MODEL_SPECS["socketed"])
+
+
+def test_a_safetensors_dtype_torch_lacks_is_a_checkpoint_error(tmp_path) -> None:
+    import hashlib
+    import json
+    import struct
+
+    from nesytamp.perception.checkpoint import CheckpointError, load_checkpoint
+    from nesytamp.perception.specs import MODEL_SPECS
+
+    _, d = _registry_with_one_version(tmp_path)
+    header = json.dumps({"net.0.weight": {"dtype": "F4", "shape": [80], "data_offsets": [0, 40]}})
+    blob = struct.pack("<Q", len(header)) + header.encode() + bytes(40)
+    (d / "weights.safetensors").write_bytes(blob)
+    card = json.loads((d / "card.json").read_text())
+    card["weights_sha256"] = hashlib.sha256(blob).hexdigest()  # a consistent, hostile card
+    (d / "card.json").write_text(json.dumps(card))
+    with pytest.raises(CheckpointError, match="invalid safetensors content: KeyError"):
+        load_checkpoint(d, MODEL_SPECS["socketed"])

@@ -91,6 +91,8 @@ class ModelCard:
             data = json.loads(text)
         except json.JSONDecodeError as exc:
             raise CheckpointError(path, f"card is not valid JSON: {exc}") from None
+        except RecursionError:  # the decoder recurses once per nesting level
+            raise CheckpointError(path, "card is not valid JSON: nested too deeply") from None
         if not isinstance(data, dict):
             raise CheckpointError(path, "card must be a JSON object")
         names = {f for f in cls.__dataclass_fields__}
@@ -100,7 +102,48 @@ class ModelCard:
             raise CheckpointError(path, f"card fields: missing {missing}, unknown {extra}")
         if data.get("format", CARD_FORMAT) != CARD_FORMAT:
             raise CheckpointError(path, f"card format {data['format']} (supported: {CARD_FORMAT})")
+        _check_card_types(path, data)
         return cls(**data)
+
+
+# JSON type of every card field (None allowed only where listed): a card whose fields have other
+# types is refused here, before any check compares or slices them.
+_CARD_TYPES: dict[str, tuple[type, ...]] = {
+    "model": (str,),
+    "version": (str,),
+    "parent_version": (str, type(None)),
+    "created": (str,),
+    "training_data_hash": (str,),
+    "metrics": (dict,),
+    "spec": (dict,),
+    "train_config": (dict,),
+    "code_version": (str,),
+    "weights_sha256": (str,),
+    "tensors": (dict,),
+    "lineage": (dict,),
+    "format": (int,),
+}
+
+
+def _check_card_types(path: Path, data: Mapping[str, Any]) -> None:
+    for name, types in _CARD_TYPES.items():
+        if name in data and not isinstance(data[name], types):
+            want = " or ".join("null" if t is type(None) else t.__name__ for t in types)
+            raise CheckpointError(path, f"card field {name!r} must be {want}, got {data[name]!r}")
+    for name, value in data["metrics"].items():
+        if isinstance(value, bool) or not isinstance(value, int | float | type(None)):
+            raise CheckpointError(path, f"card metric {name!r} must be a number, got {value!r}")
+    for name, entry in data["tensors"].items():
+        if not (
+            isinstance(entry, list)
+            and len(entry) == 2
+            and isinstance(entry[0], str)
+            and isinstance(entry[1], list)
+            and all(isinstance(n, int) and not isinstance(n, bool) for n in entry[1])
+        ):
+            raise CheckpointError(
+                path, f"card tensor {name!r} must be [dtype, shape], got {entry!r}"
+            )
 
 
 def jsonable(obj: Any) -> Any:
@@ -253,8 +296,12 @@ def load_checkpoint(
         )
     try:
         state = safetensors.torch.load(data)
-    except (safetensors.SafetensorError, ValueError, RuntimeError) as exc:
-        raise CheckpointError(weights_path, f"invalid safetensors content: {exc}") from None
+    except Exception as exc:  # untrusted bytes: whatever the parser raises means "invalid"
+        # (safetensors raises SafetensorError, but a dtype it lists and torch lacks, e.g.
+        # "F4", surfaces as a KeyError of its dtype map)
+        raise CheckpointError(
+            weights_path, f"invalid safetensors content: {type(exc).__name__}: {exc}"
+        ) from None
     if tensor_table(state) != dict(card.tensors):
         raise CheckpointError(weights_path, "tensor names/dtypes/shapes differ from the card's")
     expected = spec.skeleton().state_dict()

@@ -197,8 +197,8 @@ class ModelRegistry:
             return None
         try:
             version = json.loads(pointer.read_text())["version"]
-        except (OSError, ValueError, KeyError, TypeError) as exc:
-            raise CheckpointError(pointer, f"unreadable pointer file: {exc}") from None
+        except (OSError, ValueError, KeyError, TypeError, RecursionError) as exc:
+            raise CheckpointError(pointer, f"unreadable pointer file: {exc!r}") from None
         if not isinstance(version, str) or not _VERSION_RE.match(version):
             raise CheckpointError(pointer, f"pointer names an invalid version {version!r}")
         return version
