@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from nesytamp.execution.backend import MotionStatus
-from nesytamp.sim.scripted import scripted_removal
+from nesytamp.sim.scripted import RemovalPlan, scripted_removal
 from nesytamp.sim.twin import Twin
 
 
@@ -36,15 +36,19 @@ def _check(twin: Twin, sid: str, report) -> None:
     for other in twin.layout.screw_ids:
         if other != sid:
             assert o.unscrew_travel(other) == pytest.approx(0.0, abs=1e-5)
-    insert = report.result("insert")
-    assert insert.status in (MotionStatus.REACHED, MotionStatus.CONTACT)
+    # The socket landed on the head's corners (contact), the search turn stalled on the seated
+    # screw once the hex snapped in: the force-side evidence of "socketed".
+    assert report.result("touch").status is MotionStatus.CONTACT
+    assert report.result("find_angle").status is MotionStatus.TORQUE_LIMIT
     unscrew = report.result("unscrew")
     # Breakaway then running torque came through the socket (the engine's contact forces).
     assert report.result("breakaway").max_torque_nm > 0.8 * twin.layout.screw.breakaway_torque_nm
     assert unscrew.max_torque_nm < twin.layout.screw.breakaway_torque_nm
-    # The arm followed the screw up by about the thread length.
+    # The arm followed the screw up: by its thread length less the ~2 mm the head rises
+    # freely inside the bore before it meets the socket's top plate (and the spring's give).
     travel = report.result("breakaway").axial_travel_m + unscrew.axial_travel_m
-    assert travel == pytest.approx(twin.layout.screw.thread_length, abs=1.5e-3)
+    thread = twin.layout.screw.thread_length
+    assert 0.4 * thread < travel < thread + 5e-4
     turned = report.result("breakaway").angle_rad + unscrew.angle_rad
     assert turned / (2 * math.pi) == pytest.approx(7.0 - 0.5 + 30.0 / 360.0, abs=0.02)
     assert twin.scene.warnings() == {}
@@ -53,7 +57,7 @@ def _check(twin: Twin, sid: str, report) -> None:
 def test_scripted_removal_of_one_screw_takes_a_realistic_robot_time(twin):
     report = _remove(twin, 0, "s1")
     _check(twin, "s1", report)
-    # Approach, insert, ~6.6 turns at 2 turns/s and a lift: several seconds of robot time.
+    # Approach, insert and angle search, ~6.6 turns at 2 turns/s and a lift: several seconds.
     assert 5.0 < report.sim_seconds < 15.0
 
 
@@ -63,6 +67,45 @@ def test_scripted_removal_of_every_screw(twin, sid):
     index = int(sid[1:])
     report = _remove(twin, index, sid)
     _check(twin, sid, report)
+
+
+@pytest.mark.parametrize(
+    ("offset_mm", "direction", "angle_deg"), [(0.8, 0.3, 20.0), (1.0, 2.5, -25.0)]
+)
+def test_removal_tolerates_pose_errors_within_the_capture_tolerance(
+    twin, offset_mm, direction, angle_deg
+):
+    """A pose estimate off by up to ~1 mm and any hex angle still ends in removal: the arm
+    yields laterally on the chamfer while the search turn finds the angle."""
+    sid = "s6"
+    twin.new_task(6, sid)
+    x, y, z, th = twin.oracle.screw_pose(sid)
+    d = offset_mm * 1e-3
+    estimate = (
+        x + d * math.cos(direction),
+        y + d * math.sin(direction),
+        z,
+        th + math.radians(angle_deg),
+    )
+    report = scripted_removal(twin.backend, estimate)
+    _check(twin, sid, report)
+
+
+def test_two_millimetres_off_the_socket_never_catches(twin):
+    sid = "s6"
+    twin.new_task(6, sid)
+    x, y, z, th = twin.oracle.screw_pose(sid)
+    report = scripted_removal(
+        twin.backend, (x + 0.0025 * math.cos(th), y + 0.0025 * math.sin(th), z, th)
+    )
+    assert not report.ok and report.failed_step == "find_angle"
+    # The search turned its whole angle without the spindle ever stalling on the head ...
+    search = report.result("find_angle")
+    assert search.status is MotionStatus.REACHED
+    assert search.angle_rad == pytest.approx(RemovalPlan().search_angle_rad, abs=0.02)
+    # ... while the F/T felt the socket sitting on the head.
+    assert report.result("touch").status is MotionStatus.CONTACT
+    assert not twin.oracle.is_engaged(sid) and not twin.oracle.is_removed(sid)
 
 
 def test_new_task_refastens_the_pack_and_gives_the_drawing_pose(twin):

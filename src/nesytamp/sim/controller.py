@@ -17,12 +17,14 @@ UR's real-time rate):
    counter that increased or a non-finite state is a FAULT (the simulator is unstable; the
    result must not be trusted).
 
-Guarded moves that spin the socket (Insert) add lateral admittance: the reference yields to the
-measured lateral force with ``guard_lateral_stiffness_n_m``, as a UR in force mode with
-compliant x/y would, so a socket landing on the head's chamfer is centred by it instead of
-jamming; if the spindle stalls at ``insert_torque_limit_nm`` (the hex caught a seated head) the
-spin stops and the descent goes on. Guarded moves without spin stay stiff (a lateral probe of an
-engaged socket then meets tens of newtons within a millimetre). Spindle turns hold the TCP's
+Guarded moves add lateral admittance across their direction of travel: the reference yields
+to the measured horizontal force component perpendicular to the path with
+``guard_lateral_stiffness_n_m``, as a UR in force mode with compliant axes would. A vertical
+descent (Insert) is thus compliant in x and y, so a socket landing on the head's chamfer is
+centred by it instead of jamming; a horizontal probe (the socketed check pushing ±1 mm) stays
+stiff along its own direction and feels what it pushes against. When a guarded move spins the
+socket and the spindle stalls at ``insert_torque_limit_nm`` (the hex caught a seated head), the
+spin stops and the descent goes on. Spindle turns hold the TCP's
 x/y and regulate the axial force to ``spindle_press_n`` (axial admittance), so an engaged screw
 can rise out of its thread while the socket keeps pressing lightly on it.
 
@@ -84,11 +86,11 @@ class ControllerConfig:
     guard_max_lateral_m: float = 0.002  # the admittance yields at most this far
     insert_torque_limit_nm: float = 0.5  # spindle torque while spinning in a guarded move
     # --- spindle turns ---
-    spindle_press_n: float = 3.0  # axial force held on the screw while turning
+    spindle_press_n: float = 8.0  # axial force held on the screw while turning
     spindle_admittance: float = 0.002  # m/s of axial yield per newton of force error
     spindle_max_axial_speed: float = 0.02  # m/s
     spindle_max_rise_m: float = 0.03  # the TCP rises at most this far during one turn command
-    spindle_max_sink_m: float = 0.001  # ... and sinks at most this far
+    spindle_max_sink_m: float = 0.004  # ... and sinks at most this far
     spindle_accel_rad_s2: float = 60.0  # spindle speed ramps (0 → 2 turns/s in 0.2 s)
     stall_time_s: float = 0.1  # torque at its limit this long = stalled
     spindle_tolerance_rad: float = 0.01
@@ -302,6 +304,21 @@ class CellController:
         scale = float(np.max(np.abs(qd) * self._inv_speed_limit))
         return (qd / scale if scale > 1.0 else qd), jinv
 
+    def _yield_laterally(self, offset: np.ndarray, yaw: float, along: np.ndarray) -> None:
+        """Update the lateral admittance ``offset`` (m, world x/y, in place) towards the
+        measured horizontal force / stiffness, except along ``along`` (a probe stays stiff in
+        its own direction and feels what it pushes against)."""
+        cfg = self.config
+        c, s = math.cos(yaw), math.sin(yaw)
+        fx, fy = self.last_wrench[0], self.last_wrench[1]  # sensor frame: turned by yaw
+        want = np.array([c * fx - s * fy, s * fx + c * fy])
+        want -= (want @ along) * along
+        want /= cfg.guard_lateral_stiffness_n_m
+        offset += cfg.guard_lateral_filter * (want - offset)
+        norm = float(np.linalg.norm(offset))
+        if norm > cfg.guard_max_lateral_m:
+            offset *= cfg.guard_max_lateral_m / norm
+
     def _log(self, log: MotionLog, tick: int, force_mag: float) -> None:
         log.max_force = max(log.max_force, force_mag)
         if tick % self._log_every == 0:
@@ -336,12 +353,13 @@ class CellController:
         target. With one, it is a guarded move: CONTACT as soon as the measured contact force
         magnitude exceeds the threshold (the references stay where they were, so the tool keeps
         pressing with about that force), REACHED when the path is done and the arm at rest
-        first. With ``spin_rate`` (rad/s) the spindle turns with the insert torque limit and
-        the lateral admittance is on. Either way FORCE_LIMIT / FAULT / TIMEOUT can end it.
+        first; the lateral admittance is on across the direction of travel. With ``spin_rate``
+        (rad/s) the spindle turns with the insert torque limit. Either way FORCE_LIMIT / FAULT /
+        TIMEOUT can end it.
         """
         cfg = self.config
         guarded = force_threshold is not None
-        compliant = guarded and spin_rate != 0.0
+        compliant = guarded
         spinning = spin_rate != 0.0
         x0, y0, z0, yaw0 = self.reference_tcp()
         p_goal = np.array(target[:3], dtype=float)
@@ -365,6 +383,10 @@ class CellController:
         act = self._ix.spindle_act
         data = self.scene.data
         offset = np.zeros(2)
+        # Horizontal part of the path's unit direction (zero for a vertical move, unit for a
+        # horizontal one): the admittance does not yield along it.
+        hn = float(np.linalg.norm(path.delta))
+        along = path.delta[:2] / hn if hn > 0.0 else np.zeros(2)
         jinv = None
         t = 0.0
         tick = 0
@@ -377,15 +399,7 @@ class CellController:
             v_ff[:3] = (p_nxt - p_des) / self.dt
             v_ff[5] = (yaw_nxt - yaw_des) / self.dt
             if compliant:
-                # Lateral admittance: yield to the measured lateral force (world frame).
-                c, s = math.cos(yaw_des), math.sin(yaw_des)
-                fx, fy = self.last_wrench[0], self.last_wrench[1]
-                want = np.array([c * fx - s * fy, s * fx + c * fy])
-                want /= cfg.guard_lateral_stiffness_n_m
-                offset += cfg.guard_lateral_filter * (want - offset)
-                norm = float(np.linalg.norm(offset))
-                if norm > cfg.guard_max_lateral_m:
-                    offset *= cfg.guard_max_lateral_m / norm
+                self._yield_laterally(offset, yaw_des, along)
                 p_des = p_des.copy()
                 p_des[:2] += offset
             qd, jinv = self._ik_track(p_des, yaw_des, tick, jinv, v_ff)
@@ -442,8 +456,9 @@ class CellController:
         self, angle: float, speed: float, torque_limit: float
     ) -> tuple[Stop, MotionLog, float]:
         """Turn the socket by ``angle`` (rad, + = counter-clockwise from above) at ``speed``
-        (rad/s) with the spindle torque limited to ``torque_limit`` (N·m), the TCP x/y held and
-        its axial force regulated (the arm follows a screw that backs out).
+        (rad/s) with the spindle torque limited to ``torque_limit`` (N·m), the TCP x/y held
+        (yielding to lateral forces like a guarded move) and its axial force regulated to
+        ``spindle_press_n`` (the arm follows a screw that backs out).
 
         Returns (stop, log, angle actually turned). TORQUE_LIMIT when the motor torque sat at
         its limit for ``stall_time_s``; REACHED when the angle was turned.
@@ -458,6 +473,8 @@ class CellController:
         cur_rate = 0.0
         x0, y0, z0, yaw0 = self.reference_tcp()
         p_hold = np.array([x0, y0, z0])
+        offset = np.zeros(2)
+        no_direction = np.zeros(2)
         log = MotionLog.empty()
         d, act = self.scene.data, self._ix.spindle_act
         stall_ticks = max(1, round(cfg.stall_time_s / self.dt))
@@ -492,7 +509,12 @@ class CellController:
                 z0 + cfg.spindle_max_rise_m,
                 max(z0 - cfg.spindle_max_sink_m, p_hold[2] + vz * self.dt),
             )
-            qd, jinv = self._ik_track(p_hold, yaw0, tick, jinv)
+            # Lateral admittance too: the socket centres itself on the screw it turns (and
+            # a socket searching for the hex angle can slide onto the head's axis).
+            self._yield_laterally(offset, yaw0, no_direction)
+            p_des = p_hold.copy()
+            p_des[:2] += offset
+            qd, jinv = self._ik_track(p_des, yaw0, tick, jinv)
             self._command(qd, cur_rate)
             fault = self._tick()
             t += self.dt

@@ -5,18 +5,21 @@ used to test the twin, to film the demo and to benchmark a complete removal. Giv
 pose (the oracle's in tests and the demo), it runs:
 
 1. approach: straight move to ``approach_height_m`` above the head, tool yaw at the head's hex
-   angle minus ``lead_angle_rad`` (deliberately out of line: the socket then lands on the
-   head's corners, and the spring-loaded spindle is already pressing when the hex comes into
-   line, so it snaps over the head; an aligned socket would pass the narrow angular window
-   before the slow descent had taken it over the head);
+   angle minus ``lead_angle_rad`` (deliberately out of line by default, so that the angle
+   search below really searches);
 2. pre-contact: down to ``precontact_m`` above the head;
-3. insert: guarded descent to ``insert_depth_m`` below the head top (the socket mouth meets the
-   cover at the head height), spinning slowly counter-clockwise until the hex drops in (the
-   spindle then stalls at the insert torque limit and stops);
-4. breakaway: a slow first turn of ``breakaway_angle_rad`` (as nutrunners do, so the stored
-   torque does not snap the socket);
-5. unscrew: ``unscrew_turns`` more turns at ``unscrew_speed_rad_s``; the arm complies axially;
-6. lift: straight up to ``approach_height_m`` above the original head top.
+3. touch: guarded descent towards ``insert_depth_m`` below the head top (the socket mouth meets
+   the cover at the head height) that stops on ``touch_force_n``: the socket sits on the head's
+   corners in the lead-in chamfer, the spring-loaded spindle pressing (or, if the hex happened
+   to be in line, the head is already in and the descent reaches its end);
+4. find angle: turn the socket slowly counter-clockwise with a low torque limit while the arm
+   keeps pressing; when the hex comes into line the spring snaps the socket over the head and
+   the spindle stalls against the seated screw (TORQUE_LIMIT: the expected ending, and the
+   force-modality sign that the socket caught the head);
+5. seat: guarded descent to the end;
+6. breakaway: a slow first turn of ``breakaway_angle_rad`` (as nutrunners do);
+7. unscrew: ``unscrew_turns`` more turns at ``unscrew_speed_rad_s``; the arm complies axially;
+8. lift: straight up (from where the socket is) to ``approach_height_m`` above the head top.
 
 It stops at the first step that does not end as expected and says which.
 """
@@ -26,7 +29,13 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 
-from nesytamp.execution.backend import MotionResult, RobotBackend, SpindleResult, TcpPose
+from nesytamp.execution.backend import (
+    MotionResult,
+    MotionStatus,
+    RobotBackend,
+    SpindleResult,
+    TcpPose,
+)
 
 
 @dataclass(frozen=True)
@@ -35,12 +44,15 @@ class RemovalPlan:
 
     approach_height_m: float = 0.03
     approach_speed_m_s: float = 0.25
-    precontact_m: float = 0.0
+    lead_angle_rad: float = math.radians(15.0)
+    precontact_m: float = 0.002
     insert_depth_m: float = 0.0045
-    insert_speed_m_s: float = 0.002
-    insert_spin_rad_s: float = 0.5
-    lead_angle_rad: float = math.radians(25.0)
-    insert_force_n: float = 20.0
+    touch_speed_m_s: float = 0.005
+    touch_force_n: float = 10.0
+    search_angle_rad: float = math.radians(75.0)
+    search_speed_rad_s: float = 0.5
+    search_torque_nm: float = 0.5
+    seat_force_n: float = 20.0
     breakaway_angle_rad: float = math.radians(30.0)
     breakaway_speed_rad_s: float = 1.0
     unscrew_turns: float = 6.5
@@ -90,15 +102,21 @@ def scripted_removal(
     steps.append(("precontact", r))
     if not r.ok:
         return done("precontact")
-    r = backend.guarded_move(
-        TcpPose(x, y, z - plan.insert_depth_m, yaw),
-        plan.insert_force_n,
-        plan.insert_speed_m_s,
-        plan.insert_spin_rad_s,
-    )
-    steps.append(("insert", r))
+    bottom = TcpPose(x, y, z - plan.insert_depth_m, yaw)
+    r = backend.guarded_move(bottom, plan.touch_force_n, plan.touch_speed_m_s)
+    steps.append(("touch", r))
     if not r.ok:
-        return done("insert")
+        return done("touch")
+    s = backend.rotate_spindle(
+        plan.search_angle_rad, plan.search_speed_rad_s, plan.search_torque_nm
+    )
+    steps.append(("find_angle", s))
+    if s.status is not MotionStatus.TORQUE_LIMIT:
+        return done("find_angle")
+    r = backend.guarded_move(bottom, plan.seat_force_n, plan.touch_speed_m_s)
+    steps.append(("seat", r))
+    if not r.ok:
+        return done("seat")
     s = backend.rotate_spindle(
         plan.breakaway_angle_rad, plan.breakaway_speed_rad_s, plan.torque_limit_nm
     )
@@ -111,7 +129,10 @@ def scripted_removal(
     steps.append(("unscrew", s))
     if not s.ok:
         return done("unscrew")
-    r = backend.move_tcp(above, plan.lift_speed_m_s)
+    # Straight up from where the socket is: the insert may have centred it on the true axis,
+    # and a screw riding in the socket must leave along that axis.
+    here = backend.tcp_pose()
+    r = backend.move_tcp(TcpPose(here.x, here.y, above.z, here.yaw), plan.lift_speed_m_s)
     steps.append(("lift", r))
     if not r.ok:
         return done("lift")
