@@ -25,7 +25,12 @@ from nesytamp.execution.primitive import (
     PrimitiveOutcome,
     TaskContext,
 )
-from nesytamp.execution.probes import ProbeMotionError, run_force_probe, run_insert, run_unscrew
+from nesytamp.execution.probes import (
+    ProbeMotionError,
+    run_force_probe,
+    run_insert,
+    run_unscrew,
+)
 from nesytamp.values import Modality, PoseEstimate
 
 
@@ -34,19 +39,16 @@ class PrimitiveConfig:
     """Motion parameters of the five primitives (SI units).
 
     ``hover_m``: socket tip above the head top while hovering (camera view distance follows from
-    the camera mounting); ``probe_*``: the Mate_force search (touches within a disc around the
-    current estimate, as the paper group's cell used 4 random contacts within 2 mm);
-    ``unscrew_turns``: how far Disassemble turns (thread length / pitch plus a margin).
+    the camera mounting); ``unscrew_turns``: how far Disassemble turns (thread length / pitch
+    plus a margin). The contact programs' own parameters (the Mate_force touches, the Insert
+    descent and turns) are the defaults of ``nesytamp.execution.probes``, tuned there, on which
+    the force models were pretrained: a primitive must sense exactly as the pretraining did.
     """
 
     hover_m: float = 0.03
     travel_speed_m_s: float = 0.15
     approach_speed_m_s: float = 0.05
-    probe_touches: int = 6
-    probe_radius_m: float = 0.0025
-    insert_spin_rad_s: float = 2.0
-    insert_force_n: float = 12.0
-    unscrew_turns: float = 7.0
+    unscrew_turns: float = 6.25
     unscrew_speed_rad_s: float = 12.0
     unscrew_torque_limit_nm: float = 10.0
     retract_m: float = 0.03
@@ -56,9 +58,6 @@ class PrimitiveConfig:
             "hover_m",
             "travel_speed_m_s",
             "approach_speed_m_s",
-            "probe_radius_m",
-            "insert_spin_rad_s",
-            "insert_force_n",
             "unscrew_turns",
             "unscrew_speed_rad_s",
             "unscrew_torque_limit_nm",
@@ -67,10 +66,6 @@ class PrimitiveConfig:
             value = getattr(self, name)
             if not (isinstance(value, int | float) and math.isfinite(value) and value > 0):
                 raise ValueError(f"PrimitiveConfig.{name} must be a finite number > 0, got {value}")
-        if self.probe_touches < 1:
-            raise ValueError(
-                f"PrimitiveConfig.probe_touches must be >= 1, got {self.probe_touches}"
-            )
 
 
 def hover_pose(pose: tuple[float, float, float, float], hover_m: float) -> TcpPose:
@@ -182,13 +177,7 @@ class MateForce:
         if (failed := _outcome(res, "Mate_force hover", ctx, t0)) is not None:
             return failed
         try:
-            probe = run_force_probe(
-                ctx.backend,
-                center,
-                ctx.rng,
-                n_touches=self.config.probe_touches,
-                radius_m=self.config.probe_radius_m,
-            )
+            probe = run_force_probe(ctx.backend, center, ctx.rng)
         except ProbeMotionError as exc:
             return _probe_failure(exc, ctx, t0)
         ctx.logs[self.name] = probe
@@ -214,12 +203,7 @@ class Insert:
         if ctx.pose_estimate is None:
             return PrimitiveOutcome(OutcomeStatus.FAILED, "Insert: no pose estimate to insert at")
         try:
-            record = run_insert(
-                ctx.backend,
-                ctx.pose_estimate.pose,
-                force_threshold_n=self.config.insert_force_n,
-                spin_rad_s=self.config.insert_spin_rad_s,
-            )
+            record = run_insert(ctx.backend, ctx.pose_estimate.pose)
         except ProbeMotionError as exc:
             return _probe_failure(exc, ctx, t0)
         ctx.logs[self.name] = record
