@@ -83,7 +83,7 @@ class ControllerConfig:
     # --- guarded moves ---
     guard_lateral_stiffness_n_m: float = 3000.0  # lateral admittance while guarded
     guard_lateral_filter: float = 0.05  # per-tick low-pass on the admittance offset
-    guard_max_lateral_m: float = 0.002  # the admittance yields at most this far
+    guard_max_lateral_m: float = 0.001  # the admittance yields at most this far
     insert_torque_limit_nm: float = 0.5  # spindle torque while spinning in a guarded move
     # --- spindle turns ---
     spindle_press_n: float = 8.0  # axial force held on the screw while turning
