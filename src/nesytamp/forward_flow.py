@@ -56,7 +56,16 @@ class FlowConfig:
 
 
 class FlowHook(Protocol):
-    """Observers of the loop (trace recording, metrics, progress, learning hang off these)."""
+    """Observers of the loop (trace recording, metrics, progress, learning hang off these).
+
+    ``after_preconditions`` runs right after a precondition check, before the primitive moves
+    anything (what was perceived still describes the world); ``after_step`` after the step's
+    effect check; ``after_task`` once the trace is complete. Hooks observe; they do not steer.
+    """
+
+    def after_preconditions(
+        self, primitive: str, values: Mapping[str, PredicateValue], ctx: TaskContext
+    ) -> None: ...
 
     def after_step(self, record: StepRecord, ctx: TaskContext) -> None: ...
 
@@ -143,6 +152,8 @@ class ForwardFlow:
             else:
                 name = plan.steps[cursor]
                 pre = check_preconditions(domain, name, belief, ctx.perception, ctx, fresh)
+                for hook in self.hooks:
+                    hook.after_preconditions(name, pre.values, ctx)
                 base = dict(
                     index=len(steps),
                     primitive=name,

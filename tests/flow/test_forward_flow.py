@@ -178,3 +178,32 @@ def test_trace_survives_a_json_round_trip(domain, planner):
     trace, _, _ = run(domain, planner, ScriptedPerception({"socketed": socketed_after(2)}))
     again = trace_from_dict(json.loads(json.dumps(trace_to_dict(trace))))
     assert again == trace
+
+
+def test_hooks_see_every_check_step_and_task(domain, planner):
+    class Recorder:
+        def __init__(self):
+            self.events = []
+
+        def after_preconditions(self, primitive, values, ctx):
+            self.events.append(("check", primitive, tuple(sorted(values))))
+
+        def after_step(self, record, ctx):
+            self.events.append(("step", record.primitive))
+
+        def after_task(self, trace, ctx):
+            self.events.append(("task", str(trace.status)))
+
+    hook = Recorder()
+    flow = ForwardFlow(domain, planner, primitives(), hooks=[hook])
+    flow.run(context(ScriptedPerception()))
+    assert hook.events[:2] == [
+        ("check", "Move", ("have_coarse_pose", "near_screw")),
+        ("step", "Move"),
+    ]
+    assert [e for e in hook.events if e[0] == "check"][2] == (
+        "check",
+        "Insert",
+        ("above_screw", "target_aim"),
+    )
+    assert hook.events[-1] == ("task", "success")

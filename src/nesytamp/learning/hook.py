@@ -32,6 +32,9 @@ class LearningHook:
         self.updater = updater
         self.corrections: list[Corrections] = []
 
+    def after_preconditions(self, primitive: str, values: Any, ctx: Any) -> None:
+        """Nothing per check: the backward flow needs the whole trace."""
+
     def after_step(self, record: StepRecord, ctx: Any) -> None:
         """Nothing per step: the backward flow needs the whole trace."""
 
