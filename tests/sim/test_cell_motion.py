@@ -142,3 +142,40 @@ def test_lateral_misalignment_does_not_engage_and_shows_contact(twin):
     # The wrench log shows the force rising from free space to contact.
     fz = res.wrench_log[:, 2]
     assert fz[:5].max() < 1.5 and fz.max() > 8.0
+
+
+def test_engaged_socket_resists_a_lateral_probe_both_ways(twin):
+    """The paper's socketed check: push ±1 mm in x and y; an engaged socket meets > 10 N
+    within a fraction of that travel in every direction (guarded probes stay stiff along
+    their own direction)."""
+    twin.new_task(0, "s1")
+    b, o = twin.backend, twin.oracle
+    x, y, z, th = o.screw_pose("s1")
+    yaw = th - 0.26
+    assert b.move_tcp(TcpPose(x, y, z + 0.002, yaw), 0.2).ok
+    assert b.guarded_move(TcpPose(x, y, z - 0.0045, yaw), 10.0, 0.005).status is (
+        MotionStatus.CONTACT
+    )
+    search = b.rotate_spindle(math.radians(75.0), 0.5, 0.5)
+    assert search.status is MotionStatus.TORQUE_LIMIT  # the hex caught the seated head
+    assert b.guarded_move(TcpPose(x, y, z - 0.0045, yaw), 20.0, 0.005).ok
+    here = b.tcp_pose()
+    # Relieve the axial press first: the guard acts on the force magnitude.
+    assert b.move_tcp(here.offset(dz=0.0008), 0.01).ok
+    assert o.is_engaged("s1")
+    here = b.tcp_pose()
+    for dx, dy in ((1e-3, 0.0), (-1e-3, 0.0), (0.0, 1e-3), (0.0, -1e-3)):
+        probe = b.guarded_move(here.offset(dx=dx, dy=dy), 10.0, 0.005)
+        assert probe.status is MotionStatus.CONTACT, (dx, dy)
+        assert math.dist(b.tcp_pose().xyz, here.xyz) < 6e-4
+        assert b.move_tcp(here, 0.01).status in (MotionStatus.REACHED, MotionStatus.TIMEOUT)
+    assert o.is_engaged("s1") and o.unscrew_travel("s1") < 1e-4
+
+
+def test_home_returns_to_the_home_configuration(twin):
+    twin.reset()
+    b = twin.backend
+    x, y, z, _ = twin.layout.nominal_pose("s7")
+    assert b.move_tcp(TcpPose(x, y, z + 0.01, 0.5), 0.2).ok
+    assert twin.home() is MotionStatus.REACHED
+    assert np.abs(b.joint_positions() - twin.home_q).max() < 1e-3
