@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import enum
 import math
+import numbers
 from collections.abc import Iterator, Mapping
 from dataclasses import dataclass, field
 
@@ -41,6 +42,11 @@ class PredicateValue:
     model_version: str | None = None
 
     def __post_init__(self) -> None:
+        if not isinstance(self.p_true, numbers.Real):  # numpy scalars are registered Reals
+            raise ValueError(
+                f"predicate {self.name!r}: p_true must be a number in [0, 1], got {self.p_true!r}"
+            )
+        object.__setattr__(self, "p_true", float(self.p_true))
         if not (0.0 <= self.p_true <= 1.0) or math.isnan(self.p_true):
             raise ValueError(
                 f"predicate {self.name!r}: p_true must be in [0, 1], got {self.p_true}"
@@ -129,7 +135,14 @@ class PoseEstimate:
     input_ref: str | None = None
 
     def __post_init__(self) -> None:
-        pose = tuple(float(v) for v in self.pose)
+        try:
+            if isinstance(self.pose, str | bytes):
+                raise TypeError("a string is not a pose")
+            pose = tuple(float(v) for v in self.pose)
+        except (TypeError, ValueError):
+            raise ValueError(
+                f"pose estimate must be 4 finite numbers [x, y, z, θ], got {self.pose!r}"
+            ) from None
         if len(pose) != 4 or not all(math.isfinite(v) for v in pose):
             raise ValueError(
                 f"pose estimate must be 4 finite numbers [x, y, z, θ], got {self.pose}"

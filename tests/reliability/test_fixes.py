@@ -119,3 +119,31 @@ def test_a_safetensors_dtype_torch_lacks_is_a_checkpoint_error(tmp_path) -> None
     (d / "card.json").write_text(json.dumps(card))
     with pytest.raises(CheckpointError, match="invalid safetensors content: KeyError"):
         load_checkpoint(d, MODEL_SPECS["socketed"])
+
+
+@pytest.mark.parametrize("p_true", ["0.7", None, 1 + 2j, [0.5], {"p": 0.5}, b"1"])
+def test_predicate_value_with_a_non_number_is_a_value_error(p_true) -> None:
+    from nesytamp.values import Modality, PredicateValue
+
+    with pytest.raises(ValueError, match="p_true must be a number"):
+        PredicateValue("socketed", True, p_true, Modality.FORCE)
+
+
+def test_predicate_value_keeps_a_plain_float() -> None:
+    import numpy as np
+
+    from nesytamp.values import Modality, PredicateValue
+
+    pv = PredicateValue("socketed", True, np.float32(0.75), Modality.FORCE)
+    assert type(pv.p_true) is float and pv.p_true == 0.75
+
+
+@pytest.mark.parametrize("seq", [None, 3.0, "1234", [1.0, None, 2.0, 3.0], {"x": 1}, 1 + 2j])
+def test_pose_and_label_from_a_non_sequence_are_value_errors(seq) -> None:
+    from nesytamp.learning.samples import Sample
+    from nesytamp.values import Modality, PoseEstimate
+
+    with pytest.raises(ValueError, match="pose estimate must be"):
+        PoseEstimate(seq, Modality.VISION)
+    with pytest.raises(ValueError, match="label must be"):
+        Sample("socketed", "insert:x", seq, "rule", "t0")

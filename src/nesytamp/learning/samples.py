@@ -32,7 +32,15 @@ class Sample:
     meta: dict[str, object] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
-        label = tuple(float(v) for v in self.label)
+        try:
+            if isinstance(self.label, str | bytes):
+                raise TypeError("a string is not a label")
+            label = tuple(float(v) for v in self.label)
+        except (TypeError, ValueError):
+            raise ValueError(
+                f"sample for {self.model!r}: label must be a sequence of numbers, "
+                f"got {self.label!r}"
+            ) from None
         if not label or not all(math.isfinite(v) for v in label):
             raise ValueError(
                 f"sample for {self.model!r}: label must be finite numbers, got {label}"
