@@ -8,9 +8,10 @@ thread anyway). Figures:
   costliest phase: ~30 socket-head contacts);
 - *RGB-D*: one wrist frame (128 x 128, RGB + metric depth + sensor noise) = what
   ``capture_rgbd`` costs beyond its 1/30 s of held robot time;
-- *removal*: ``scripted_removal`` from the oracle pose (approach, insert with spin, breakaway,
-  6.5 turns at 2 turns/s, lift), wall time and real-time factor = robot seconds / wall seconds,
-  for every screw of the pack; and where the wall time goes (physics, hook, controller).
+- *removal*: ``scripted_removal`` from the oracle pose (approach, touch, hex-angle search
+  turn, seat, breakaway, 6.5 turns at 2 turns/s, lift), wall time and real-time factor =
+  robot seconds / wall seconds, for every screw of the pack; and where the wall time goes
+  (physics + pack hook vs the Python controller).
 """
 
 from __future__ import annotations
@@ -63,9 +64,12 @@ def run() -> str:
     x, y, z, th = o.screw_pose("s1")
     plan = RemovalPlan()
     yaw = th - plan.lead_angle_rad
-    b.move_tcp(TcpPose(x, y, z, yaw), 0.2)
-    b.guarded_move(TcpPose(x, y, z - plan.insert_depth_m, yaw), 20.0, 0.002, 0.5)
-    b.rotate_spindle(math.radians(30.0), 1.0, 10.0)
+    bottom = TcpPose(x, y, z - plan.insert_depth_m, yaw)
+    b.move_tcp(TcpPose(x, y, z + plan.precontact_m, yaw), 0.2)
+    b.guarded_move(bottom, plan.touch_force_n, plan.touch_speed_m_s)
+    b.rotate_spindle(plan.search_angle_rad, plan.search_speed_rad_s, plan.search_torque_nm)
+    b.guarded_move(bottom, plan.seat_force_n, plan.touch_speed_m_s)
+    b.rotate_spindle(plan.breakaway_angle_rad, 1.0, 10.0)
     # Mid-unscrew: ramp the spindle reference on for a while, then time stepping from there.
     b.rotate_spindle(2 * math.pi * 2, 4 * math.pi, 10.0)
     ncon = int(twin.scene.data.ncon)
@@ -131,7 +135,8 @@ def run() -> str:
         f"software, no shadows): median {statistics.median(frame_ms):.2f} ms, "
         f"p95 {float(np.percentile(frame_ms, 95)):.2f} ms.",
         "",
-        "Scripted removal from the oracle pose (approach, insert with spin, breakaway, "
+        "Scripted removal from the oracle pose (approach, touch, hex-angle search turn, seat, "
+        "breakaway, "
         f"{plan.unscrew_turns} turns at {plan.unscrew_speed_rad_s / (2 * math.pi):.0f} turns/s, "
         f"lift), every screw of the default pack:",
         "",
