@@ -6,3 +6,19 @@ import os
 # headless (Mesa in software here). An explicit MUJOCO_GL in the environment wins.
 os.environ.setdefault("MUJOCO_GL", "egl")
 os.environ.setdefault("PYOPENGL_PLATFORM", os.environ["MUJOCO_GL"])
+
+# The twin's entry points, imported on first use (so that importing a small part such as
+# ``nesytamp.sim.geometry`` does not build renderers or controllers).
+_LAZY = {
+    "Twin": "nesytamp.sim.twin",
+    "TwinConfig": "nesytamp.sim.twin",
+    "MujocoBackend": "nesytamp.sim.backend",
+}
+
+
+def __getattr__(name: str):
+    if name in _LAZY:
+        import importlib
+
+        return getattr(importlib.import_module(_LAZY[name]), name)
+    raise AttributeError(f"module 'nesytamp.sim' has no attribute {name!r}")
