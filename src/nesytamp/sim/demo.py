@@ -103,7 +103,7 @@ def run_demo(
             if peak is not None
             else (f"peak torque {res.max_torque_nm:.2f} N·m, turned {res.angle_rad:.2f} rad")
         )
-        lines.append(f"  {name:<11} {res.status.value:<8} {res.duration_s:6.2f} s  {extra}")
+        lines.append(f"  {name:<11} {res.status.value:<13} {res.duration_s:6.2f} s  {extra}")
     lines.append(f"robot time {sim_seconds:.2f} s, wall time {wall:.1f} s (incl. filming)")
     (out / "summary.txt").write_text("\n".join(lines) + "\n")
     return DemoResult(video, len(frames), tuple(wrist), removed, sim_seconds, wall)
