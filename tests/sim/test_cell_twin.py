@@ -76,3 +76,19 @@ def test_controller_config_validation_names_the_field():
     with pytest.raises(ValueError, match="guard_lateral_filter"):
         ControllerConfig(guard_lateral_filter=0.9)
     assert dataclasses.replace(ControllerConfig(), force_cap_n=80.0).force_cap_n == 80.0
+
+
+def test_place_tool_teleports_at_rest_without_time_passing():
+    twin = Twin.create(seed=0)
+    try:
+        x, y, z, _ = twin.oracle.screw_pose("s5")
+        t = twin.backend.time_s()
+        twin.place_tool(TcpPose(x, y, z + 0.02, 0.3))
+        assert twin.backend.time_s() == t
+        assert math.dist(twin.backend.tcp_pose().xyz, (x, y, z + 0.02)) < 1e-6
+        assert twin.backend.controller.hold(0.5) is None  # it stays put: references synced
+        assert math.dist(twin.backend.tcp_pose().xyz, (x, y, z + 0.02)) < 1e-5
+        with pytest.raises(ValueError, match="no tool-down"):
+            twin.place_tool(TcpPose(3.0, 0.0, 0.1, 0.0))
+    finally:
+        twin.close()

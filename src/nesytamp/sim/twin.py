@@ -29,7 +29,7 @@ from dataclasses import dataclass, field, replace
 import mujoco
 import numpy as np
 
-from nesytamp.execution.backend import MotionStatus
+from nesytamp.execution.backend import MotionStatus, TcpPose
 from nesytamp.execution.primitive import TaskSpec
 from nesytamp.sim.backend import BackendLimits, MujocoBackend, WorkspaceLimits
 from nesytamp.sim.controller import CellController, ControllerConfig, Stop
@@ -153,6 +153,23 @@ class Twin:
                 return MotionStatus(stop.value)
         stop = ctl.move_joints(self.home_q)
         return MotionStatus(stop.value)
+
+    def place_tool(self, tcp: TcpPose) -> None:
+        """Teleport the arm, at rest, so that its nominal TCP is at ``tcp`` (tool down).
+
+        For data generation and tests only (a real cell cannot do this): no time passes and
+        nothing is simulated on the way. Raises ``ValueError`` when no tool-down joint solution
+        exists. The tool must not end up inside the pack (the caller's responsibility)."""
+        ctl = self._controller
+        q = ctl.kin.solve(tcp.xyz, tcp.yaw, ctl.joint_positions())
+        if q is None:
+            raise ValueError(f"no tool-down joint solution for {tcp}")
+        d, ix = self.scene.data, self.scene.index
+        d.qpos[ix.arm_qpos] = q
+        d.qvel[ix.arm_dof] = 0.0
+        mujoco.mj_forward(self.scene.model, d)
+        self.scene.mechanics.after_step(self.scene.model, d)
+        ctl.sync()
 
     def reset_pack(self) -> None:
         """Put every screw back, seated (homes the arm first so the socket is clear)."""
