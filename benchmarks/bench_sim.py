@@ -17,6 +17,7 @@ thread anyway). Figures:
 from __future__ import annotations
 
 import math
+import os
 import statistics
 import time
 
@@ -54,6 +55,7 @@ def _physics(twin: Twin, n: int = 3000) -> tuple[float, float]:
 
 def run() -> str:
     torch.set_num_threads(1)
+    load = os.getloadavg()[0]
     twin = Twin.create(seed=0)
     b, o = twin.backend, twin.oracle
     model = twin.scene.model
@@ -123,7 +125,8 @@ def run() -> str:
         "",
         f"Full cell: {model.nbody} bodies, {model.nv} DoF, {model.ngeom} geoms, timestep "
         f"{model.opt.timestep * 1e3:.1f} ms, implicitfast, {cone} friction cones; controller at "
-        f"{1.0 / (b.controller.dt):.0f} Hz; one core.",
+        f"{1.0 / (b.controller.dt):.0f} Hz; one core (1-min load average of the 2-core "
+        f"machine when this ran: {load:.1f}; figures scale with it).",
         "",
         "| physics | µs/step (mj_step) | µs/step (+ pack hook) | steps/s (+ hook) |",
         "|---|---:|---:|---:|",
