@@ -36,6 +36,7 @@ from nesytamp.execution.backend import (
     SpindleResult,
     TcpPose,
 )
+from nesytamp.sim.geometry import ScrewSpec
 
 
 @dataclass(frozen=True)
@@ -59,6 +60,17 @@ class RemovalPlan:
     unscrew_speed_rad_s: float = 4.0 * math.pi
     torque_limit_nm: float = 10.0
     lift_speed_m_s: float = 0.1
+
+    @classmethod
+    def for_screw(cls, screw: ScrewSpec) -> RemovalPlan:
+        """The default plan with the depths, turns and torque of ``screw``: descend 0.5 mm past
+        the head height (the mouth then sits on the cover), turn 0.3 turn past the release,
+        allow 1.5x the breakaway torque."""
+        return cls(
+            insert_depth_m=screw.head_height + 0.0005,
+            unscrew_turns=screw.turns_to_release + 0.3 - 30.0 / 360.0,
+            torque_limit_nm=max(10.0, 1.5 * screw.breakaway_torque_nm),
+        )
 
 
 @dataclass(frozen=True)
