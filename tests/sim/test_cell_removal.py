@@ -8,6 +8,8 @@ import numpy as np
 import pytest
 
 from nesytamp.execution.backend import MotionStatus
+from nesytamp.sim.geometry import M8
+from nesytamp.sim.pack import PackLayout
 from nesytamp.sim.scripted import RemovalPlan, scripted_removal
 from nesytamp.sim.twin import Twin
 
@@ -116,3 +118,20 @@ def test_new_task_refastens_the_pack_and_gives_the_drawing_pose(twin):
     assert task.coarse_pose == twin.layout.nominal_pose("s1")
     assert np.allclose(twin.backend.joint_positions(), twin.home_q, atol=1e-9)
     assert twin.backend.time_s() > 5.0  # the clock ran on
+
+
+def test_m8_pack_removal_with_its_plan():
+    twin = Twin.create(seed=3, layout=PackLayout(screw=M8))
+    try:
+        sid = "s4"
+        twin.new_task(4, sid)
+        report = scripted_removal(
+            twin.backend, twin.oracle.screw_pose(sid), RemovalPlan.for_screw(M8)
+        )
+        assert report.ok, report.failed_step
+        assert twin.oracle.is_removed(sid)
+        # M8: 9 N·m breakaway came through the socket; 8 mm of thread at 1.25 mm per turn.
+        assert report.result("breakaway").max_torque_nm > 0.8 * M8.breakaway_torque_nm
+        assert twin.scene.warnings() == {}
+    finally:
+        twin.close()

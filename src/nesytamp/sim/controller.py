@@ -93,7 +93,7 @@ class ControllerConfig:
     spindle_max_sink_m: float = 0.004  # ... and sinks at most this far
     spindle_accel_rad_s2: float = 60.0  # spindle speed ramps (0 → 2 turns/s in 0.2 s)
     stall_time_s: float = 0.1  # torque at its limit this long = stalled
-    spindle_tolerance_rad: float = 0.01
+    spindle_tolerance_rad: float = 0.02
     # --- logging ---
     log_rate_hz: float = 100.0
 
@@ -217,6 +217,7 @@ class CellController:
         self.q_ref = d.qpos[ix.arm_qpos].copy()
         self.spindle_ref = float(d.qpos[ix.spindle_qpos])
         self._warnings = self.scene.warning_count()
+        self.ft.reset_filter()
         self._command(np.zeros(6), 0.0)
 
     def joint_positions(self) -> np.ndarray:
@@ -253,6 +254,7 @@ class CellController:
         # (MuJoCo flags bad velocities and accelerations through its warning counters.)
         if not np.isfinite(d.qpos).all():
             return Stop.FAULT
+        self.ft.update(self.dt)
         self.last_wrench = self.ft.read()
         if not np.isfinite(self.last_wrench).all():
             return Stop.FAULT

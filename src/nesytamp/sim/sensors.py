@@ -5,14 +5,16 @@ above exerts on the tool housing (which carries everything below the sensor), in
 A real F/T sensor on a robot is zeroed with its payload configured (UR's "payload" setting), so
 the reading here is
 
-    wrench = static payload wrench − MuJoCo reading + Gaussian noise,
+    wrench = lowpass(static payload wrench − MuJoCo reading) + Gaussian noise,
 
 i.e. the wrench the *environment* exerts on the tool: zero in free space at rest, Fz > 0 when the
 tool is pushed up by a contact below (with the tool pointing down and yaw 0 the site axes are the
 world axes). The payload term is recomputed from the current pose (mass and centre of mass of
 the sub-tree below the sensor, world gravity), so it holds at any orientation. Accelerating the
 tool shows up as an inertial wrench of ~m·a (about 1.4 N at 1 m/s²), as on a real sensor.
-Noise is white, seeded, with ATI Axia80-like standard deviations.
+The low-pass is first order (``FtNoise.filter_time_constant_s``, 4 ms), advanced by the
+controller at every control tick; noise is white, seeded, with ATI Axia80-like standard
+deviations, added after the filter.
 """
 
 from __future__ import annotations
@@ -31,9 +33,13 @@ class FtNoise:
 
     force_n: float = 0.2
     torque_nm: float = 0.005
+    # Output low-pass, first order: 4 ms (40 Hz cutoff), as the filtered stream of an F/T
+    # interface; it also stands in for the sensor's finite stiffness, which spreads the
+    # sub-millisecond contact impulses of rigid steel parts over a few milliseconds.
+    filter_time_constant_s: float = 0.004
 
     def __post_init__(self) -> None:
-        for v in (self.force_n, self.torque_nm):
+        for v in (self.force_n, self.torque_nm, self.filter_time_constant_s):
             if not (math.isfinite(v) and v >= 0.0):
                 raise ValueError(f"FtNoise: standard deviations must be >= 0, got {v}")
 
@@ -55,6 +61,8 @@ class ForceTorqueSensor:
         self._ft = slice(ix.ft_force, ix.ft_force + 6)
         self._noise = np.zeros((0, 6))
         self._next = 0
+        self._tau = noise.filter_time_constant_s
+        self._filtered = np.zeros(6)
 
     def exact(self) -> np.ndarray:
         """The noise-free contact wrench [Fx, Fy, Fz, Tx, Ty, Tz] (N, N·m), sensor frame."""
@@ -69,12 +77,26 @@ class ForceTorqueSensor:
         )
         return -static.ravel() - self._scene.data.sensordata[self._ft]
 
+    def update(self, dt: float) -> None:
+        """Advance the sensor's low-pass filter by ``dt`` seconds on the current physics
+        wrench (the controller calls this once per control tick)."""
+        alpha = 1.0 - math.exp(-dt / self._tau) if self._tau > 0.0 else 1.0
+        self._filtered += alpha * (self.exact() - self._filtered)
+
+    def reset_filter(self) -> None:
+        """Start the filter from the current physics wrench (after a reset or teleport)."""
+        self._filtered = self.exact()
+
+    def filtered(self) -> np.ndarray:
+        """The filtered wrench without noise (for tests)."""
+        return self._filtered.copy()
+
     def read(self) -> np.ndarray:
-        """One noisy sample."""
+        """One sample of the sensor's output: the filtered wrench plus noise."""
         if self._next >= len(self._noise):
             # Draw noise in blocks: the same seeded stream, a fraction of the call overhead.
             self._noise = self._rng.standard_normal((512, 6)) * self._sigma
             self._next = 0
         n = self._noise[self._next]
         self._next += 1
-        return self.exact() + n
+        return self._filtered + n

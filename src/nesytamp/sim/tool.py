@@ -95,7 +95,7 @@ class SpindleSpec:
 
     armature: float = 0.002  # kg·m², reflected motor inertia through the gearbox
     damping: float = 0.01  # N·m·s/rad, bearing friction
-    kp: float = 60.0  # N·m/rad
+    kp: float = 150.0  # N·m/rad
     kv: float = 1.0  # N·m·s/rad
     max_torque_nm: float = 15.0  # the drive's absolute ceiling
     max_speed_rad_s: float = 20.0  # ~190 rpm at the socket
