@@ -1,6 +1,6 @@
 """The paper's disturbances (§IV-B), parameterised, seeded and scheduled over tasks.
 
-Four kinds, each switched off by zero magnitudes (``DisturbanceConfig()`` is the undisturbed
+Five kinds, each switched off by zero magnitudes (``DisturbanceConfig()`` is the undisturbed
 twin):
 
 - **lighting**: per task, each of the lights ``key_light`` and ``fill_light`` gets a small random
@@ -21,6 +21,10 @@ twin):
   pack). This is done physically, by moving the pack's bodies: the task's coarse pose is the
   layout's nominal pose unchanged (``PackLayout.nominal_pose``), and the truth (``PackOracle``)
   differs from it by what the pack really does. Images, contacts and oracles all agree.
+- **F/T noise increase**: from task ``ft_noise_onset_task`` on, the wrist F/T sensor's noise
+  standard deviations are ``1 + ft_noise_gain`` times their nominal values (a damaged cable, a
+  drive's interference) and stay so. The twin applies it to its sensor at ``new_task``
+  (``DisturbanceState.ft_noise_scale``); it is not part of the compiled model.
 
 ``DisturbanceSchedule(config, seed).at(i)`` is a pure function of (config, seed, i): every draw
 comes from a generator seeded by (seed, kind, i) (or (seed, kind) for per-run draws), so states
@@ -76,6 +80,9 @@ class DisturbanceConfig:
     coarse_sigma_mm: float = 0.0
     coarse_sigma_deg: float = 0.0
     hex_angles_per_task: bool = False
+    # --- F/T noise increase (appears and persists) -------------------------------------------
+    ft_noise_gain: float = 0.0  # noise standard deviations times (1 + gain)
+    ft_noise_onset_task: int = 0
 
     def __post_init__(self) -> None:
         for f in fields(self):
@@ -84,7 +91,7 @@ class DisturbanceConfig:
                 if not isinstance(v, bool):
                     raise DisturbanceConfigError(f"{f.name} must be a bool, got {v!r}")
                 continue
-            if f.name == "camera_onset_task":
+            if f.name in ("camera_onset_task", "ft_noise_onset_task"):
                 if isinstance(v, bool) or not isinstance(v, int) or v < 0:
                     raise DisturbanceConfigError(f"{f.name} must be an int >= 0, got {v!r}")
                 continue
@@ -126,6 +133,10 @@ class DisturbanceConfig:
             raise DisturbanceConfigError("tool wear / coarse noise beyond 20 mm misses the pack")
         if self.coarse_sigma_deg > 10.0:
             raise DisturbanceConfigError("coarse_sigma_deg beyond 10° is not a coarse-pose error")
+        if self.ft_noise_gain > 10.0:
+            raise DisturbanceConfigError(
+                "ft_noise_gain beyond 10 (11x the nominal noise) hides the 4 N touch threshold"
+            )
 
 
 PRESETS: dict[str, DisturbanceConfig] = {}
@@ -148,6 +159,11 @@ PRESETS["lighting"] = DisturbanceConfig(**_COARSE, **_LIGHTING)
 PRESETS["camera"] = DisturbanceConfig(**_COARSE, **_CAMERA)
 PRESETS["tool_wear"] = DisturbanceConfig(**_COARSE, **_TOOL_WEAR)
 PRESETS["all"] = DisturbanceConfig(**_COARSE, **_LIGHTING, **_CAMERA, **_TOOL_WEAR)
+# Both modalities disturbed at once (issue 7): vision by lighting and the camera displacement,
+# force by 3x the nominal F/T noise (0.6 N per axis: a touch then stops a little early or late,
+# and now and then on noise alone), switched on with the camera displacement.
+_FT_NOISE = dict(ft_noise_gain=2.0, ft_noise_onset_task=_CAMERA["camera_onset_task"])
+PRESETS["both"] = DisturbanceConfig(**_COARSE, **_LIGHTING, **_CAMERA, **_FT_NOISE)
 
 
 def preset(name: str) -> DisturbanceConfig:
@@ -184,6 +200,8 @@ class DisturbanceState:
     spindle/socket in its parent's (tool housing) frame. pack_offset: (dx, dy, dyaw) of the pack
     body (m, m, rad; yaw about the pack origin). hex_angles: per screw body (in the model's order
     of ``screw_*`` bodies under ``pack``) the hex angle to set, or None to keep the built ones.
+    ft_noise_scale: factor on the F/T sensor's nominal noise standard deviations (not part of
+    the model: the twin applies it to its sensor, see ``Twin.new_task``).
     """
 
     task_index: int
@@ -194,6 +212,7 @@ class DisturbanceState:
     tool_offset: tuple[float, float, float] = (0.0, 0.0, 0.0)
     pack_offset: tuple[float, float, float] = (0.0, 0.0, 0.0)
     hex_angles: tuple[float, ...] | None = None
+    ft_noise_scale: float = 1.0
 
     @classmethod
     def nominal(cls, task_index: int = 0) -> DisturbanceState:
@@ -327,6 +346,7 @@ class DisturbanceSchedule:
             tool_offset=tool,
             pack_offset=(float(dxy[0]), float(dxy[1]), dyaw),
             hex_angles=hex_angles,
+            ft_noise_scale=1.0 + c.ft_noise_gain if i >= c.ft_noise_onset_task else 1.0,
         )
 
 

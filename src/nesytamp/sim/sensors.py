@@ -14,7 +14,8 @@ the sub-tree below the sensor, world gravity), so it holds at any orientation. A
 tool shows up as an inertial wrench of ~m·a (about 1.4 N at 1 m/s²), as on a real sensor.
 The low-pass is first order (``FtNoise.filter_time_constant_s``, 4 ms), advanced by the
 controller at every control tick; noise is white, seeded, with ATI Axia80-like standard
-deviations, added after the filter.
+deviations times ``noise_scale`` (1 nominally; the F/T-noise disturbance raises it, see
+``set_noise_scale``), added after the filter.
 """
 
 from __future__ import annotations
@@ -63,6 +64,16 @@ class ForceTorqueSensor:
         self._next = 0
         self._tau = noise.filter_time_constant_s
         self._filtered = np.zeros(6)
+        self.noise_scale = 1.0
+
+    def set_noise_scale(self, scale: float) -> None:
+        """Multiply the noise standard deviations by ``scale`` (>= 0) from the next read on.
+        The seeded noise stream is unchanged (scale 1 reads exactly the nominal samples)."""
+        if isinstance(scale, bool) or not (
+            isinstance(scale, int | float) and math.isfinite(scale) and scale >= 0.0
+        ):
+            raise ValueError(f"F/T noise scale must be a finite number >= 0, got {scale!r}")
+        self.noise_scale = float(scale)
 
     def exact(self) -> np.ndarray:
         """The noise-free contact wrench [Fx, Fy, Fz, Tx, Ty, Tz] (N, N·m), sensor frame."""
@@ -99,4 +110,4 @@ class ForceTorqueSensor:
             self._next = 0
         n = self._noise[self._next]
         self._next += 1
-        return self._filtered + n
+        return self._filtered + n * self.noise_scale

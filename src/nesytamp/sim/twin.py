@@ -18,8 +18,8 @@ layout, same commands → bit-identical trajectories, wrenches and images.
 Tasks: ``new_task(i)`` resets the physics (arm at home and at rest, a freshly fastened pack:
 every task removes one screw from a fully seated pack; the clock keeps running), applies the
 disturbances of task ``i`` (lighting, camera displacement, tool wear, the pack moved off its
-drawing: coarse-pose noise is physical, see ``disturbances``) and returns the task with the
-layout's nominal pose as its coarse pose.
+drawing: coarse-pose noise is physical, see ``disturbances``; the F/T noise level, on the
+sensor) and returns the task with the layout's nominal pose as its coarse pose.
 """
 
 from __future__ import annotations
@@ -194,6 +194,7 @@ class Twin:
         self.scene.data.time = clock
         self.disturbance = self.schedule.at(task_index)
         apply_disturbance(self.scene.model, self.disturbance)
+        self._ft.set_noise_scale(self.disturbance.ft_noise_scale)
         mujoco.mj_forward(self.scene.model, self.scene.data)
         self.scene.mechanics.after_step(self.scene.model, self.scene.data)
         self._controller.sync()
