@@ -6,16 +6,18 @@ UR's real-time rate):
 1. A reference path gives the desired nominal TCP pose (straight line, trapezoidal speed).
 2. Differential IK (damped least squares on the nominal TCP: flange pose + nominal tool offset,
    never the live ``socket_tip`` site, see ``kinematics``) turns it into joint references
-   q_ref, clipped to the UR10e's joint speeds. The Jacobian is refreshed every few ticks; the
-   pose error is re-evaluated every tick, so the reference converges exactly.
+   q_ref, clipped to the UR10e's joint speeds. Every ``jacobian_refresh_ticks`` ticks the
+   Jacobian is recomputed and the reference's true pose error is corrected; in between only
+   the change of the desired pose is mapped (quasi-Newton), so the reference converges exactly.
 3. Joint position servos (``ur10e.ServoGains``) track q_ref with velocity feed-forward, gravity
    compensated by MuJoCo's ``gravcomp``. Their finite stiffness is the arm's compliance: a
    guarded stop presses with about the threshold force, a 1 mm lateral push on a held socket
    gives tens of newtons.
-4. Safety, every tick: the F/T force magnitude above ``force_cap_n`` is a protective stop
-   (FORCE_LIMIT: the references are frozen at the measured joint angles); a MuJoCo warning
-   counter that increased or a non-finite state is a FAULT (the simulator is unstable; the
-   result must not be trusted).
+4. Safety, every tick: the F/T force magnitude (the sensor's filtered output, noise included,
+   as the robot sees it) above ``force_cap_n`` is a protective stop (FORCE_LIMIT: the
+   references are frozen at the measured joint angles); a MuJoCo warning counter that
+   increased or a non-finite state is a FAULT (the simulator is unstable; the result must not
+   be trusted).
 
 Guarded moves add lateral admittance across their direction of travel: the reference yields
 to the measured horizontal force component perpendicular to the path with
@@ -24,9 +26,14 @@ descent (Insert) is thus compliant in x and y, so a socket landing on the head's
 centred by it instead of jamming; a horizontal probe (the socketed check pushing ±1 mm) stays
 stiff along its own direction and feels what it pushes against. When a guarded move spins the
 socket and the spindle stalls at ``insert_torque_limit_nm`` (the hex caught a seated head), the
-spin stops and the descent goes on. Spindle turns hold the TCP's
-x/y and regulate the axial force to ``spindle_press_n`` (axial admittance), so an engaged screw
-can rise out of its thread while the socket keeps pressing lightly on it.
+spin stops and the descent goes on. Spindle turns hold the TCP's x/y (with the same lateral
+admittance, in every direction) and regulate the axial force to ``spindle_press_n`` (axial
+admittance), so an engaged screw can rise out of its thread while the socket keeps pressing
+lightly on it, and a socket turning on a head's corners to find the hex angle keeps the spring
+loaded so it snaps over the head when the angle comes.
+
+Force thresholds act on the magnitude of the force vector, so an axial press counts too: relieve
+it (a sub-millimetre lift) before a lateral probe with a threshold below the press force.
 
 The controller never reads the pack's truth; it only sees joint encoders, the spindle encoder
 and motor torque, and the F/T sensor.
@@ -81,9 +88,9 @@ class ControllerConfig:
     # --- safety ---
     force_cap_n: float = 60.0  # protective stop above this contact force magnitude
     # --- guarded moves ---
-    guard_lateral_stiffness_n_m: float = 3000.0  # lateral admittance while guarded
+    guard_lateral_stiffness_n_m: float = 3000.0  # lateral admittance (guarded moves, turns)
     guard_lateral_filter: float = 0.05  # per-tick low-pass on the admittance offset
-    guard_max_lateral_m: float = 0.001  # the admittance yields at most this far
+    guard_max_lateral_m: float = 0.001  # it yields at most this far: the capture tolerance
     insert_torque_limit_nm: float = 0.5  # spindle torque while spinning in a guarded move
     # --- spindle turns ---
     spindle_press_n: float = 8.0  # axial force held on the screw while turning
