@@ -88,11 +88,13 @@ JOINT_RGBA = (0.25, 0.45, 0.70, 1.0)
 class ServoGains:
     """Joint position servos (N·m/rad, N·m·s/rad) and drive inertia (kg·m²) per joint.
 
-    kp sets the arm's stiffness against contact: with these the socket tip holds ~15-40 kN/m
-    depending on the pose, so a 1 mm push gives tens of newtons (as the socketed check needs)
-    while a 10 N contact deflects it by well under a millimetre. kv is near critical damping
-    of each joint's link inertia plus ``armature`` (the reflected rotor inertia through the
-    ~100:1 harmonic drives, which also keeps the light wrist joints from ringing).
+    kp sets the arm's stiffness against contact: with these the socket tip holds 20-27 kN/m
+    laterally over the pack (measured with 20 N pushes), so a 1 mm push gives tens of newtons
+    (as the socketed check needs) while a 10 N contact deflects it by ~0.5 mm; axially the
+    tool's spring-loaded spindle (3 kN/m above its preload) is the softer element. kv is near
+    critical damping of each joint's link inertia plus ``armature`` (the reflected rotor
+    inertia through the ~100:1 harmonic drives, which also keeps the light wrist joints from
+    ringing).
     """
 
     kp: tuple[float, ...] = (40000.0, 40000.0, 20000.0, 4000.0, 4000.0, 4000.0)
