@@ -37,7 +37,7 @@ class SceneConfig:
 
     base_pos / base_yaw: the robot base on the table (world, m / rad). The default yaw π turns
     the base so the arm reaches along +x, to the pack whose centre ``PackLayout`` puts 0.55 m in
-    front of it: every screw is then 0.43-0.70 m from the base axis with the tool pointing
+    front of it: every screw is then 0.51-0.61 m from the base axis with the tool pointing
     down, well inside the UR10e's 1.3 m reach and away from its wrist singularities.
     """
 
