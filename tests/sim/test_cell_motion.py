@@ -179,3 +179,15 @@ def test_home_returns_to_the_home_configuration(twin):
     assert b.move_tcp(TcpPose(x, y, z + 0.01, 0.5), 0.2).ok
     assert twin.home() is MotionStatus.REACHED
     assert np.abs(b.joint_positions() - twin.home_q).max() < 1e-3
+
+
+def test_task_backend_offers_the_protocol_and_nothing_else(twin):
+    view = twin.task_backend
+    assert isinstance(view, RobotBackend)
+    for name in ("scene", "controller", "oracle", "ft", "camera", "__dict__"):
+        assert not hasattr(view, name), name
+    with pytest.raises(AttributeError):
+        view.move_tcp = None
+    twin.reset()
+    assert view.tcp_pose() == twin.backend.tcp_pose()
+    assert not hasattr(view.move_tcp, "__self__")

@@ -1,9 +1,11 @@
 """``MujocoBackend``: the digital twin behind ``nesytamp.execution.backend.RobotBackend``.
 
-What the framework may receive: this backend (through the ``RobotBackend`` methods only). It
-holds the scene, the controller, the sensors and the wrist camera, and nothing that knows where
-the screws really are: the pack's oracles live on ``Twin.oracle``, a separate object the task
-loop is never given.
+What the framework may receive: the ``RobotBackend`` methods only. ``MujocoBackend`` itself
+holds the scene, the controller, the sensors and the wrist camera (for the twin's own tools:
+data generation, benchmarks, tests), and through the scene a determined caller could read the
+model's truth; so the task loop gets ``Twin.task_backend``, a ``BackendView`` that exposes the
+Protocol's methods and nothing else. The pack's oracles live on ``Twin.oracle``, a separate
+object the task loop is never given.
 
 Argument checking happens before anything is commanded: malformed arguments (wrong type, NaN,
 non-positive speed, a threshold above the force cap ...) raise ``ValueError``; a target outside
@@ -289,3 +291,40 @@ class MujocoBackend:
             cy=cam.cy,
             stamp_s=self.scene.time,
         )
+
+
+def _forward(method):
+    """A plain function calling ``method`` (a bound method would expose its ``__self__``)."""
+
+    def call(*args, **kwargs):
+        return method(*args, **kwargs)
+
+    call.__doc__ = method.__doc__
+    call.__name__ = method.__name__
+    return call
+
+
+class BackendView:
+    """Only the ``RobotBackend`` methods of a backend, and no attribute that leads back to its
+    internals: what the framework's task loop is handed (``Twin.task_backend``)."""
+
+    __slots__ = (
+        "capture_rgbd",
+        "guarded_move",
+        "joint_positions",
+        "move_tcp",
+        "read_wrench",
+        "rotate_spindle",
+        "tcp_pose",
+        "time_s",
+    )
+
+    def __init__(self, backend: MujocoBackend) -> None:
+        for name in self.__slots__:
+            object.__setattr__(self, name, _forward(getattr(backend, name)))
+
+    def __setattr__(self, name: str, value: object) -> None:
+        raise AttributeError("BackendView is read-only")
+
+    def __repr__(self) -> str:
+        return "BackendView(RobotBackend of the MuJoCo twin)"

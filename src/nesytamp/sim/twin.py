@@ -2,13 +2,14 @@
 
     twin = Twin.create(seed=7)                 # or layout=..., disturbance=preset("all")
     task = twin.new_task(0)                    # TaskSpec: screw id + the layout's coarse pose
-    run_task_loop(task, backend=twin.backend)  # the framework gets the backend only
+    run_task_loop(task, backend=twin.task_backend)  # the framework: Protocol methods only
     twin.oracle.is_removed(task.screw_id)      # graded truth, for evaluation and labels only
 
-What the framework may receive: ``twin.backend`` (a ``RobotBackend``) and the ``TaskSpec``.
-What it must never receive: ``twin.oracle`` (``PackOracle``: true screw poses, engagement,
-removal), ``twin.scene`` and ``twin.schedule`` (they expose the model's truth), and the twin
-itself. The backend holds no reference to the oracle.
+What the framework may receive: ``twin.task_backend`` (a ``BackendView``: the ``RobotBackend``
+methods and nothing else) and the ``TaskSpec``. What it must never receive: ``twin.oracle``
+(``PackOracle``: true screw poses, engagement, removal), ``twin.scene``, ``twin.schedule`` and
+``twin.backend`` (the full ``MujocoBackend``, whose scene exposes the model's truth; for the
+twin's own tools), and the twin itself.
 
 Randomness: one ``seed`` drives everything of a run through independent streams: the F/T noise,
 the camera noise, and the disturbance schedule (``DisturbanceSchedule(config, seed)``). The pack
@@ -31,7 +32,7 @@ import numpy as np
 
 from nesytamp.execution.backend import MotionStatus, TcpPose
 from nesytamp.execution.primitive import TaskSpec
-from nesytamp.sim.backend import BackendLimits, MujocoBackend, WorkspaceLimits
+from nesytamp.sim.backend import BackendLimits, BackendView, MujocoBackend, WorkspaceLimits
 from nesytamp.sim.controller import CellController, ControllerConfig, Stop
 from nesytamp.sim.disturbances import (
     DisturbanceConfig,
@@ -92,6 +93,7 @@ class Twin:
             rng=cam_rng,
             limits=config.limits,
         )
+        self.task_backend = BackendView(self.backend)
         self.oracle = PackOracle(self.scene.model, self.scene.data, self.layout)
         self.schedule = DisturbanceSchedule(config.disturbance, self.seed)
         self.disturbance: DisturbanceState = DisturbanceState.nominal()
