@@ -10,15 +10,25 @@ own name for perception to read (``Insert`` → ``InsertRecord``, ``Disassemble`
 Heights are relative to the screw pose the tool is aligned to (``ctx.pose_estimate``, z = top
 of the head): *hover* = the socket tip ``hover_m`` above it, where the wrist camera sees the
 head and where Move and the Mate primitives leave the tool (the state ``above_screw``).
+
+Option (off by default, the paper's behaviour): ``explore_after_failed_inserts = k`` makes
+``Mate_force`` run the slower exploratory program of ``nesytamp.execution.exploration`` (several
+probes, the medoid estimate) once the task has had k failed Inserts.
 """
 
 from __future__ import annotations
 
 import math
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 from nesytamp.execution.backend import MotionResult, MotionStatus, TcpPose
+from nesytamp.execution.exploration import (
+    INSERT_COUNT_LOG,
+    ExploreConfig,
+    explore_force,
+    inserts_run,
+)
 from nesytamp.execution.primitive import (
     OutcomeStatus,
     Primitive,
@@ -43,6 +53,8 @@ class PrimitiveConfig:
     plus a margin). The contact programs' own parameters (the Mate_force touches, the Insert
     descent and turns) are the defaults of ``nesytamp.execution.probes``, tuned there, on which
     the force models were pretrained: a primitive must sense exactly as the pretraining did.
+    ``explore_after_failed_inserts``: 0 = never explore; k >= 1 = from the k-th failed Insert of
+    a task on, Mate_force runs ``explore`` (``nesytamp.execution.exploration``).
     """
 
     hover_m: float = 0.03
@@ -52,8 +64,15 @@ class PrimitiveConfig:
     unscrew_speed_rad_s: float = 12.0
     unscrew_torque_limit_nm: float = 10.0
     retract_m: float = 0.03
+    explore_after_failed_inserts: int = 0
+    explore: ExploreConfig = field(default_factory=ExploreConfig)
 
     def __post_init__(self) -> None:
+        k = self.explore_after_failed_inserts
+        if isinstance(k, bool) or not isinstance(k, int) or k < 0:
+            raise ValueError(
+                f"PrimitiveConfig.explore_after_failed_inserts must be an int >= 0, got {k!r}"
+            )
         for name in (
             "hover_m",
             "travel_speed_m_s",
@@ -176,6 +195,9 @@ class MateForce:
         res = _lift_then_move(ctx, hover_pose(center, self.config.hover_m), self.config)
         if (failed := _outcome(res, "Mate_force hover", ctx, t0)) is not None:
             return failed
+        k = self.config.explore_after_failed_inserts
+        if k and inserts_run(ctx) >= k:
+            return self._explore(ctx, center, t0)
         try:
             probe = run_force_probe(ctx.backend, center, ctx.rng)
         except ProbeMotionError as exc:
@@ -187,6 +209,30 @@ class MateForce:
             return failed
         ctx.pose_estimate = estimate
         return _done(ctx, t0, pose_estimate=estimate, input_refs=(estimate.input_ref or "",))
+
+    def _explore(self, ctx: TaskContext, center, t0: float) -> PrimitiveOutcome:
+        cfg = self.config
+        try:
+            found = explore_force(
+                ctx,
+                center,
+                cfg.explore,
+                lambda c: _lift_then_move(ctx, hover_pose(c, cfg.hover_m), cfg),
+            )
+        except ProbeMotionError as exc:
+            return _probe_failure(exc, ctx, t0)
+        ctx.logs[self.name] = found.probe
+        estimate = found.estimate
+        res = _lift_then_move(ctx, hover_pose(estimate.pose, cfg.hover_m), cfg)
+        if failed := _outcome(res, "Mate_force align", ctx, t0, pose_estimate=estimate):
+            return failed
+        ctx.pose_estimate = estimate
+        refs = tuple(e.input_ref or "" for e in found.estimates)
+        message = (
+            f"exploratory: {len(refs)} probes, spread {found.spread_m * 1e3:.2f} mm, "
+            f"kept probe {found.chosen}"
+        )
+        return _done(ctx, t0, pose_estimate=estimate, input_refs=refs, message=message)
 
 
 @dataclass
@@ -202,6 +248,7 @@ class Insert:
         t0 = ctx.backend.time_s()
         if ctx.pose_estimate is None:
             return PrimitiveOutcome(OutcomeStatus.FAILED, "Insert: no pose estimate to insert at")
+        ctx.logs[INSERT_COUNT_LOG] = inserts_run(ctx) + 1  # for Mate_force's exploration option
         try:
             record = run_insert(ctx.backend, ctx.pose_estimate.pose)
         except ProbeMotionError as exc:

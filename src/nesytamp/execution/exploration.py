@@ -1,0 +1,123 @@
+"""Exploratory Mate_force: the slower fallback for a task whose Inserts keep failing.
+
+Why: when every modality is disturbed at once (F/T noise with a displaced camera, say), one
+force probe can give an outlier estimate, and the paper's loop then alternates vision and force
+until n_th replans. The forward flow switches ``Mate_force`` to this program from the k-th
+failed Insert of a task on (``PrimitiveConfig.explore_after_failed_inserts``; 0 = never, the
+paper's behaviour):
+
+- ``probes`` standard force probes (``run_force_probe`` with its default ``ProbeConfig``: the
+  touch program the force model was pretrained on, so every record stays in its distribution),
+  the first centred on the current estimate, the others on a circle of ``radius_m`` around it
+  at evenly spaced angles with a random phase (the task's rng): more touches over a wider area;
+- each probe is estimated by f_F; the estimate kept is the **medoid**, the one whose summed
+  planar distance to the others is smallest (ties: the earlier probe), so one outlier probe
+  cannot move the tool. It is the model's own output for one stored input, so the backward flow
+  can relabel that input like any other force estimate.
+
+It costs ``probes`` times the touches and motions of one Mate_force. Failed Inserts are counted
+per task in ``ctx.logs[INSERT_COUNT_LOG]`` (by ``Insert``): when a Mate runs again, every
+earlier Insert of the task left the socket unengaged (the domain plans a Mate only then).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from nesytamp.execution.backend import MotionResult
+from nesytamp.execution.primitive import TaskContext
+from nesytamp.execution.probes import ForceProbe, ProbeMotionError, run_force_probe
+from nesytamp.values import PoseEstimate
+
+INSERT_COUNT_LOG = "Insert.count"
+"""``ctx.logs`` key: how many Inserts this task has run (an int, written by ``Insert``)."""
+
+MAX_RADIUS_M = 0.005  # the force model was pretrained on probes centred up to 5 mm off the head
+
+
+@dataclass(frozen=True)
+class ExploreConfig:
+    """``probes``: standard probes per exploratory Mate (>= 2; 3 outvotes one outlier);
+    ``radius_m``: distance of the extra probe centres from the current estimate (m, at most
+    5 mm: the pretraining range of probe centre errors)."""
+
+    probes: int = 3
+    radius_m: float = 0.0015
+
+    def __post_init__(self) -> None:
+        if isinstance(self.probes, bool) or not isinstance(self.probes, int) or self.probes < 2:
+            raise ValueError(f"ExploreConfig.probes must be an int >= 2, got {self.probes!r}")
+        r = self.radius_m
+        if not (isinstance(r, int | float) and math.isfinite(r) and 0.0 <= r <= MAX_RADIUS_M):
+            raise ValueError(f"ExploreConfig.radius_m must be in [0, {MAX_RADIUS_M}], got {r!r}")
+
+
+def inserts_run(ctx: TaskContext) -> int:
+    """How many Inserts the current task has run so far."""
+    return int(ctx.logs.get(INSERT_COUNT_LOG, 0))
+
+
+@dataclass(frozen=True)
+class Exploration:
+    """What an exploratory Mate found: ``estimate`` (the medoid, = ``estimates[chosen]``), every
+    probe's estimate in probe order, ``probe`` the medoid's record, and ``spread_m`` the
+    largest planar distance between two estimates (how much the probes disagreed)."""
+
+    estimate: PoseEstimate
+    estimates: tuple[PoseEstimate, ...]
+    chosen: int
+    probe: ForceProbe
+    spread_m: float
+
+
+def probe_centres(
+    center: Sequence[float], cfg: ExploreConfig, rng: np.random.Generator
+) -> list[tuple[float, float, float, float]]:
+    """The current estimate, then ``probes - 1`` points on the circle of ``radius_m`` around
+    it (same z and θ), evenly spaced from a random phase."""
+    x, y, z, th = (float(v) for v in center)
+    phase = float(rng.uniform(0.0, 2.0 * math.pi))
+    out = [(x, y, z, th)]
+    n = cfg.probes - 1
+    for k in range(n):
+        a = phase + 2.0 * math.pi * k / n
+        out.append((x + cfg.radius_m * math.cos(a), y + cfg.radius_m * math.sin(a), z, th))
+    return out
+
+
+def medoid(estimates: Sequence[PoseEstimate]) -> int:
+    """Index of the estimate with the smallest summed planar distance to the others."""
+    xy = np.array([e.pose[:2] for e in estimates])
+    cost = np.linalg.norm(xy[:, None, :] - xy[None, :, :], axis=2).sum(axis=1)
+    return int(np.argmin(cost))  # argmin keeps the first of equal costs
+
+
+def explore_force(
+    ctx: TaskContext,
+    center: Sequence[float],
+    cfg: ExploreConfig,
+    go_hover: Callable[[tuple[float, float, float, float]], MotionResult],
+) -> Exploration:
+    """Run the exploratory probes around ``center`` (world [x, y, z, θ]) and pick the medoid.
+
+    ``go_hover(pose)`` brings the tool to hover over ``pose`` (the calling primitive's own
+    motion, e.g. lift then move); a hover that does not end as planned, or a probe motion that
+    does not, raises ``ProbeMotionError`` for the primitive to turn into its outcome.
+    """
+    estimates: list[PoseEstimate] = []
+    probes: list[ForceProbe] = []
+    for k, c in enumerate(probe_centres(center, cfg, ctx.rng)):
+        res = go_hover(c)
+        if not res.ok:
+            raise ProbeMotionError(f"exploratory probe {k} hover", res)
+        probe = run_force_probe(ctx.backend, c, ctx.rng)
+        probes.append(probe)
+        estimates.append(ctx.perception.estimate_pose_force(probe, ctx))
+    i = medoid(estimates)
+    xy = np.array([e.pose[:2] for e in estimates])
+    spread = float(np.linalg.norm(xy[:, None, :] - xy[None, :, :], axis=2).max())
+    return Exploration(estimates[i], tuple(estimates), i, probes[i], spread)

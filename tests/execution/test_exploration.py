@@ -1,0 +1,124 @@
+"""The exploratory Mate_force option (issue 7): after k failed Inserts of a task, several
+standard force probes around the estimate and the medoid estimate.
+
+Force "perception" here is a test-only stand-in returning the twin's true pose plus a chosen
+error per probe (allowed: the test checks the motion program, not the force model).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from nesytamp.execution.exploration import (
+    INSERT_COUNT_LOG,
+    ExploreConfig,
+    inserts_run,
+    medoid,
+    probe_centres,
+)
+from nesytamp.execution.primitive import OutcomeStatus, TaskContext
+from nesytamp.execution.primitives import PrimitiveConfig, make_primitives
+from nesytamp.execution.probes import ForceProbe
+from nesytamp.values import Modality, PoseEstimate
+
+
+class ScriptedForce:
+    """Estimate k = true pose + errors[k] (m, x/y); records each probe's centre."""
+
+    def __init__(self, oracle, errors):
+        self.oracle, self.errors = oracle, list(errors)
+        self.centres: list[tuple[float, ...]] = []
+
+    def evaluate(self, predicate, ctx):
+        return None
+
+    def estimate_pose_vision(self, frame, ctx):  # pragma: no cover - not used here
+        raise AssertionError("not used")
+
+    def estimate_pose_force(self, probe, ctx):
+        assert isinstance(probe, ForceProbe) and probe.n_touches == 7  # the standard program
+        k = len(self.centres)
+        self.centres.append(probe.center)
+        x, y, z, _ = self.oracle.screw_pose(ctx.task.screw_id)
+        dx, dy = self.errors[k]
+        return PoseEstimate((x + dx, y + dy, z, probe.center[3]), Modality.FORCE, "f@0", f"p/{k}")
+
+
+@pytest.fixture(scope="module")
+def twin():
+    from nesytamp.sim.disturbances import preset
+    from nesytamp.sim.twin import Twin
+
+    t = Twin.create(seed=11, disturbance=preset("coarse"))
+    yield t
+    t.close()
+
+
+def _ctx(twin, index, perception, inserts):
+    task = twin.new_task(index)
+    ctx = TaskContext(task, twin.backend, perception, np.random.default_rng(index))
+    ctx.pose_estimate = PoseEstimate(task.coarse_pose, Modality.SYMBOLIC)
+    if inserts:
+        ctx.logs[INSERT_COUNT_LOG] = inserts
+    return ctx
+
+
+def test_config_validation_names_the_field() -> None:
+    with pytest.raises(ValueError, match="explore_after_failed_inserts"):
+        PrimitiveConfig(explore_after_failed_inserts=-1)
+    with pytest.raises(ValueError, match="probes"):
+        ExploreConfig(probes=1)
+    with pytest.raises(ValueError, match="radius_m"):
+        ExploreConfig(radius_m=0.01)
+
+
+def test_probe_centres_ring_and_medoid() -> None:
+    rng = np.random.default_rng(0)
+    cs = probe_centres((0.1, 0.2, 0.05, 0.3), ExploreConfig(probes=4, radius_m=0.002), rng)
+    assert cs[0] == (0.1, 0.2, 0.05, 0.3)
+    assert [round(math.hypot(c[0] - 0.1, c[1] - 0.2), 9) for c in cs[1:]] == [0.002] * 3
+    assert all(c[2:] == (0.05, 0.3) for c in cs)
+    est = [PoseEstimate((x, 0.0, 0.0, 0.0), Modality.FORCE) for x in (0.0, 0.0004, 0.009)]
+    assert medoid(est) == 1  # closest to the others; the outlier at 9 mm is never kept
+    assert medoid(est[:1] * 2) == 0  # ties keep the earlier probe
+
+
+def test_insert_counts_its_runs(twin) -> None:
+    prims = make_primitives()
+    ctx = _ctx(twin, 0, ScriptedForce(twin.oracle, []), 0)
+    assert inserts_run(ctx) == 0
+    prims["Insert"].execute(ctx)
+    prims["Insert"].execute(ctx)
+    assert ctx.logs[INSERT_COUNT_LOG] == 2
+
+
+def test_below_k_failed_inserts_mate_force_probes_once(twin) -> None:
+    prims = make_primitives(PrimitiveConfig(explore_after_failed_inserts=2))
+    force = ScriptedForce(twin.oracle, [(0.0, 0.0)])
+    ctx = _ctx(twin, 1, force, inserts=1)
+    out = prims["Mate_force"].execute(ctx)
+    assert out.status is OutcomeStatus.DONE and len(force.centres) == 1
+    assert out.input_refs == ("p/0",)
+
+
+def test_after_k_failed_inserts_the_medoid_outvotes_an_outlier_probe(twin) -> None:
+    cfg = PrimitiveConfig(explore_after_failed_inserts=2, explore=ExploreConfig(3, 0.0015))
+    prims = make_primitives(cfg)
+    # The first probe (at the current estimate) is an outlier 4 mm off; the others agree.
+    force = ScriptedForce(twin.oracle, [(0.004, 0.0), (0.0002, 0.0), (0.0, -0.0001)])
+    ctx = _ctx(twin, 2, force, inserts=2)
+    start = ctx.pose_estimate.pose
+    out = prims["Mate_force"].execute(ctx)
+    assert out.status is OutcomeStatus.DONE, out.message
+    assert len(force.centres) == 3 and out.input_refs == ("p/0", "p/1", "p/2")
+    # Probes around the estimate: the first at it, the others 1.5 mm away.
+    assert force.centres[0][:2] == pytest.approx(start[:2])
+    radii = [math.hypot(c[0] - start[0], c[1] - start[1]) for c in force.centres[1:]]
+    assert radii == pytest.approx([0.0015, 0.0015], abs=1e-9)
+    assert out.pose_estimate.input_ref == "p/1" and ctx.pose_estimate is out.pose_estimate
+    assert "exploratory: 3 probes" in out.message and "kept probe 1" in out.message
+    # The tool hovers over the kept estimate: within 0.3 mm of the true axis.
+    assert math.hypot(*twin.oracle.socket_offset(ctx.task.screw_id)[:2]) < 0.0004
