@@ -26,7 +26,7 @@ Procedure of one update of model M (paper §IV-B "Continual Learning Trigger", t
    ``perception.training.HeldOutEvaluator``: the training loss, MSE of the pose target or
    cross-entropy, on the held-out inputs) is not worse than the served model's
    (``candidate <= served``); with no held-out sample it is rejected, since nothing shows it
-   is not worse.
+   is not worse, and so it is when either loss is NaN or the candidate's is infinite.
 5. Register and promote — the candidate is registered whatever the gate decided (every version
    is kept), with its lineage: parent version, the sample ids used for training and for
    validation, the rule mix, metrics and the gate decision. If accepted, the registry promotes
@@ -46,6 +46,7 @@ and raised in the loop as ``UpdateFailedError`` at the next ``on_task_end``/``wa
 from __future__ import annotations
 
 import enum
+import math
 import threading
 import time
 import traceback
@@ -444,6 +445,8 @@ class ContinualUpdater:
         metrics = {"holdout_loss_served": served, "holdout_loss_candidate": cand}
         if cand != cand or served != served:  # NaN: nothing can be concluded
             return False, f"gate: held-out loss is NaN (served {served}, cand {cand})", metrics
+        if not math.isfinite(cand):  # inf <= inf would read as "not worse"
+            return False, f"gate: candidate's held-out loss is {cand}, not a usable model", metrics
         if cand <= served:
             return True, f"gate: held-out loss {cand:.4g} <= served {served:.4g}", metrics
         return False, f"gate: held-out loss {cand:.4g} > served {served:.4g}: worse", metrics
