@@ -267,6 +267,10 @@ class CellController:
             return Stop.FAULT
         return None
 
+    def _force_magnitude(self) -> float:
+        w = self.last_wrench
+        return math.sqrt(w[0] * w[0] + w[1] * w[1] + w[2] * w[2])
+
     def _protective_stop(self) -> None:
         self.sync()
 
@@ -284,27 +288,27 @@ class CellController:
         The feed-forward is the path's own twist ``v_ff`` (linear m/s, angular rad/s) mapped
         to the joints, never the finite difference of q_ref: differencing the admittance and
         IK corrections would kick the servos' damping with every noisy force sample."""
-        e = np.zeros(6)
-        if jinv is None or tick % self.config.jacobian_refresh_ticks == 0:
+        full = jinv is None or tick % self.config.jacobian_refresh_ticks == 0
+        if full:
             # Full step: fresh Jacobian and the true pose error of the reference.
             jac, p, r = self.kin.jacobian(self.q_ref)
             lam2 = self.config.ik_damping**2
             jinv = jac.T @ np.linalg.inv(jac @ jac.T + lam2 * np.eye(6))
+            e = np.empty(6)
             e[:3] = p_des - p
             e[3:] = rotation_error(tool_down_rotation(yaw_des), r)
+            dq = jinv @ e
         else:
             # In between: map only the change of the desired pose (quasi-Newton); whatever
             # this leaves is removed at the next full step.
             lp, lyaw = self._ik_last
-            e[:3] = p_des - lp
-            e[5] = yaw_des - lyaw
+            dq = jinv[:, :3] @ (p_des - lp) + jinv[:, 5] * (yaw_des - lyaw)
         self._ik_last = (p_des.copy(), yaw_des)
-        dq = jinv @ e
         scale = float(np.max(np.abs(dq) * self._inv_step_limit))
         if scale > 1.0:
             dq /= scale
         q = self.q_ref + dq
-        if (q < self.kin.lower).any() or (q > self.kin.upper).any():
+        if full and ((q < self.kin.lower).any() or (q > self.kin.upper).any()):
             q = np.clip(q, self.kin.lower, self.kin.upper)
         self.q_ref = q
         if v_ff is None:
@@ -324,7 +328,7 @@ class CellController:
         want -= (want @ along) * along
         want /= cfg.guard_lateral_stiffness_n_m
         offset += cfg.guard_lateral_filter * (want - offset)
-        norm = float(np.linalg.norm(offset))
+        norm = math.hypot(offset[0], offset[1])
         if norm > cfg.guard_max_lateral_m:
             offset *= cfg.guard_max_lateral_m / norm
 
@@ -421,7 +425,7 @@ class CellController:
             if fault is not None:
                 stop = fault
                 break
-            f = float(np.linalg.norm(self.last_wrench[:3]))
+            f = self._force_magnitude()
             self._log(log, tick, f)
             if f > cfg.force_cap_n:
                 stop = Stop.FORCE_LIMIT
@@ -533,7 +537,7 @@ class CellController:
                 break
             torque = abs(float(d.actuator_force[act]))
             log.max_torque = max(log.max_torque, torque)
-            f = float(np.linalg.norm(self.last_wrench[:3]))
+            f = self._force_magnitude()
             self._log(log, tick, f)
             if f > cfg.force_cap_n:
                 stop = Stop.FORCE_LIMIT
@@ -577,7 +581,7 @@ class CellController:
             if fault is not None:
                 self._protective_stop()
                 return fault
-            if float(np.linalg.norm(self.last_wrench[:3])) > self.config.force_cap_n:
+            if self._force_magnitude() > self.config.force_cap_n:
                 self._protective_stop()
                 return Stop.FORCE_LIMIT
             d = self.scene.data
