@@ -1,0 +1,311 @@
+"""One closed-loop run on the twin: tasks through the forward flow, the backward learning flow
+after each, background model updates, and everything recorded to disk.
+
+    run = ClosedLoopRun(RunConfig(seed=0, scenario="all"), out=Path("runs/exp"))
+    summary = run.run()          # per-iteration SUS / n̄, written under out/
+
+Wiring (what each part may see):
+
+    Twin ──backend──► primitives, NeuralPerception ──► ForwardFlow ──trace──► LearningHook
+      │                                                     │                   (backward flow
+      └──oracle──► GradingHook (truth log; read only by grading after the fact)  → buffers →
+                   harness: was the screw really removed?                        updater)
+
+The flow, perception and learning get the backend only; the oracle goes to the grading hook
+and the harness's removal check, which grade and never label.
+
+On disk, under ``out``: ``config.json`` (run config, seed, code version), ``tasks.jsonl`` (one
+record per task), ``traces.jsonl`` (the full trace of each task, ``nesytamp.trace`` JSON form),
+``metrics.json`` (SUS and n̄ per iteration, label precision per rule, pose errors),
+``updates.json`` (every background update: model, version, samples, duration, promoted or not),
+``models/`` (the model registry: every version with its lineage), ``buffer.sqlite`` (the sample
+buffers), ``sensors.sqlite`` (every sensed input), ``truth.json`` (the graded truth per input).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import shutil
+import time
+from collections.abc import Callable
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from nesytamp.domain import load_domain
+from nesytamp.execution.primitive import TaskContext
+from nesytamp.execution.primitives import PrimitiveConfig, make_primitives
+from nesytamp.experiments.grading import GradingHook
+from nesytamp.experiments.metrics import TaskOutcome, per_iteration
+from nesytamp.forward_flow import FlowConfig, ForwardFlow
+from nesytamp.learning.backward import BackwardFlow
+from nesytamp.learning.buffer import SampleBuffer
+from nesytamp.learning.grading import precision
+from nesytamp.learning.hook import LearningHook
+from nesytamp.learning.samples import model_kinds
+from nesytamp.learning.updater import perception_updater
+from nesytamp.perception.checkpoint import code_version
+from nesytamp.perception.neural import NeuralPerception
+from nesytamp.perception.registry import ModelRegistry
+from nesytamp.perception.store import SensorStore
+from nesytamp.planning.planner import UPPlanner
+from nesytamp.sim.disturbances import DisturbanceConfig, preset
+from nesytamp.sim.twin import Twin
+from nesytamp.trace import TaskStatus, trace_to_dict
+
+DEFAULT_PRETRAINED = Path("runs/pretrain")
+
+
+class RunError(RuntimeError):
+    """The run cannot start (missing pretrained models, output directory in use...)."""
+
+
+@dataclass(frozen=True)
+class RunConfig:
+    """One run. ``iterations``: stop once this many iterations have been seen (iteration k =
+    tasks that started with k model updates applied); ``tasks_last_iteration``: how many tasks
+    the last iteration runs; ``max_tasks`` bounds the run whatever happens. ``learning=False``
+    freezes the models (the no-continual-learning ablation). ``rules``: the backward flow's
+    rule set; ``gate``: validate candidates before promotion (off in paper mode)."""
+
+    seed: int = 0
+    scenario: str = "all"
+    disturbance: DisturbanceConfig | None = None  # overrides the preset named by ``scenario``
+    iterations: int = 4
+    tasks_last_iteration: int = 40
+    max_tasks: int = 600
+    n_th: int = 10
+    threshold: int = 75
+    rules: str = "paper"
+    gate: bool = False
+    learning: bool = True
+    pretrained: str = str(DEFAULT_PRETRAINED)
+
+    def __post_init__(self) -> None:
+        for name in ("iterations", "tasks_last_iteration", "max_tasks", "n_th", "threshold"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, int) or v < 1:
+                raise ValueError(f"RunConfig.{name} must be an int >= 1, got {v!r}")
+        if isinstance(self.seed, bool) or not isinstance(self.seed, int) or self.seed < 0:
+            raise ValueError(f"RunConfig.seed must be an int >= 0, got {self.seed!r}")
+
+    def disturbance_config(self) -> DisturbanceConfig:
+        return self.disturbance if self.disturbance is not None else preset(self.scenario)
+
+
+@dataclass
+class TaskRecord:
+    """What the harness keeps of one task (``tasks.jsonl``)."""
+
+    index: int
+    task_id: str
+    screw_id: str
+    iteration: int
+    status: str
+    replans: int
+    removed: bool  # graded by the oracle: was the screw really out at the end?
+    plans: list[list[str]]
+    served: dict[str, str | None]
+    samples: int
+    sim_s: float
+    wall_s: float
+    wall_perception_s: float = 0.0
+    message: str = ""
+    verdicts: dict[str, int] = field(default_factory=dict)
+
+
+class _Timed:
+    """Wraps perception to measure its share of the wall time (benchmarks, reports)."""
+
+    def __init__(self, inner: NeuralPerception) -> None:
+        self.inner = inner
+        self.seconds = 0.0
+
+    def _time(self, fn, *args):
+        t0 = time.perf_counter()
+        try:
+            return fn(*args)
+        finally:
+            self.seconds += time.perf_counter() - t0
+
+    def evaluate(self, predicate, ctx):
+        return self._time(self.inner.evaluate, predicate, ctx)
+
+    def estimate_pose_vision(self, frame, ctx):
+        return self._time(self.inner.estimate_pose_vision, frame, ctx)
+
+    def estimate_pose_force(self, probe, ctx):
+        return self._time(self.inner.estimate_pose_force, probe, ctx)
+
+
+class ClosedLoopRun:
+    """Builds every part of one run and runs its tasks (see the module docstring)."""
+
+    def __init__(self, config: RunConfig, out: Path | str, overwrite: bool = False) -> None:
+        self.config = config
+        self.out = Path(out)
+        if (self.out / "tasks.jsonl").exists() and not overwrite:
+            raise RunError(f"{self.out} already holds a run; pass overwrite=True to replace it")
+        pre = Path(config.pretrained) / "models"
+        if not pre.is_dir():
+            raise RunError(
+                f"no pretrained models at {pre}: run `nesytamp pretrain --out "
+                f"{config.pretrained}` first"
+            )
+        if self.out.exists() and overwrite:
+            shutil.rmtree(self.out)
+        self.out.mkdir(parents=True, exist_ok=True)
+        shutil.copytree(pre, self.out / "models")
+
+        self.domain = load_domain()
+        self.twin = Twin.create(seed=config.seed, disturbance=config.disturbance_config())
+        self.registry = ModelRegistry(self.out / "models")
+        self.store = SensorStore(self.out / "sensors.sqlite")
+        self.perception = _Timed(NeuralPerception(self.registry, self.store, self.domain))
+        self.buffer = SampleBuffer(self.out / "buffer.sqlite", model_kinds(self.domain.neural()))
+        self.updater = (
+            perception_updater(
+                self.buffer,
+                self.registry,
+                self.store,
+                threshold=config.threshold,
+                gate=config.gate,
+                seed=config.seed,
+            )
+            if config.learning
+            else None
+        )
+        self.backward = BackwardFlow(self.domain, config.rules)
+        self.learning_hook = LearningHook(self.backward, self.updater)
+        self.grading = GradingHook(self.twin.oracle, self.twin.layout)
+        self.flow = ForwardFlow(
+            self.domain,
+            UPPlanner(self.domain),
+            make_primitives(PrimitiveConfig()),
+            FlowConfig(n_th=config.n_th),
+            hooks=[self.grading, self.learning_hook],
+        )
+        self.records: list[TaskRecord] = []
+        cfg = asdict(config) | {"disturbance": asdict(config.disturbance_config())}
+        (self.out / "config.json").write_text(
+            json.dumps({"config": cfg, "code_version": code_version()}, indent=2, default=str)
+        )
+
+    @property
+    def iteration(self) -> int:
+        return self.updater.iteration if self.updater is not None else 0
+
+    def run_task(self, index: int) -> TaskRecord:
+        iteration = self.iteration
+        served = dict(self.perception.inner.served_versions())
+        task = self.twin.new_task(index)
+        rng = np.random.default_rng([self.config.seed, index])
+        ctx = TaskContext(task, self.twin.task_backend, self.perception, rng)
+        t0, s0, p0 = time.perf_counter(), self.twin.task_backend.time_s(), self.perception.seconds
+        trace = self.flow.run(ctx)
+        wall = time.perf_counter() - t0
+        corrections = self.learning_hook.corrections[-1]
+        removed = self.twin.oracle.is_removed(task.screw_id)
+        if trace.status is TaskStatus.SUCCESS and not removed:
+            # The flow believed the goal verified but the screw is still in: a false success.
+            message = f"{trace.message}; oracle: screw NOT removed"
+        else:
+            message = trace.message
+        verdicts: dict[str, int] = {}
+        for d in corrections.decisions:
+            key = f"{d.rule}:{d.verdict}"
+            verdicts[key] = verdicts.get(key, 0) + 1
+        record = TaskRecord(
+            index=index,
+            task_id=task.task_id,
+            screw_id=task.screw_id,
+            iteration=iteration,
+            status=str(trace.status),
+            replans=trace.replans,
+            removed=removed,
+            plans=[list(p) for p in trace.plans],
+            served=served,
+            samples=len(corrections.samples),
+            sim_s=self.twin.task_backend.time_s() - s0,
+            wall_s=wall,
+            wall_perception_s=self.perception.seconds - p0,
+            message=message,
+            verdicts=verdicts,
+        )
+        with open(self.out / "tasks.jsonl", "a") as f:
+            f.write(json.dumps(asdict(record)) + "\n")
+        with open(self.out / "traces.jsonl", "a") as f:
+            f.write(json.dumps(trace_to_dict(trace)) + "\n")
+        self.records.append(record)
+        return record
+
+    def done(self) -> bool:
+        cfg = self.config
+        if len(self.records) >= cfg.max_tasks:
+            return True
+        if self.updater is None:
+            return False
+        if self.iteration >= cfg.iterations:
+            return True
+        last = cfg.iterations - 1
+        return sum(r.iteration == last for r in self.records) >= cfg.tasks_last_iteration
+
+    def run(self, progress: Callable[[TaskRecord], None] | None = None) -> dict[str, Any]:
+        index = 0
+        try:
+            while not self.done():
+                record = self.run_task(index)
+                index += 1
+                if progress is not None:
+                    progress(record)
+        finally:
+            if self.updater is not None:
+                self.updater.close(timeout=120)
+            self.twin.close()
+        return self.write_summary()
+
+    def write_summary(self) -> dict[str, Any]:
+        n_th = self.config.n_th
+        outcomes = [
+            TaskOutcome(
+                r.iteration,
+                r.replans,
+                r.status == TaskStatus.SUCCESS,
+                faulted=r.status == TaskStatus.FAULTED,
+            )
+            for r in self.records
+        ]
+        rows = per_iteration(outcomes, n_th)
+        samples = [s.sample for m in self.buffer.models for s in self.buffer.all(m)]
+        prec = precision(samples, self.grading.truth, skip_missing=True)
+        accuracy = {k: v[0] / v[1] for k, v in self.grading.hits.items() if v[1]}
+        removed = {
+            it: sum(r.removed for r in self.records if r.iteration == it)
+            / max(1, sum(r.iteration == it for r in self.records))
+            for it in sorted({r.iteration for r in self.records})
+        }
+        summary = {
+            "iterations": [asdict(r) for r in rows],
+            "removed_rate": removed,
+            "label_precision": {
+                k: {"correct": v.correct, "total": v.total} for k, v in prec.items()
+            },
+            "online_accuracy": accuracy,
+            "pose_errors": self.grading.pose_errors,
+            "tasks": len(self.records),
+            "wall_s": sum(r.wall_s for r in self.records),
+            "sim_s": sum(r.sim_s for r in self.records),
+        }
+        (self.out / "metrics.json").write_text(json.dumps(summary, indent=2))
+        events = [] if self.updater is None else [_event(e) for e in self.updater.events()]
+        (self.out / "updates.json").write_text(json.dumps(events, indent=2, default=str))
+        self.grading.truth.save(self.out / "truth.json")
+        return summary
+
+
+def _event(e: Any) -> dict[str, Any]:
+    d = asdict(e) if hasattr(e, "__dataclass_fields__") else dict(vars(e))
+    return {k: (v if not isinstance(v, float) or math.isfinite(v) else None) for k, v in d.items()}
