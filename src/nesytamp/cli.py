@@ -91,3 +91,88 @@ def plan(
     typer.echo(f"engine: {result.engine}, {result.seconds * 1e3:.2f} ms")
     if not result.solved:
         raise typer.Exit(code=1)
+
+
+def _run_config(seed: int, scenario: str, pretrained: Path, **kw):
+    from nesytamp.experiments.closed_loop import RunConfig
+
+    try:
+        return RunConfig(seed=seed, scenario=scenario, pretrained=str(pretrained), **kw)
+    except (ValueError, KeyError) as exc:
+        raise _fail(str(exc)) from exc
+
+
+@app.command()
+def task(
+    index: Annotated[
+        int, typer.Option("--index", "-i", help="Task index (sets screw and disturbances).")
+    ] = 60,
+    scenario: Annotated[str, typer.Option(help="Disturbance scenario (preset name).")] = "camera",
+    seed: Annotated[int, typer.Option(help="Seed of the twin and the task.")] = 0,
+    pretrained: Annotated[
+        Path, typer.Option(help="Pretraining output (from `nesytamp pretrain`).")
+    ] = Path("runs/pretrain"),
+    out: Annotated[Path, typer.Option(help="Where the task's records go.")] = Path("runs/task"),
+) -> None:
+    """Run one screw removal on the twin through the forward flow and print the step trace.
+
+    The default (task 60 of the `camera` scenario, the first with the camera displaced)
+    reproduces the paper's worked case: vision is biased, Insert fails, force says not
+    socketed, the flow replans with Mate_force and the screw comes out.
+    """
+    from rich.console import Console
+
+    from nesytamp.experiments.closed_loop import RunError
+    from nesytamp.experiments.commands import run_task
+
+    config = _run_config(seed, scenario, pretrained, learning=False, max_tasks=1)
+    try:
+        run_task(config, out, index, Console())
+    except RunError as exc:
+        raise _fail(str(exc)) from exc
+
+
+@app.command()
+def experiment(
+    scenario: Annotated[str, typer.Option(help="Disturbance scenario (preset name).")] = "all",
+    seed: Annotated[int, typer.Option(help="Seed of the run.")] = 0,
+    threshold: Annotated[
+        int, typer.Option(help="Buffer size that triggers a model update (paper: 75).")
+    ] = 75,
+    iterations: Annotated[int, typer.Option(help="Iterations to run (paper: 4, i.e. 0-3).")] = 4,
+    max_tasks: Annotated[int, typer.Option(help="Upper bound on the number of tasks.")] = 600,
+    rules: Annotated[
+        str, typer.Option(help="Backward-flow rule set (paper mode: `paper`).")
+    ] = "paper",
+    gate: Annotated[bool, typer.Option(help="Validate candidates before promotion.")] = False,
+    frozen: Annotated[bool, typer.Option(help="No continual learning (models frozen).")] = False,
+    pretrained: Annotated[
+        Path, typer.Option(help="Pretraining output; pretrained if missing.")
+    ] = Path("runs/pretrain"),
+    out: Annotated[Path, typer.Option(help="Run directory (results on disk).")] = Path(
+        "runs/experiment"
+    ),
+) -> None:
+    """The paper's experiment (Table IV) on the twin: pretrain if needed, run tasks under the
+    scenario with continual learning for the given iterations, print the table beside the
+    paper's."""
+    from rich.console import Console
+
+    from nesytamp.experiments.closed_loop import RunError
+    from nesytamp.experiments.commands import run_experiment
+
+    config = _run_config(
+        seed,
+        scenario,
+        pretrained,
+        threshold=threshold,
+        iterations=iterations,
+        max_tasks=max_tasks,
+        rules=rules,
+        gate=gate,
+        learning=not frozen,
+    )
+    try:
+        run_experiment(config, out, Console())
+    except RunError as exc:
+        raise _fail(str(exc)) from exc

@@ -1,0 +1,116 @@
+"""What ``nesytamp task`` and ``nesytamp experiment`` do, kept out of ``cli.py``."""
+
+from __future__ import annotations
+
+import json
+import time
+from pathlib import Path
+
+from rich.console import Console
+from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
+
+from nesytamp.experiments.closed_loop import ClosedLoopRun, RunConfig, TaskRecord
+from nesytamp.experiments.metrics import IterationRow, format_table
+from nesytamp.trace import StepKind, Trace, trace_from_dict
+
+
+def ensure_pretrained(path: Path, seed: int, console: Console) -> None:
+    """Pretrain the perception models into ``path`` unless a registry is already there."""
+    if (path / "models").is_dir():
+        console.print(f"pretrained models: {path / 'models'}")
+        return
+    from nesytamp.perception.pretrain import PretrainConfig, pretrain
+
+    console.print(f"no pretrained models at {path}: pretraining (seed {seed}) ...")
+    t0 = time.perf_counter()
+    result = pretrain(path, PretrainConfig(), seed=seed, overwrite=True)
+    console.print(f"pretrained {len(result.versions)} models in {time.perf_counter() - t0:.0f} s")
+
+
+def describe_trace(trace: Trace) -> list[str]:
+    """The step trace of one task, one line per step (what ``nesytamp task`` prints)."""
+    lines = []
+    for s in trace.steps:
+        pre = ", ".join(
+            f"{n}={'T' if v.value else 'F'}"
+            + (f"({v.modality}:{v.confidence:.2f})" if v.input_ref else "")
+            for n, v in s.preconditions.items()
+        )
+        if s.kind is StepKind.PRECONDITION_FAILED:
+            what = f"NOT RUN: preconditions {list(s.failed_preconditions)} do not hold"
+        elif s.outcome is not None and s.outcome.status != "done":
+            what = f"{s.outcome.status}: {s.outcome.message}"
+        else:
+            what = "done"
+            if s.effect_check is not None and s.effect_check.observed:
+                obs = ", ".join(
+                    f"{n}={'T' if v.value else 'F'}({v.modality}:{v.confidence:.2f})"
+                    for n, v in s.effect_check.observed.items()
+                )
+                what += f"; verified {obs}" + ("" if s.effect_check.ok else " → MISMATCH")
+        pose = ""
+        if s.outcome is not None and s.outcome.pose_estimate is not None:
+            p = s.outcome.pose_estimate
+            pose = f" pose[{p.modality}]=({p.pose[0]:.4f}, {p.pose[1]:.4f}, {p.pose[2]:.4f})"
+        lines.append(f"  n={s.replans_before} {s.primitive:<12} [{pre}] {what}{pose}")
+    return lines
+
+
+def run_task(config: RunConfig, out: Path, task_index: int, console: Console) -> TaskRecord:
+    """One task with frozen models; prints the plan changes and the step trace."""
+    run = ClosedLoopRun(config, out, overwrite=True)
+    try:
+        record = run.run_task(task_index)
+    finally:
+        run.twin.close()
+    run.write_summary()
+    trace = trace_from_dict(json.loads((out / "traces.jsonl").read_text().splitlines()[-1]))
+    console.print(f"task {record.task_id} (screw {record.screw_id}), scenario {config.scenario}")
+    for i, p in enumerate(trace.plans):
+        console.print(f"  plan {i}: {' → '.join(p)}")
+    for line in describe_trace(trace):
+        console.print(line, markup=False, highlight=False)
+    console.print(
+        f"result: {record.status} with n={record.replans} replans; oracle: screw "
+        f"{'removed' if record.removed else 'NOT removed'}; {record.sim_s:.1f} s robot time, "
+        f"{record.wall_s:.2f} s wall"
+    )
+    return record
+
+
+def run_experiment(config: RunConfig, out: Path, console: Console) -> list[IterationRow]:
+    """The paper's protocol: tasks with continual learning until ``config.iterations``
+    iterations, a rich progress bar, and Table IV beside the paper's."""
+    ensure_pretrained(Path(config.pretrained), config.seed, console)
+    run = ClosedLoopRun(config, out, overwrite=True)
+    t0 = time.perf_counter()
+    with Progress(
+        TextColumn("[bold]tasks"),
+        BarColumn(),
+        TextColumn("{task.completed}/{task.total}"),
+        TextColumn("{task.fields[status]}"),
+        TimeElapsedColumn(),
+        console=console,
+        transient=False,
+    ) as bar:
+        job = bar.add_task("tasks", total=config.max_tasks, status="")
+        ok = [0]
+
+        def progress(r: TaskRecord) -> None:
+            ok[0] += r.status == "success"
+            n = len(run.records)
+            bar.update(
+                job,
+                completed=n,
+                status=f"iteration {run.iteration} · SUS {100 * ok[0] / n:.1f}% · "
+                f"last n={r.replans} · updates {run.iteration}",
+            )
+
+        summary = run.run(progress)
+    rows = [IterationRow(**r) for r in summary["iterations"]]
+    console.print(format_table(rows), markup=False, highlight=False)
+    console.print(
+        f"{summary['tasks']} tasks, {summary['sim_s']:.0f} s robot time in "
+        f"{time.perf_counter() - t0:.0f} s wall; results in {out}"
+    )
+    return rows
