@@ -37,6 +37,7 @@ decided and why — so reports can count labels per rule and labels a rule withh
 from __future__ import annotations
 
 import enum
+import importlib
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from typing import Any, Protocol
@@ -110,6 +111,20 @@ RuleSetFactory = Callable[..., RuleSet]
 RULE_SETS: dict[str, RuleSetFactory] = {}
 """Registered rule sets by name (``"paper"`` and whatever ``register_rule_set`` adds)."""
 
+BUILTIN_RULE_MODULES = (
+    "nesytamp.learning.rules_geometric",
+    "nesytamp.learning.rules_probabilistic",
+    "nesytamp.learning.rules_improved",
+)
+"""The project's own improved rule sets (issue 7), registered when first needed: they import
+this module, so it cannot import them while it loads."""
+
+
+def load_builtin_rule_sets() -> None:
+    """Import ``BUILTIN_RULE_MODULES`` so their rule sets are in ``RULE_SETS``."""
+    for module in BUILTIN_RULE_MODULES:
+        importlib.import_module(module)
+
 
 def register_rule_set(name: str) -> Callable[[RuleSetFactory], RuleSetFactory]:
     """Decorator registering a rule-set factory under ``name`` (a duplicate name is an error)."""
@@ -132,6 +147,8 @@ class BackwardFlow:
     """
 
     def __init__(self, domain: Domain, rules: str = "paper", **options: Any) -> None:
+        if rules not in RULE_SETS:
+            load_builtin_rule_sets()
         if rules not in RULE_SETS:
             raise ValueError(f"unknown rule set {rules!r}; known: {sorted(RULE_SETS)}")
         self.domain = domain

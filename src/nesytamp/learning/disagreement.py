@@ -1,0 +1,194 @@
+"""Disagreement between the sensing modalities within one task, and when the verified pose of a
+successful task cannot be trusted as ground truth.
+
+The backward flow's improved rules take the pose a successful Insert was aligned to
+(``Trace.final_pose``, confirmed by the force classifier ``socketed``) as ground truth. That
+holds while at least one modality works. When vision *and* force are disturbed at once (e.g.
+lighting plus F/T noise), a "success" may rest on a lucky estimate or on a false ``socketed``,
+and labels drawn from it would teach the models noise. This module measures, from the trace
+only, how the task's pose estimates relate:
+
+- the *estimates* are the pose estimates the executed ``Mate_vision`` / ``Mate_force`` steps
+  produced (``outcome.pose_estimate``), one per stored input, in trace order;
+- all distances are planar (x, y in the world frame, metres): the lateral error is what decides
+  whether an aligned socket engages; heights are checked by touch during Insert anyway;
+- a modality's *spread* is the largest distance between two of its estimates in the task
+  (``None`` with fewer than two): repeats of one modality on one screw should agree;
+- the *cross* distance is the smallest distance between a vision and a force estimate
+  (``None`` unless both modalities estimated).
+
+``assess`` declares the verified pose **untrusted** (the rules then abstain, verdict WITHHELD)
+when any of these holds, each giving a reason:
+
+1. there is no verified pose (the task did not succeed through a verified Insert);
+2. the force estimates are inconsistent across repeats (force spread > ``spread_tol_m``):
+   force is the verifying modality of every success (``socketed`` and ``disassembled`` are
+   force classifiers), so a force channel that contradicts itself cannot vouch for the success;
+3. the final pose's own modality is inconsistent across repeats (its spread >
+   ``spread_tol_m``): the estimate that "worked" disagrees with another one of its own kind;
+4. both modalities disagree with each other and with the final pose: vision and force
+   estimates exist, no vision-force pair lies within ``disagree_tol_m``, and each modality has
+   an estimate more than ``disagree_tol_m`` from the final pose. (One modality disagreeing with
+   the final pose is the normal case the cross-modal correction exists for: it is not a reason.)
+
+Defaults: ``spread_tol_m`` 1.5 mm (two estimates of a working modality on the same screw differ
+by well under a millimetre on the twin; 1.5 mm is past the socket's 1 mm capture tolerance, so a
+spread that large means at least one of them would have missed), ``disagree_tol_m`` 2 mm.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Any
+
+from nesytamp.trace import StepKind, StepRecord, Trace
+from nesytamp.values import Modality, PoseEstimate
+
+POSE_PRODUCERS = ("Mate_vision", "Mate_force")
+
+
+@dataclass(frozen=True)
+class TrustConfig:
+    """Thresholds of ``assess`` (metres, planar; see the module docstring)."""
+
+    spread_tol_m: float = 0.0015
+    disagree_tol_m: float = 0.002
+
+    def __post_init__(self) -> None:
+        for name in ("spread_tol_m", "disagree_tol_m"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not (
+                isinstance(v, int | float) and math.isfinite(v) and v > 0
+            ):
+                raise ValueError(f"TrustConfig.{name} must be a finite number > 0, got {v!r}")
+
+
+def planar(a: PoseEstimate | tuple[float, ...], b: PoseEstimate | tuple[float, ...]) -> float:
+    """Distance in x, y (m) between two poses."""
+    pa = a.pose if isinstance(a, PoseEstimate) else a
+    pb = b.pose if isinstance(b, PoseEstimate) else b
+    return math.hypot(pa[0] - pb[0], pa[1] - pb[1])
+
+
+def mate_estimates(trace: Trace) -> list[tuple[StepRecord, PoseEstimate]]:
+    """(step, estimate) for each executed Mate step that produced an estimate, in trace order;
+    an input estimated twice (it cannot be: each Mate senses anew) is kept once."""
+    out: list[tuple[StepRecord, PoseEstimate]] = []
+    seen: set[str] = set()
+    for step in trace.steps:
+        if step.primitive not in POSE_PRODUCERS or step.kind is not StepKind.EXECUTED:
+            continue
+        est = step.outcome.pose_estimate if step.outcome is not None else None
+        if est is None or est.modality not in (Modality.VISION, Modality.FORCE):
+            continue
+        if est.input_ref is not None:
+            if est.input_ref in seen:
+                continue
+            seen.add(est.input_ref)
+        out.append((step, est))
+    return out
+
+
+def is_final(est: PoseEstimate, final: PoseEstimate | None) -> bool:
+    """Whether ``est`` is the estimate the verified Insert was aligned to."""
+    if final is None:
+        return False
+    if est.input_ref is not None and final.input_ref is not None:
+        return est.input_ref == final.input_ref
+    return est.pose == final.pose and est.modality is final.modality
+
+
+def _spread(ests: list[PoseEstimate]) -> float | None:
+    if len(ests) < 2:
+        return None
+    return max(planar(a, b) for i, a in enumerate(ests) for b in ests[i + 1 :])
+
+
+@dataclass(frozen=True)
+class ModalityAgreement:
+    """How a task's estimates agree (distances in m, planar) and whether the verified pose is
+    trusted; ``reasons`` says why not (empty when trusted)."""
+
+    final_modality: str | None
+    n_vision: int
+    n_force: int
+    vision_spread_m: float | None
+    force_spread_m: float | None
+    cross_min_m: float | None
+    final_to_vision_m: tuple[float, ...]
+    final_to_force_m: tuple[float, ...]
+    trusted: bool
+    reasons: tuple[str, ...] = field(default_factory=tuple)
+
+    def details(self) -> dict[str, Any]:
+        """JSON-ready figures in millimetres (for ``RuleDecision.details``)."""
+
+        def mm(v: float | None) -> float | None:
+            return None if v is None else round(v * 1e3, 4)
+
+        return {
+            "final_modality": self.final_modality,
+            "n_vision": self.n_vision,
+            "n_force": self.n_force,
+            "vision_spread_mm": mm(self.vision_spread_m),
+            "force_spread_mm": mm(self.force_spread_m),
+            "cross_min_mm": mm(self.cross_min_m),
+            "final_to_vision_mm": [mm(v) for v in self.final_to_vision_m],
+            "final_to_force_mm": [mm(v) for v in self.final_to_force_m],
+            "trusted": self.trusted,
+            "reasons": list(self.reasons),
+        }
+
+
+def assess(trace: Trace, cfg: TrustConfig | None = None) -> ModalityAgreement:
+    """Measure the task's modality agreement and decide whether its verified pose is trusted
+    (criteria: module docstring)."""
+    cfg = cfg or TrustConfig()
+    final = trace.final_pose
+    ests = mate_estimates(trace)
+    vision = [e for _, e in ests if e.modality is Modality.VISION]
+    force = [e for _, e in ests if e.modality is Modality.FORCE]
+    v_spread, f_spread = _spread(vision), _spread(force)
+    cross = min((planar(v, f) for v in vision for f in force), default=None)
+    others_v = [planar(e, final) for e in vision if final is not None and not is_final(e, final)]
+    others_f = [planar(e, final) for e in force if final is not None and not is_final(e, final)]
+    reasons: list[str] = []
+    if final is None:
+        reasons.append("no verified pose: the task did not end with a verified Insert")
+    tol = cfg.spread_tol_m
+    if f_spread is not None and f_spread > tol:
+        reasons.append(
+            f"force estimates inconsistent across repeats: spread {f_spread * 1e3:.2f} mm > "
+            f"{tol * 1e3:.2f} mm (force verifies every success)"
+        )
+    final_vision = final is not None and final.modality is Modality.VISION
+    if final_vision and v_spread is not None and v_spread > tol:
+        reasons.append(
+            f"vision (the final pose's modality) inconsistent across repeats: spread "
+            f"{v_spread * 1e3:.2f} mm > {tol * 1e3:.2f} mm"
+        )
+    x = cfg.disagree_tol_m
+    if (
+        final is not None
+        and cross is not None
+        and cross > x
+        and any(d > x for d in others_v)
+        and any(d > x for d in others_f)
+    ):
+        reasons.append(
+            f"both modalities disagree with each other (closest pair {cross * 1e3:.2f} mm) and "
+            f"with the final pose (by more than {x * 1e3:.2f} mm each)"
+        )
+    return ModalityAgreement(
+        final_modality=None if final is None else str(final.modality),
+        n_vision=len(vision),
+        n_force=len(force),
+        vision_spread_m=v_spread,
+        force_spread_m=f_spread,
+        cross_min_m=cross,
+        final_to_vision_m=tuple(others_v),
+        final_to_force_m=tuple(others_f),
+        trusted=not reasons,
+        reasons=tuple(reasons),
+    )
