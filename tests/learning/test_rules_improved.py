@@ -1,0 +1,138 @@
+"""Rule set "improved": geometry where it decides, probabilistic blame elsewhere, explained pose
+corrections, abstention when the verified pose is not trusted."""
+
+from __future__ import annotations
+
+from dataclasses import replace
+from pathlib import Path
+
+import pytest
+
+from nesytamp.domain import load_domain
+from nesytamp.learning.backward import BackwardFlow, Verdict
+from nesytamp.learning.rules_geometric import PREDICATE_RULE
+from nesytamp.learning.rules_improved import POSE_RULE, TRUST_RULE
+from nesytamp.learning.rules_probabilistic import BLAME_RULE
+from nesytamp.perception.store import SensorStore
+
+from . import geo_cases
+from .geo_cases import TOL, worked_case
+
+DOMAIN = load_domain()
+
+
+@pytest.fixture
+def store(tmp_path: Path):
+    s = SensorStore(tmp_path / "sensors.sqlite")
+    yield s
+    s.close()
+
+
+def flow(store, **kw) -> BackwardFlow:
+    return BackwardFlow(DOMAIN, "improved", capture_tolerance_m=TOL, store=store, **kw)
+
+
+def rules_of(c, rule):
+    return [d for d in c.decisions if d.rule == rule]
+
+
+def test_worked_case_geometry_then_blame_then_explained_pose(store) -> None:
+    trace, refs = worked_case(DOMAIN, store, aim_p=0.9, above_p=0.55)
+    c = flow(store).process(trace)
+    (trust,) = rules_of(c, TRUST_RULE)
+    assert trust.details["trusted"] is True
+    got = {(s.source_rule, s.model, s.input_ref): s.label for s in c.samples}
+    assert got == {
+        (PREDICATE_RULE, "target_aim", refs["insert1_aim"]): (0.0,),
+        (PREDICATE_RULE, "above_screw", refs["insert1_above"]): (1.0,),
+        (POSE_RULE, "vision_pose", refs["vision"]): (0.1, 0.2, geo_cases.HEAD_Z, 0.1),
+    }
+    # Blame is asked only about what geometry left: the contradicting socketed observation.
+    # Geometry showed target_aim was wrong, so the failure is explained: P(socketed wrong) = 0.
+    (b,) = rules_of(c, BLAME_RULE)
+    assert b.details["predicate"] == "socketed" and b.details["role"] == "effect"
+    assert b.details["posterior"] == 0.0 and b.verdict is Verdict.WITHHELD
+    (pose,) = rules_of(c, POSE_RULE)
+    assert pose.verdict is Verdict.LABELLED and "explained by the offset" in pose.reason
+
+
+def test_unexplained_failure_withholds_the_pose_and_asks_blame(store) -> None:
+    # Vision 0.4 mm off (within tolerance) yet its Insert failed; geometry: both right.
+    trace, _ = worked_case(DOMAIN, store, vision_xy=(0.1004, 0.2000))
+    c = flow(store).process(trace)
+    (pose,) = rules_of(c, POSE_RULE)
+    assert pose.verdict is Verdict.WITHHELD and "not explained" in pose.reason
+    assert pose.details["offset_mm"] == pytest.approx(0.4, abs=1e-3)
+    assert not [s for s in c.samples if s.source_rule == POSE_RULE]
+    # Known-right preconditions (π = 0): P(T) = f = 0.1; socketed (p 0.1, c 0.9) errs with
+    # ε = 0.075. P(O) = 0.1·0.925 + 0.9·0.075 = 0.16; P(E|O) = 0.0675 / 0.16 = 0.421875.
+    (b,) = rules_of(c, BLAME_RULE)
+    assert b.details["posterior"] == pytest.approx(0.421875)
+    assert b.details["own_failure_posterior"] == pytest.approx(0.0925 / 0.16)
+    assert b.verdict is Verdict.WITHHELD
+
+
+def test_geometric_truths_are_hard_evidence_for_the_model(store) -> None:
+    trace, _ = worked_case(DOMAIN, store, aim_p=0.9, above_p=0.55)
+    f = flow(store)
+    f.process(trace)
+    m = f.rule_set.model
+    assert m.reliability["target_aim"][m.bin_of(0.9)] == [1.0, 0.0]  # wrong at the failure
+    assert m.reliability["target_aim"][m.bin_of(0.95)] == [0.0, 1.0]  # right at the success
+    assert m.reliability["above_screw"][m.bin_of(0.55)] == [0.0, 1.0]  # right, surely
+    # target_aim explains the failure, so the Insert's own failure keeps its prior: P(F|O) = f.
+    assert m.primitives["Insert"] == pytest.approx([0.1, 0.9 + 1.0])
+
+
+def test_untrusted_verified_pose_abstains_but_the_model_still_learns(store) -> None:
+    trace, _ = worked_case(DOMAIN, store)
+    steps = list(trace.steps)
+    odd = replace(trace.final_pose, pose=(0.1027, 0.2001, geo_cases.HEAD_Z, 0.1), input_ref="f2")
+    steps.insert(3, replace(steps[3], outcome=replace(steps[3].outcome, pose_estimate=odd)))
+    trace = replace(trace, steps=tuple(replace(s, index=i) for i, s in enumerate(steps)))
+    f = flow(store)
+    c = f.process(trace)
+    assert c.samples == ()
+    assert {d.verdict for d in c.decisions} == {Verdict.WITHHELD}
+    (t,) = rules_of(c, TRUST_RULE)
+    assert "force estimates inconsistent" in t.reason
+    assert f.rule_set.model.traces_seen == 1
+    # Without the trust check the same trace labels.
+    assert flow(store, trust=False).process(trace).samples
+
+
+def test_blame_labels_force_values_geometry_cannot_decide(store) -> None:
+    # A failed Disassemble (disassembled observed false) after the engaged Insert: socketed
+    # and disassembled are force values, outside geometry; with socketed known unreliable at
+    # that confidence the posterior passes the threshold.
+    trace, refs = worked_case(DOMAIN, store)
+    dis = trace.steps[-1]
+    from nesytamp.trace import EffectCheck
+
+    from .traces import pv
+
+    bad = replace(
+        dis,
+        effect_check=EffectCheck(
+            {"disassembled": True}, {"disassembled": pv("disassembled", 0.2, "ft/dis/x")}, False
+        ),
+    )
+    steps = (*trace.steps[:-1], bad, replace(dis, index=len(trace.steps)))
+    trace = replace(trace, steps=steps, replans=2)
+    f = flow(store)
+    for _ in range(60):
+        f.rule_set.model.observe("socketed", 0.97, 1.0)
+    c = f.process(trace)
+    labelled = {(s.model, s.input_ref) for s in c.samples if s.source_rule == BLAME_RULE}
+    assert ("socketed", refs["engaged"]) in labelled
+    assert all(d.details["predicate"] in ("socketed", "disassembled") for d in rules_of(
+        c, BLAME_RULE))  # fmt: skip
+
+
+def test_options_are_checked(store) -> None:
+    with pytest.raises(TypeError, match="capture_tolerance_m"):
+        BackwardFlow(DOMAIN, "improved")
+    with pytest.raises(TypeError, match="unknown options"):
+        flow(store, gate=True)
+    assert flow(store, trust=False).rule_set.trust is None
+    assert flow(store, trust={"spread_tol_m": 0.003}).rule_set.trust.spread_tol_m == 0.003
