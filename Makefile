@@ -10,7 +10,7 @@ export PYOPENGL_PLATFORM ?= egl
 # Ray: no usage stats, no dashboard, nothing leaves loopback.
 export RAY_USAGE_STATS_ENABLED := 0
 
-.PHONY: run test lint format bench venv clean
+.PHONY: run test lint format bench reliability venv clean
 
 $(STAMP): pyproject.toml constraints.txt
 	test -d $(VENV) || $(PY) -m venv $(VENV)
@@ -37,6 +37,11 @@ format: $(STAMP)
 
 bench: $(STAMP)
 	$(BIN)/python -m benchmarks.run
+
+# Fuzzing, SIGKILL crash durability, gate and hot-swap at full size (~6 min on 2 cores): prints
+# the table and writes docs/reliability.md (`make test` runs the same families on small subsets).
+reliability: $(STAMP)
+	$(BIN)/python -m tests.reliability
 
 clean:
 	rm -rf $(VENV) .pytest_cache build *.egg-info

@@ -19,7 +19,7 @@ from __future__ import annotations
 import os
 import traceback
 import warnings
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -139,28 +139,35 @@ def call_typed(
 
 def fuzz(
     result: FamilyResult,
-    strategy: st.SearchStrategy[Any],
+    strategy: st.SearchStrategy[Any] | Sequence[st.SearchStrategy[Any]],
     check: Callable[[Any], None],
     n: int = FUZZ_CASES,
     seed: int = 0,
 ) -> FamilyResult:
     """Run ``check(case)`` on ``n`` cases drawn by Hypothesis from ``strategy`` with ``seed``
     (same seed, same cases). ``check`` classifies each case into ``result``; it must not raise
-    (an exception escaping it is counted as untyped all the same)."""
+    (an exception escaping it is counted as untyped all the same).
 
-    @hypothesis_seed(seed)
-    @settings(settings.get_profile(PROFILE), max_examples=n)
-    @given(strategy)
-    def run(case: Any) -> None:
-        result.cases += 1
-        try:
-            check(case)
-        except Exception as exc:
-            result.problem("untyped", "escaped the check: " + describe_exception(exc, case))
-
+    ``strategy`` may be a sequence of strategies, one per kind of damage: each then gets its
+    share of the ``n`` cases (rounded up), because Hypothesis favours some branches of
+    ``one_of`` / ``sampled_from`` heavily and a family must cover every kind."""
+    parts = [strategy] if isinstance(strategy, st.SearchStrategy) else list(strategy)
+    share = -(-n // len(parts))
     # Damaged inputs make numpy warn (overflow in a cast, complex discarded): expected here,
     # and what matters is what the entry point then does, not the warning.
     with warnings.catch_warnings(), np.errstate(all="ignore"):
         warnings.simplefilter("ignore")
-        run()
+        for k, part in enumerate(parts):
+
+            @hypothesis_seed(seed * 1009 + k)
+            @settings(settings.get_profile(PROFILE), max_examples=share)
+            @given(part)
+            def run(case: Any) -> None:
+                result.cases += 1
+                try:
+                    check(case)
+                except Exception as exc:
+                    result.problem("untyped", "escaped the check: " + describe_exception(exc, case))
+
+            run()
     return result

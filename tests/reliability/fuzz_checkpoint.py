@@ -82,30 +82,28 @@ def _with_header(header: Any, body: bytes) -> bytes:
 _DTYPES = ["F32", "F64", "F16", "BF16", "I64", "I32", "U8", "BOOL", "F8_E4M3", "C64", "F4", "X"]
 
 
+KINDS = (
+    "random_bytes",
+    "truncate",
+    "bitflip",
+    "header",
+    "pickle",
+    "crafted_pickle",
+    "torch_save",
+    "tensors",
+    "card_text",
+    "card_json",
+    "layout",
+    "pointer",
+)
+
+
 @st.composite
-def checkpoint_cases(draw: st.DrawFn, template: dict[str, Any]) -> dict[str, Any]:
+def checkpoint_cases(draw: st.DrawFn, template: dict[str, Any], kind: str) -> dict[str, Any]:
     """One damaged copy: ``{"kind", "weights", "card", "layout", "pointer", "consistent"}``."""
     weights: bytes = template["weights"]
     card: dict[str, Any] = json.loads(template["card"])
     state: dict[str, torch.Tensor] = template["state"]
-    kind = draw(
-        st.sampled_from(
-            [
-                "random_bytes",
-                "truncate",
-                "bitflip",
-                "header",
-                "pickle",
-                "crafted_pickle",
-                "torch_save",
-                "tensors",
-                "card_text",
-                "card_json",
-                "layout",
-                "pointer",
-            ]
-        )
-    )
     consistent = draw(st.booleans())
     card_text: str | bytes | None = None
     layout = "ok"
@@ -338,7 +336,7 @@ def fuzz_checkpoints(n: int = FUZZ_CASES, seed: int = 0) -> FamilyResult:
                 result.problem("unsafe", f"a crafted pickle ran code [case: {brief}]")
                 marker.unlink()
 
-        fuzz(result, checkpoint_cases(template), check, n, seed)
+        fuzz(result, [checkpoint_cases(template, kind) for kind in KINDS], check, n, seed)
 
         # Non-finite weights are refused before anything is written.
         registry = ModelRegistry(root)

@@ -88,16 +88,16 @@ POOL = (
 # PDDL domain text
 
 
+PDDL_OPS = ("delete", "duplicate", "swap", "replace", "insert", "ghost", "nest", "truncate")
+
+
 @st.composite
-def pddl_mutations(draw: st.DrawFn) -> bytes:
-    """The packaged PDDL with 1-4 token-level mutations, as bytes (some not UTF-8)."""
+def pddl_mutations(draw: st.DrawFn, first: str) -> bytes:
+    """The packaged PDDL with 1-4 token-level mutations (the first one ``first``), as bytes
+    (some not UTF-8)."""
     tokens = list(TOKENS)
-    for _ in range(draw(st.integers(1, 4))):
-        op = draw(
-            st.sampled_from(
-                ["delete", "duplicate", "swap", "replace", "insert", "ghost", "nest", "truncate"]
-            )
-        )
+    for k in range(draw(st.integers(1, 4))):
+        op = first if k == 0 else draw(st.sampled_from(PDDL_OPS))
         i = draw(st.integers(0, len(tokens) - 1)) if tokens else 0
         if not tokens:
             tokens = [draw(st.text(max_size=20))]
@@ -128,7 +128,8 @@ def pddl_mutations(draw: st.DrawFn) -> bytes:
     return data
 
 
-PDDL_CASES = pddl_mutations() | st.binary(max_size=2048)
+# Each op leads the mutations of its share of the cases; random bytes get a share too.
+PDDL_CASES = [*(pddl_mutations(op) for op in PDDL_OPS), st.binary(max_size=2048)]
 
 
 def fuzz_pddl(n: int = FUZZ_CASES, seed: int = 0) -> FamilyResult:
@@ -217,9 +218,12 @@ def _delete(obj: Any, path: tuple) -> Any:
     return obj
 
 
+META_DAMAGE = ("none", "truncate", "insert", "nest")
+
+
 @st.composite
-def metadata_mutations(draw: st.DrawFn) -> str:
-    """The packaged metadata JSON with 1-3 structural mutations, then maybe text damage."""
+def metadata_mutations(draw: st.DrawFn, damage: str) -> str:
+    """The packaged metadata JSON with 1-3 structural mutations, then ``damage`` to its text."""
     data = json.loads(META_TEXT)
     for _ in range(draw(st.integers(1, 3))):
         paths = _paths(data)
@@ -244,7 +248,6 @@ def metadata_mutations(draw: st.DrawFn) -> str:
         else:
             data = _set(data, path, draw(JSON_VALUES))
     text = json.dumps(data)  # NaN / Infinity tokens stay in: Python's json reads them
-    damage = draw(st.sampled_from(["none", "none", "truncate", "insert", "nest"]))
     if damage == "truncate":
         text = text[: draw(st.integers(0, len(text)))]
     elif damage == "insert":
@@ -278,7 +281,7 @@ def fuzz_metadata(n: int = FUZZ_CASES, seed: int = 0) -> FamilyResult:
             ):
                 result.problem("unsafe", f"accepted inconsistent metadata {short_repr(text)}")
 
-    return fuzz(result, metadata_mutations(), check, n, seed)
+    return fuzz(result, [metadata_mutations(d) for d in META_DAMAGE], check, n, seed)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -325,9 +328,12 @@ COLLECTIONS = st.one_of(
     ),
     st.text(max_size=10),  # a string where a collection is wanted
 )
-LITERAL_CASES = st.tuples(st.just("text"), LITERAL_TEXT) | st.tuples(
-    st.just("collection"), COLLECTIONS
-)
+
+
+LITERAL_CASES = [
+    st.tuples(st.just("text"), LITERAL_TEXT),
+    st.tuples(st.just("collection"), COLLECTIONS),
+]
 
 
 def fuzz_literals(n: int = FUZZ_CASES, seed: int = 0) -> FamilyResult:

@@ -1,0 +1,182 @@
+"""Running the reliability families and rendering their table (terminal and Markdown)."""
+
+from __future__ import annotations
+
+import time
+import traceback
+from collections.abc import Callable
+from typing import Any
+
+from tests.reliability.common import FamilyResult
+
+COLUMNS = (
+    "case family",
+    "cases tried",
+    "faults injected",
+    "untyped exceptions",
+    "unsafe outcomes",
+    "samples lost",
+    "bad promotions",
+    "time (s)",
+)
+
+# What each family checks, for the Markdown page (its module docstring has the details).
+CHECKS = {
+    "PDDL": "mutated `disassembly.pddl` (token deletions, duplicates, swaps, unknown predicates, "
+    "unbalanced and deeply nested parentheses, random bytes) → `Domain` or `DomainError`; a "
+    "domain that loads is consistent",
+    "metadata": "mutated `disassembly.json` (missing / extra / retyped fields, truncation, "
+    "nesting) → `DomainError`",
+    "literals": "random `--state`/`--goal` text and arbitrary collections → `DomainError`",
+    "scenario": "`DisturbanceConfig` fields of any type and range → `DisturbanceConfigError`; "
+    "accepted configs give finite schedules and finite model values on the twin",
+    "checkpoint": "damaged weights (random bytes, truncation, bit flips, mutated safetensors "
+    "headers, pickles, crafted pickles, wrong shapes / dtypes, NaN / Inf), damaged cards, "
+    "layouts and pointer files → `CheckpointError`; no crafted pickle runs code",
+    "records": "record fields (NaN / Inf, huge, wrong shape / dtype, non-arrays) → "
+    "`ValueError`; accepted records are finite",
+    "featurisers": "damaged stored records → `FeatureError`; accepted inputs are finite "
+    "float32 of the model's shape",
+    "values": "`PredicateValue`, `PoseEstimate`, `Sample` from arbitrary input, and NaN / Inf "
+    "model outputs decoded into poses → `ValueError`",
+    "motion": "invalid motion commands (NaN, non-numbers, out-of-range speeds / thresholds / "
+    "torques, targets outside the workspace) → `ValueError` or status WORKSPACE, and "
+    "`data.ctrl`, torque range, joint state and clock unchanged",
+    "buffer appends": "SIGKILL of a child appending samples; acknowledged ids all present, "
+    "`PRAGMA integrity_check` ok",
+    "checkpoint saves": "SIGKILL of a child saving checkpoints; acknowledged versions present and "
+    "exact, no half-written checkpoint loads",
+    "model updates": "SIGKILL of a child running the real continual updater (fine-tune, gate, "
+    "register, promote, lineage); nothing acknowledged lost, the served model complete, "
+    "promoted and no older than the last acknowledged promotion, consumed samples have lineage",
+    "gate": "deliberately bad candidates (scrambled labels, NaN / Inf outputs, corrupted "
+    "weights, constant outputs) and honest ones through the updater's gate with the real "
+    "held-out evaluator; crafted pickle / torch.save files given to `promote`",
+    "hot-swap": "promotions while 3 inference threads and another process load and run the "
+    "served model; outputs must match the served version bit for bit",
+}
+
+
+def _cell(v: Any) -> str:
+    return "—" if v is None else str(v)
+
+
+def row(r: FamilyResult) -> list[str]:
+    return [
+        r.family,
+        str(r.cases),
+        str(r.faults),
+        str(r.untyped),
+        str(r.unsafe),
+        _cell(r.samples_lost),
+        _cell(r.bad_promotions),
+        f"{r.seconds:.1f}",
+    ]
+
+
+def render_table(results: list[FamilyResult]) -> str:
+    rows = [list(COLUMNS), *(row(r) for r in results)]
+    widths = [max(len(x[i]) for x in rows) for i in range(len(COLUMNS))]
+    lines = []
+    for k, cells in enumerate(rows):
+        padded = [
+            c.ljust(w) if i == 0 else c.rjust(w)
+            for i, (c, w) in enumerate(zip(cells, widths, strict=True))
+        ]
+        lines.append(" | ".join(padded))
+        if k == 0:
+            lines.append("-+-".join("-" * w for w in widths))
+    return "\n".join(lines)
+
+
+def render_markdown(results: list[FamilyResult], header: str, partial: bool = False) -> str:
+    out = [
+        "# Reliability",
+        "",
+        "Written by `make reliability` (`python -m tests.reliability`): every figure below was "
+        "counted by that run, on this machine: " + header + ".",
+        "" if not partial else "\n*Partial run: only some families.*",
+        "A case is *untyped* when its entry point raised an exception outside its documented "
+        "errors; *unsafe* when it was accepted but wrong (a NaN output, a command that reached the "
+        "actuators, a damaged checkpoint that loaded, a mixed model served, an acknowledged item "
+        "lost). `make test` runs the same families on small subsets "
+        "(`tests/reliability/test_*.py`).",
+        "",
+        "| " + " | ".join(COLUMNS) + " |",
+        "|" + "|".join(["---"] + ["---:"] * (len(COLUMNS) - 1)) + "|",
+    ]
+    out += ["| " + " | ".join(row(r)) + " |" for r in results]
+    out += ["", "## What each family does and what it measured", ""]
+    for r in results:
+        check = next((v for k, v in CHECKS.items() if k in r.family), "")
+        out.append(f"- **{r.family}** — {check}.")
+        detail = r.notes or ([f"outcomes: {_outcomes(r)}"] if r.outcomes else [])
+        out += [f"  {n}" for n in detail]
+        out += [f"  - problem: `{e[:300]}`" for e in r.examples]
+    return "\n".join(out) + "\n"
+
+
+def _outcomes(r: FamilyResult) -> str:
+    return ", ".join(f"{k} {v}" for k, v in sorted(r.outcomes.items()))
+
+
+def families(seed: int) -> list[tuple[str, Callable[[Any], FamilyResult]]]:
+    """(name, fn(twin) -> result) for every family, in table order."""
+    from tests.reliability import (
+        crash,
+        fuzz_checkpoint,
+        fuzz_config,
+        fuzz_domain,
+        fuzz_motion,
+        fuzz_sensors,
+        gate,
+        hotswap,
+    )
+
+    return [
+        ("pddl", lambda twin: fuzz_domain.fuzz_pddl(seed=seed)),
+        ("metadata", lambda twin: fuzz_domain.fuzz_metadata(seed=seed)),
+        ("literals", lambda twin: fuzz_domain.fuzz_literals(seed=seed)),
+        (
+            "config",
+            lambda twin: fuzz_config.fuzz_disturbance_config(seed=seed, model=twin.scene.model),
+        ),
+        ("checkpoint", lambda twin: fuzz_checkpoint.fuzz_checkpoints(seed=seed)),
+        ("records", lambda twin: fuzz_sensors.fuzz_records(seed=seed)),
+        ("featurisers", lambda twin: fuzz_sensors.fuzz_featurisers(seed=seed)),
+        ("values", lambda twin: fuzz_sensors.fuzz_values(seed=seed)),
+        ("motion", lambda twin: fuzz_motion.fuzz_motion_targets(twin, seed=seed)),
+        ("kill-buffer", lambda twin: crash.crash_buffer(seed=seed)),
+        ("kill-checkpoint", lambda twin: crash.crash_checkpoints(seed=seed)),
+        ("kill-update", lambda twin: crash.crash_updates(seed=seed)),
+        ("gate", lambda twin: gate.gate_family(seed=seed)),
+        ("hotswap", lambda twin: hotswap.hotswap_family(seed=seed)),
+    ]
+
+
+def run_families(
+    seed: int, only: list[str], progress: Callable[[str], None] = print
+) -> list[FamilyResult]:
+    """Run the selected families (all when ``only`` is empty); a family that crashes is
+    reported as a row with one untyped exception, and the others still run."""
+    from nesytamp.sim.twin import Twin
+
+    twin = Twin.create(seed=seed)
+    results = []
+    try:
+        for name, fn in families(seed):
+            if only and not any(o in name for o in only):
+                continue
+            progress(f"[reliability] {name} ...")
+            t0 = time.perf_counter()
+            try:
+                r = fn(twin)
+            except Exception as exc:
+                r = FamilyResult(f"{name} (the family itself crashed)")
+                r.problem("untyped", "".join(traceback.format_exception(exc))[-600:])
+            r.seconds = time.perf_counter() - t0
+            progress(f"[reliability] {name}: {r.summary()[:300]}")
+            results.append(r)
+    finally:
+        twin.close()
+    return results
