@@ -1,0 +1,150 @@
+"""Learning modes: which rule set, gate, replay and fallback strategy a run uses, by name.
+
+The experiment harness reads this table so that every mode is run the same way, in the same
+run, on the same seeds and scenarios:
+
+=============  ==============  =====  ======  ========================================
+mode           rules           gate   replay  exploratory Mate_force
+=============  ==============  =====  ======  ========================================
+paper          paper           off    off     off (the paper's loop)
+geometric      geometric       off    off     off (ablation: one mechanism)
+probabilistic  probabilistic   off    off     off (ablation: one mechanism)
+improved       improved        on     on      after 2 failed Inserts of a task
+=============  ==============  =====  ======  ========================================
+
+What the harness passes in (``rule_options``): the run's ``SensorStore`` (the geometric rules
+read the TCP at capture and the engaged Insert's record from it) and the socket's capture
+tolerance from the tool's CAD data (``capture_tolerance(layout)``: the pack layout's screw spec
+gives the socket; never an oracle value). ``make_replay`` needs the pretraining run's directory
+(``runs/pretrain``: its ``data/labels.jsonl`` and ``data/sensors.sqlite``) and copies the
+replayed pretraining inputs into the run's store; its result goes to
+``perception_updater(..., gate=mode.gate, replay=...)``. ``primitive_config`` switches the
+exploratory fallback on in the primitives' configuration.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, replace
+from pathlib import Path
+from typing import Any
+
+from nesytamp.execution.primitives import PrimitiveConfig
+from nesytamp.learning.buffer import SampleBuffer
+from nesytamp.learning.replay import ReplayReservoir, copy_inputs, pretrain_slice
+
+
+@dataclass(frozen=True)
+class LearningMode:
+    """One row of the mode table. ``rules``: a registered rule set; ``gate``: promote a
+    candidate only if it is not worse on held-out buffer samples; ``replay``: mix earlier
+    samples (a reservoir of ``replay_capacity`` consumed samples + ``replay_pretrain``
+    pretraining samples per model) into each update; ``explore_after_failed_inserts``: k >= 1
+    switches Mate_force to the exploratory program after k failed Inserts (0 = off)."""
+
+    name: str
+    rules: str
+    gate: bool
+    replay: bool
+    explore_after_failed_inserts: int
+    doc: str
+    replay_capacity: int = 75
+    replay_pretrain: int = 75
+
+
+MODES: dict[str, LearningMode] = {
+    m.name: m
+    for m in (
+        LearningMode("paper", "paper", False, False, 0, "the paper's rules, exactly"),
+        LearningMode(
+            "geometric", "geometric", False, False, 0, "geometric relabelling only (ablation)"
+        ),
+        LearningMode(
+            "probabilistic", "probabilistic", False, False, 0, "probabilistic blame only (ablation)"
+        ),
+        LearningMode(
+            "improved",
+            "improved",
+            True,
+            True,
+            2,
+            "geometry + probabilistic blame + explained pose correction + abstention, "
+            "validation gate, replay, exploratory fallback",
+        ),
+    )
+}
+
+
+def learning_mode(name: str) -> LearningMode:
+    """The mode called ``name``; KeyError listing the modes."""
+    try:
+        return MODES[name]
+    except KeyError:
+        raise KeyError(f"unknown learning mode {name!r}; known: {sorted(MODES)}") from None
+
+
+def capture_tolerance(layout: Any) -> float:
+    """The socket's capture tolerance (m) for the pack's screws, from the tool's CAD data
+    (``sim.geometry.socket_for`` of the layout's screw spec): what the robot knows about its
+    own socket, not a measurement of the pack."""
+    from nesytamp.sim.geometry import socket_for
+
+    return float(socket_for(layout.screw).capture_tolerance)
+
+
+def rule_options(
+    mode: LearningMode,
+    *,
+    store: Any,
+    capture_tolerance_m: float,
+    blame_state: str | Path | None = None,
+) -> dict[str, Any]:
+    """Options for ``BackwardFlow(domain, mode.rules, **options)``."""
+    if mode.rules == "paper":
+        return {}
+    opts: dict[str, Any] = {}
+    if mode.rules in ("geometric", "improved"):
+        opts |= {"store": store, "capture_tolerance_m": capture_tolerance_m}
+    if mode.rules in ("probabilistic", "improved") and blame_state is not None:
+        opts["state"] = str(blame_state)
+    return opts
+
+
+def make_replay(
+    mode: LearningMode,
+    buffer: SampleBuffer,
+    store: Any,
+    pretrain_dir: str | Path,
+    seed: int,
+    holdout_every: int = 5,
+) -> ReplayReservoir | None:
+    """The updater's replay source for ``mode`` (None when replay is off). The pretraining
+    slice of every buffer model is drawn (seeded) from ``pretrain_dir`` and its inputs copied
+    into ``store``; with the gate on, the updater's hold-outs (``holdout_every``, the
+    updater's own setting) are kept out of the reservoir."""
+    if not mode.replay:
+        return None
+    from nesytamp.perception.store import SensorStore
+
+    sl = pretrain_slice(pretrain_dir, buffer.models, mode.replay_pretrain, seed)
+    with SensorStore(Path(pretrain_dir) / "data" / "sensors.sqlite") as source:
+        copy_inputs([s for samples in sl.values() for s in samples], source, store)
+    return ReplayReservoir(
+        buffer, mode.replay_capacity, sl, seed, holdout_every if mode.gate else None
+    )
+
+
+def primitive_config(mode: LearningMode, base: PrimitiveConfig | None = None) -> PrimitiveConfig:
+    """``base`` (default ``PrimitiveConfig()``) with the mode's exploratory fallback."""
+    base = base or PrimitiveConfig()
+    return replace(base, explore_after_failed_inserts=mode.explore_after_failed_inserts)
+
+
+__all__ = [
+    "MODES",
+    "LearningMode",
+    "capture_tolerance",
+    "learning_mode",
+    "make_replay",
+    "primitive_config",
+    "rule_options",
+]

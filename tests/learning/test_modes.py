@@ -1,0 +1,67 @@
+"""The learning-mode table the experiment harness reads."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+from nesytamp.domain import load_domain
+from nesytamp.learning.backward import BackwardFlow
+from nesytamp.learning.buffer import SampleBuffer
+from nesytamp.learning.modes import (
+    MODES,
+    capture_tolerance,
+    learning_mode,
+    make_replay,
+    primitive_config,
+    rule_options,
+)
+from nesytamp.learning.samples import model_kinds
+from nesytamp.perception.store import SensorStore
+
+from .test_replay import _pretrain_run
+
+DOMAIN = load_domain()
+
+
+def test_paper_and_improved_rows() -> None:
+    paper, improved = learning_mode("paper"), learning_mode("improved")
+    assert (paper.rules, paper.gate, paper.replay, paper.explore_after_failed_inserts) == (
+        "paper", False, False, 0,
+    )  # fmt: skip
+    assert (improved.rules, improved.gate, improved.replay) == ("improved", True, True)
+    assert improved.explore_after_failed_inserts >= 1
+    with pytest.raises(KeyError, match="known"):
+        learning_mode("better")
+
+
+def test_every_mode_builds_its_backward_flow(tmp_path: Path) -> None:
+    from nesytamp.sim.pack import PackLayout
+
+    tol = capture_tolerance(PackLayout())
+    assert tol == pytest.approx(0.001)  # the M6 socket: 0.15 mm clearance + 0.85 mm chamfer
+    with SensorStore(tmp_path / "s.sqlite") as store:
+        for mode in MODES.values():
+            flow = BackwardFlow(
+                DOMAIN, mode.rules, **rule_options(mode, store=store, capture_tolerance_m=tol)
+            )
+            assert flow.name == mode.rules
+            cfg = primitive_config(mode)
+            assert cfg.explore_after_failed_inserts == mode.explore_after_failed_inserts
+
+
+def test_make_replay_copies_the_pretraining_slice_into_the_run_store(tmp_path: Path) -> None:
+    refs = _pretrain_run(tmp_path / "pre")
+    kinds = {"socketed": model_kinds(DOMAIN.neural())["socketed"]}
+    buf = SampleBuffer(tmp_path / "b.sqlite", kinds)
+    try:
+        with SensorStore(tmp_path / "run.sqlite") as store:
+            assert make_replay(learning_mode("paper"), buf, store, tmp_path / "pre", 0) is None
+            res = make_replay(learning_mode("improved"), buf, store, tmp_path / "pre", 0)
+            assert res is not None and res.holdout_every == 5 and res.capacity == 75
+            replayed = res("socketed")
+            assert len(replayed) == len(refs) - 1  # all train rows (fewer than 75)
+            assert all(s.input_ref in store for s in replayed)
+    finally:
+        buf.close()
