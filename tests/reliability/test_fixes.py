@@ -147,3 +147,25 @@ def test_pose_and_label_from_a_non_sequence_are_value_errors(seq) -> None:
         PoseEstimate(seq, Modality.VISION)
     with pytest.raises(ValueError, match="label must be"):
         Sample("socketed", "insert:x", seq, "rule", "t0")
+
+
+def test_after_an_ft_dropout_the_reset_twin_moves_again(twin) -> None:
+    """The controller kept the NaN reading of a dropped F/T sample across reset: the next
+    spindle turn's axial admittance then commanded NaN (MuJoCo's BADCTRL warning, a FAULT)."""
+    from nesytamp.execution.backend import MotionStatus
+    from tests.reliability.sim_faults import DroppingSensor
+
+    twin.reset()
+    backend, ctl = twin.backend, twin.backend.controller
+    sensor = DroppingSensor(ctl.ft)
+    sensor.dropped = True
+    ctl.ft = backend.ft = sensor
+    try:
+        res = backend.rotate_spindle(1.0, 3.0, 2.0)
+    finally:
+        ctl.ft = backend.ft = sensor._real
+    assert res.status is MotionStatus.FAULT and "non-finite" in res.message
+    twin.reset()
+    again = backend.rotate_spindle(1.0, 3.0, 2.0)
+    assert again.status is MotionStatus.REACHED, (again.status, again.message)
+    assert twin.scene.warnings() == {}

@@ -263,7 +263,9 @@ class MujocoBackend:
         stop, log, turned = self.controller.rotate_spindle(angle, speed, torque)
         status = _STATUS[stop]
         if status is MotionStatus.FAULT:
-            self._health.fault = log.message or "simulator instability"
+            if not log.message:  # say why, as _motion_result does
+                log.message = f"simulator fault: {self.scene.warnings() or 'non-finite state'}"
+            self._health.fault = log.message
         return SpindleResult(
             status=status,
             angle_rad=turned,

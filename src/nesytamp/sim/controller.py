@@ -225,6 +225,10 @@ class CellController:
         self.spindle_ref = float(d.qpos[ix.spindle_qpos])
         self._warnings = self.scene.warning_count()
         self.ft.reset_filter()
+        # A non-finite reading left by an F/T dropout must not feed the next motion's
+        # admittance (it would turn every reference, and so data.ctrl, into NaN).
+        if not np.isfinite(self.last_wrench).all():
+            self.last_wrench = np.zeros(6)
         self._command(np.zeros(6), 0.0)
 
     def joint_positions(self) -> np.ndarray:
