@@ -4,7 +4,8 @@ Prints the table (case family | cases tried | faults injected | untyped exceptio
 outcomes | samples lost | bad promotions) and writes it, with each family's notes, to
 ``docs/reliability.md``. ``--fast`` runs the small subsets of ``make test`` instead (and writes
 nothing unless ``--write``); ``--only WORD`` runs the families whose name contains WORD.
-Exit status 1 if any family counted a problem.
+Exit status 1 if any family counted a problem, except the families that measure a known open
+problem (marked ``[open]`` in the table, with what is open).
 """
 
 from __future__ import annotations
@@ -52,7 +53,10 @@ def main(argv: list[str] | None = None) -> int:
         )
         out.write_text(render_markdown(results, header, partial=bool(args.only)))
         print(f"wrote {out}")
-    return 0 if all(r.clean for r in results) else 1
+    for r in results:
+        if r.open_issue:
+            print(f"OPEN: {r.family}: {r.open_issue}")
+    return 0 if all(r.clean or r.open_issue for r in results) else 1
 
 
 if __name__ == "__main__":

@@ -34,6 +34,7 @@ FULL = os.environ.get(ENV, "fast").strip().lower() == "full"
 # cases per fuzz family / SIGKILLs per crash family / bad (and good) gate candidates / swaps
 FUZZ_CASES = 1000 if FULL else 100
 KILLS = 100 if FULL else 10
+SIM_CASES = 60 if FULL else 15  # injected simulator faults / motions into contact
 GATE_CANDIDATES = 50 if FULL else 6
 SWAPS = 1000 if FULL else 100
 
@@ -68,6 +69,9 @@ class FamilyResult:
     signatures: dict[str, int] = field(default_factory=dict)
     notes: list[str] = field(default_factory=list)
     figures: dict[str, float] = field(default_factory=dict)  # family-specific measurements
+    # Set when the family measures a known, open problem (its counts are reported, and do not
+    # fail `make reliability`): says what is open and where it is tracked.
+    open_issue: str | None = None
     seconds: float = 0.0
 
     def count(self, outcome: str) -> None:

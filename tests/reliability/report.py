@@ -54,6 +54,13 @@ CHECKS = {
     "held-out evaluator; crafted pickle / torch.save files given to `promote`",
     "hot-swap": "promotions while 3 inference threads and another process load and run the "
     "served model; outputs must match the served version bit for bit",
+    "simulator faults": "NaN / blown-up joint velocities (MuJoCo's silent auto-reset), a MuJoCo "
+    "warning, an F/T dropout, injected at a random physics step of a move, a guarded descent or "
+    "a spindle turn → FAULT within one control step, a reason given, the backend refusing "
+    "motion until reset",
+    "force cap": "motions into screw heads and the cover at seeded random spots, speeds and "
+    "thresholds; the contact force on the tool from MuJoCo's contact solution at every physics "
+    "step must stay below the cap",
 }
 
 
@@ -63,7 +70,7 @@ def _cell(v: Any) -> str:
 
 def row(r: FamilyResult) -> list[str]:
     return [
-        r.family,
+        r.family + (" [open]" if r.open_issue else ""),
         str(r.cases),
         str(r.faults),
         str(r.untyped),
@@ -110,6 +117,8 @@ def render_markdown(results: list[FamilyResult], header: str, partial: bool = Fa
     for r in results:
         check = next((v for k, v in CHECKS.items() if k in r.family), "")
         out.append(f"- **{r.family}** — {check}.")
+        if r.open_issue:
+            out.append(f"  **{r.open_issue}.**")
         detail = r.notes or ([f"outcomes: {_outcomes(r)}"] if r.outcomes else [])
         out += [f"  {n}" for n in detail]
         out += [f"  - problem: `{e[:300]}`" for e in r.examples]
@@ -131,7 +140,9 @@ def families(seed: int) -> list[tuple[str, Callable[[Any], FamilyResult]]]:
         fuzz_sensors,
         gate,
         hotswap,
+        sim_faults,
     )
+    from tests.reliability.common import SIM_CASES
 
     return [
         ("pddl", lambda twin: fuzz_domain.fuzz_pddl(seed=seed)),
@@ -151,7 +162,37 @@ def families(seed: int) -> list[tuple[str, Callable[[Any], FamilyResult]]]:
         ("kill-update", lambda twin: crash.crash_updates(seed=seed)),
         ("gate", lambda twin: gate.gate_family(seed=seed)),
         ("hotswap", lambda twin: hotswap.hotswap_family(seed=seed)),
+        ("sim-faults", lambda twin: sim_faults.sim_fault_family(SIM_CASES, seed, twin)),
+        (
+            "force-cap-primitives",
+            lambda twin: sim_faults.force_cap_family(
+                True, SIM_CASES, seed, twin, sim_faults.PRIMITIVE_ENVELOPE
+            ),
+        ),
+        (
+            "force-cap-backend",
+            lambda twin: _open(sim_faults.force_cap_family(True, SIM_CASES, seed, twin), CAP),
+        ),
+        (
+            "force-cap-unguarded",
+            lambda twin: _open(sim_faults.force_cap_family(False, SIM_CASES, seed, twin), CAP),
+        ),
     ]
+
+
+CAP = (
+    "open (issue 8 item 2): the controller checks the cap on the low-pass filtered F/T reading "
+    "once per control step, and the backend accepts guarded thresholds up to the cap at up to "
+    "50 mm/s and unguarded moves into contact, so the contact force overshoots the cap before "
+    "the stop"
+)
+
+
+def _open(result: FamilyResult, why: str) -> FamilyResult:
+    """Mark a family that measures a known open problem (only while it still finds one)."""
+    if not result.clean:
+        result.open_issue = why
+    return result
 
 
 def run_families(
