@@ -3,6 +3,7 @@ is the smallest input that escaped its entry point's documented errors before th
 
 from __future__ import annotations
 
+import numpy as np
 import pytest
 
 from nesytamp.domain import DomainError, load_domain
@@ -169,3 +170,32 @@ def test_after_an_ft_dropout_the_reset_twin_moves_again(twin) -> None:
     again = backend.rotate_spindle(1.0, 3.0, 2.0)
     assert again.status is MotionStatus.REACHED, (again.status, again.message)
     assert twin.scene.warnings() == {}
+
+
+@pytest.mark.parametrize(
+    ("kind", "damage"),
+    [
+        ("rgbd", lambda a, m: a.__setitem__("depth", a["depth"].astype(float) * 1e300)),
+        ("rgbd", lambda a, m: a.__setitem__("rgb", [[1, 2], [3]])),  # ragged
+        ("insert", lambda a, m: a.__setitem__("push_reached", a["push_reached"][None])),
+        ("insert", lambda a, m: m.__setitem__("push", [1, 2])),
+        ("unscrew", lambda a, m: a.__setitem__("angle", np.full(a["angle"].shape, "x"))),
+        ("force_probe", lambda a, m: a.__setitem__(sorted(a)[0], {"x": 1})),
+    ],
+)
+def test_any_damaged_record_is_a_feature_error_and_never_a_non_finite_input(kind, damage) -> None:
+    """Featurisers used to raise IndexError / TypeError / numpy's ValueError on records of the
+    wrong layout, and to return inf (float32 overflow) for finite float64 values beyond it."""
+    import numpy as np
+
+    from nesytamp.perception.features import FeatureError
+    from nesytamp.perception.specs import MODEL_SPECS
+    from tests.perception import synth
+
+    spec = next(s for s in MODEL_SPECS.values() if s.record_kind == kind)
+    arrays, meta = synth.RECORDS[kind](np.random.default_rng(0)).to_arrays()
+    arrays = {k: np.array(v) for k, v in arrays.items()}
+    meta = dict(meta)
+    damage(arrays, meta)
+    with pytest.raises(FeatureError, match=spec.name):
+        spec.featurise(arrays, meta)

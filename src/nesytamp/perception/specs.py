@@ -106,12 +106,29 @@ class ModelSpec:
         return module.eval()
 
     def featurise(self, arrays: Mapping[str, np.ndarray], meta: Mapping[str, Any]) -> np.ndarray:
-        """One sample's input, float32 of ``input_shape``; FeatureError if it cannot be made."""
-        x = self.featurise_fn(arrays, meta)
+        """One sample's input, float32 of ``input_shape`` and finite; FeatureError if it cannot
+        be made, whatever is wrong with the stored record (a missing field, a wrong shape or
+        dtype, a value that is not a number, or one that overflows float32)."""
+        try:
+            x = self.featurise_fn(arrays, meta)
+        except fx.FeatureError:
+            raise
+        except (TypeError, ValueError, IndexError, KeyError, AttributeError) as exc:
+            # Featurisers index and convert stored arrays: a record without the layout they
+            # expect surfaces as one of these.
+            raise fx.FeatureError(
+                f"{self.name}: cannot featurise this {self.record_kind!r} record: "
+                f"{type(exc).__name__}: {exc}"
+            ) from exc
         if x.shape != self.input_shape or x.dtype != np.float32:
             raise fx.FeatureError(
                 f"{self.name}: featuriser gave {x.shape} {x.dtype}, expected "
                 f"{self.input_shape} float32"
+            )
+        if not np.isfinite(x).all():
+            raise fx.FeatureError(
+                f"{self.name}: the featurised {self.record_kind!r} record is not finite "
+                "(a value beyond float32's range?)"
             )
         return x
 
