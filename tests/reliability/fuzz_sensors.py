@@ -108,8 +108,10 @@ def mutate_array(value: Any, op: str, pick: int, big: float) -> Any:
             out = np.empty(arr.shape, dtype=object)
             out.reshape(-1)[:] = [None] * arr.size
             return out
-        with np.errstate(all="ignore"):
+        try:
             return arr.astype(dt)
+        except (TypeError, ValueError):  # e.g. status strings to a number type
+            return np.zeros(arr.shape, dtype=dt)
     if op == "scalar":
         return np.float64(1.0)
     if op == "python":

@@ -199,3 +199,34 @@ def test_any_damaged_record_is_a_feature_error_and_never_a_non_finite_input(kind
     damage(arrays, meta)
     with pytest.raises(FeatureError, match=spec.name):
         spec.featurise(arrays, meta)
+
+
+@pytest.mark.parametrize(
+    ("kind", "field", "value"),
+    [
+        ("rgbd", ("frame", "fx"), None),
+        ("rgbd", ("frame", "stamp_s"), np.array([1.0, 2.0])),
+        ("rgbd", ("frame", "depth"), np.full((128, 128), "x")),
+        ("force_probe", ("force_threshold_n",), "4"),
+        ("insert", ("spin_rad",), [1.0]),
+        ("insert", ("push", "distance_m"), None),
+        ("insert", ("push", "statuses"), 3),
+        ("unscrew", ("statuses",), None),
+    ],
+)
+def test_a_record_field_that_is_not_a_number_is_a_value_error(kind, field, value) -> None:
+    """Record validators called math.isfinite / np.isfinite / iterated on the raw field, so a
+    None, a string or an array raised TypeError instead of the documented ValueError."""
+    import dataclasses
+
+    from tests.perception import synth
+
+    record = synth.RECORDS[kind](np.random.default_rng(0))
+
+    def replaced(obj, path):
+        if len(path) == 1:
+            return dataclasses.replace(obj, **{path[0]: value})
+        return dataclasses.replace(obj, **{path[0]: replaced(getattr(obj, path[0]), path[1:])})
+
+    with pytest.raises(ValueError, match=field[-1]):
+        replaced(record, field)

@@ -25,6 +25,7 @@ def _assert_clean(result: FamilyResult, min_faults: float = 0.5) -> None:
         fuzz_domain.fuzz_metadata,
         fuzz_domain.fuzz_literals,
         fuzz_checkpoint.fuzz_checkpoints,
+        fuzz_sensors.fuzz_records,
         fuzz_sensors.fuzz_featurisers,
     ],
     ids=lambda f: f.__name__,

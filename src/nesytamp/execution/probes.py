@@ -63,6 +63,24 @@ def _pose4(owner: str, name: str, value: Any) -> tuple[float, float, float, floa
     return (float(arr[0]), float(arr[1]), float(arr[2]), float(arr[3]))
 
 
+def _isfinite(value: Any) -> bool:
+    """``math.isfinite``, but False (not a TypeError) for anything that is not a real number
+    (None, a string, an array of several values): the validators then raise their ValueError."""
+    try:
+        return math.isfinite(value)
+    except TypeError:
+        return False
+
+
+def _texts(value: Any) -> tuple[str, ...]:
+    """``value`` as a tuple of strings; () when it is not iterable (the caller's length check
+    then raises the ValueError naming the field)."""
+    try:
+        return tuple(str(s) for s in value)
+    except TypeError:
+        return ()
+
+
 def _tcp_array(tcp: TcpPose) -> np.ndarray:
     return np.array([tcp.x, tcp.y, tcp.z, tcp.yaw], dtype=float)
 
@@ -113,10 +131,10 @@ class VisionCapture:
             raise ValueError(
                 f"VisionCapture.frame.depth: shape {depth.shape} differs from rgb {rgb.shape[:2]}"
             )
-        if not np.isfinite(depth).all():
-            raise ValueError("VisionCapture.frame.depth: contains NaN or Inf")
+        if depth.dtype.kind not in "biuf" or not np.isfinite(depth).all():
+            raise ValueError("VisionCapture.frame.depth: not numbers, or contains NaN or Inf")
         for name in ("fx", "fy", "cx", "cy", "stamp_s"):
-            if not math.isfinite(float(getattr(self.frame, name))):
+            if not _isfinite(getattr(self.frame, name)):
                 raise ValueError(f"VisionCapture.frame.{name}: not finite")
         _pose4("VisionCapture", "tcp", _tcp_array(self.tcp))
         if self.camera_pose is not None:
@@ -199,7 +217,7 @@ class ForceProbe:
         if window.size == 0 and window.shape[:1] != (k,):
             window = np.zeros((k, 0, 6))
         object.__setattr__(self, "wrench_window", _array(n, "wrench_window", window, (k, None, 6)))
-        if not (math.isfinite(self.force_threshold_n) and self.force_threshold_n > 0):
+        if not (_isfinite(self.force_threshold_n) and self.force_threshold_n > 0):
             raise ValueError(f"{n}.force_threshold_n: must be > 0, got {self.force_threshold_n}")
 
     @property
@@ -360,12 +378,12 @@ class PushTest:
     def __post_init__(self) -> None:
         n = "PushTest"
         object.__setattr__(self, "origin", _pose4(n, "origin", self.origin))
-        if not (math.isfinite(self.distance_m) and self.distance_m > 0):
+        if not (_isfinite(self.distance_m) and self.distance_m > 0):
             raise ValueError(f"{n}.distance_m: must be > 0, got {self.distance_m}")
         object.__setattr__(self, "wrench", _array(n, "wrench", self.wrench, (4, 6)))
         object.__setattr__(self, "max_force_n", _array(n, "max_force_n", self.max_force_n, (4,)))
         object.__setattr__(self, "reached", _array(n, "reached", self.reached, (4, 4)))
-        statuses = tuple(str(s) for s in self.statuses)
+        statuses = _texts(self.statuses)
         known = {s.value for s in MotionStatus}
         if len(statuses) != 4 or not set(statuses) <= known:
             raise ValueError(f"{n}.statuses: need 4 of {sorted(known)}, got {statuses}")
@@ -451,7 +469,7 @@ class InsertRecord:
         tl = _array(n, "tcp_log", np.asarray(self.tcp_log).reshape(-1, 4), (t, 4))
         object.__setattr__(self, "tcp_log", tl)
         object.__setattr__(self, "phase", _array(n, "phase", self.phase, (t,), np.int8))
-        if not math.isfinite(self.spin_rad):
+        if not _isfinite(self.spin_rad):
             raise ValueError(f"{n}.spin_rad: not finite")
 
     def to_arrays(self) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
@@ -612,7 +630,7 @@ class UnscrewRecord:
         object.__setattr__(self, "angle", angle)
         object.__setattr__(self, "torque", _array(n, "torque", self.torque, (steps,)))
         object.__setattr__(self, "travel", _array(n, "travel", self.travel, (steps,)))
-        statuses = tuple(str(s) for s in self.statuses)
+        statuses = _texts(self.statuses)
         known = {s.value for s in MotionStatus}
         if len(statuses) != steps or not set(statuses) <= known:
             raise ValueError(f"{n}.statuses: need {steps} of {sorted(known)}, got {statuses}")
