@@ -18,6 +18,14 @@ has no hidden memory and survives ``mj_resetData`` or a restored state):
 
 A screw cannot be driven into the cover in any phase: both joints have a lower limit of 0, and
 the cover does not collide with its own screws.
+
+Cost: the hook runs after every physics step, so it first asks one question of all screws at
+once: does every screw's (rot, lift) still lie in the box of joint values that its phase
+classifies as that same phase, and is every thread equality switched as that phase wants? The
+boxes are exactly the classification's inequalities (see ``_box``), so when the answer is yes the
+per-screw update would change nothing, and it is skipped; otherwise the per-screw update runs as
+before. The answer costs about a microsecond (two comparisons on views of ``qpos`` and
+``eq_active``), against ~20 µs for the per-screw loop.
 """
 
 from __future__ import annotations
@@ -74,6 +82,23 @@ class PackMechanics:
         self._eq = np.array(eq)
         self._phase = [ScrewPhase.SEATED] * len(ids)
         self._index = {s: i for i, s in enumerate(ids)}
+        # The fast check's operands: the joint values of all screws in one vector
+        # [rot0, lift0, rot1, lift1, ...] (a view of qpos when they are contiguous, as
+        # build_pack lays them out), the box bounds of each one's phase, and the thread
+        # equalities' switches.
+        self._data = data
+        coords = np.column_stack([self._rot_qpos, self._lift_qpos]).ravel()
+        self._coords = coords
+        self._coords_view = _view(data.qpos, coords)
+        self._eq_view = _view(data.eq_active, self._eq)
+        self._lo = np.empty(len(coords))
+        self._hi = np.empty(len(coords))
+        self._has_lo = False
+        self._eq_want = b""
+        self._all_true = np.ones(len(coords), dtype=bool).tobytes()
+        # Lowest lift a released screw keeps as released (see _classify): lift >= release_at,
+        # or lift > half the thread.
+        self._released_from = min(self._release_at, math.nextafter(0.5 * self._thread, math.inf))
         self._apply_all(model, data)
 
     def phase(self, screw_id: str) -> ScrewPhase:
@@ -115,6 +140,42 @@ class PackMechanics:
     def _apply_all(self, model: mujoco.MjModel, data: mujoco.MjData) -> None:
         for i in range(len(self._phase)):
             self._enter(model, data, i, self._classify(data, i))
+        self._box()
+
+    def _box(self) -> None:
+        """Bounds lo <= value < hi on each screw's (rot, lift) within which ``_classify``
+        returns the phase it is in now, and the thread switches that phase wants.
+
+        From ``_classify``: SEATED while lift < release_at and rot < BREAKAWAY_ANGLE; RUNNING
+        while lift < release_at and rot >= BREAKAWAY_ANGLE; RELEASED while lift >= release_at
+        or lift > thread/2 (i.e. lift >= ``_released_from``), whatever rot. A NaN falls outside
+        every box, so it always takes the per-screw path."""
+        inf = math.inf
+        for i, ph in enumerate(self._phase):
+            if ph is ScrewPhase.SEATED:
+                rot, lift = (-inf, BREAKAWAY_ANGLE), (-inf, self._release_at)
+            elif ph is ScrewPhase.RUNNING:
+                rot, lift = (BREAKAWAY_ANGLE, inf), (-inf, self._release_at)
+            else:
+                rot, lift = (-inf, inf), (self._released_from, inf)
+            self._lo[2 * i], self._hi[2 * i] = rot
+            self._lo[2 * i + 1], self._hi[2 * i + 1] = lift
+        self._has_lo = bool(np.isfinite(self._lo).any())
+        self._eq_want = np.array(
+            [ph is not ScrewPhase.RELEASED for ph in self._phase], dtype=bool
+        ).tobytes()
+
+    def _unchanged(self, data: mujoco.MjData) -> bool:
+        """True when the per-screw update would change nothing (see ``_box``): every value
+        inside its box (``x < hi`` is False for NaN) and every thread switch as wanted."""
+        x, eq = self._coords_view, self._eq_view
+        if data is not self._data or x is None:  # another MjData of the model; scattered
+            x = data.qpos[self._coords]
+        if data is not self._data or eq is None:
+            eq = data.eq_active[self._eq]
+        if eq.tobytes() != self._eq_want or np.less(x, self._hi).tobytes() != self._all_true:
+            return False
+        return not self._has_lo or np.greater_equal(x, self._lo).tobytes() == self._all_true
 
     def reset(self, model: mujoco.MjModel, data: mujoco.MjData) -> None:
         """Re-derive every screw's phase from scratch. Call after ``mj_resetData`` or after
@@ -125,9 +186,26 @@ class PackMechanics:
 
     def after_step(self, model: mujoco.MjModel, data: mujoco.MjData) -> None:
         """Update every screw's phase from the state just stepped."""
+        if self._unchanged(data):
+            return
+        changed = False
         for i, ph in enumerate(self._phase):
             new = self._classify(data, i)
             # A released screw stays released while its lift is held up by the moved limit;
             # if the state was reset below the thread, it is seated again.
             if new is not ph or data.eq_active[self._eq[i]] != (ph is not ScrewPhase.RELEASED):
                 self._enter(model, data, i, new)
+                changed = True
+        if changed:
+            self._box()
+
+
+def _view(array: np.ndarray, index: np.ndarray) -> np.ndarray | None:
+    """``array[index]`` as a view (which follows the array's later contents) when ``index`` is
+    an evenly spaced increasing run, else None."""
+    if len(index) == 0:
+        return None
+    step = int(index[1] - index[0]) if len(index) > 1 else 1
+    if step < 1 or not np.array_equal(index, index[0] + step * np.arange(len(index))):
+        return None
+    return array[int(index[0]) : int(index[-1]) + 1 : step]
