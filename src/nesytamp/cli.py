@@ -141,10 +141,9 @@ def experiment(
     ] = 75,
     iterations: Annotated[int, typer.Option(help="Iterations to run (paper: 4, i.e. 0-3).")] = 4,
     max_tasks: Annotated[int, typer.Option(help="Upper bound on the number of tasks.")] = 600,
-    rules: Annotated[
-        str, typer.Option(help="Backward-flow rule set (paper mode: `paper`).")
+    mode: Annotated[
+        str, typer.Option(help="Learning mode: paper, geometric, probabilistic or improved.")
     ] = "paper",
-    gate: Annotated[bool, typer.Option(help="Validate candidates before promotion.")] = False,
     frozen: Annotated[bool, typer.Option(help="No continual learning (models frozen).")] = False,
     pretrained: Annotated[
         Path, typer.Option(help="Pretraining output; pretrained if missing.")
@@ -168,8 +167,7 @@ def experiment(
         threshold=threshold,
         iterations=iterations,
         max_tasks=max_tasks,
-        rules=rules,
-        gate=gate,
+        mode=mode,
         learning=not frozen,
     )
     try:

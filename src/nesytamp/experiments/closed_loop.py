@@ -45,6 +45,13 @@ from nesytamp.learning.backward import BackwardFlow
 from nesytamp.learning.buffer import SampleBuffer
 from nesytamp.learning.grading import precision
 from nesytamp.learning.hook import LearningHook
+from nesytamp.learning.modes import (
+    capture_tolerance,
+    learning_mode,
+    make_replay,
+    primitive_config,
+    rule_options,
+)
 from nesytamp.learning.samples import model_kinds
 from nesytamp.learning.updater import perception_updater
 from nesytamp.perception.checkpoint import code_version
@@ -68,8 +75,9 @@ class RunConfig:
     """One run. ``iterations``: stop once this many iterations have been seen (iteration k =
     tasks that started with k model updates applied); ``tasks_last_iteration``: how many tasks
     the last iteration runs; ``max_tasks`` bounds the run whatever happens. ``learning=False``
-    freezes the models (the no-continual-learning ablation). ``rules``: the backward flow's
-    rule set; ``gate``: validate candidates before promotion (off in paper mode)."""
+    freezes the models (the no-continual-learning ablation). ``mode`` names a row of
+    ``nesytamp.learning.modes.MODES`` (rule set, validation gate, replay, exploratory
+    fallback): ``paper`` is the paper's loop exactly, ``improved`` the project's."""
 
     seed: int = 0
     scenario: str = "all"
@@ -79,8 +87,7 @@ class RunConfig:
     max_tasks: int = 600
     n_th: int = 10
     threshold: int = 75
-    rules: str = "paper"
-    gate: bool = False
+    mode: str = "paper"
     learning: bool = True
     pretrained: str = str(DEFAULT_PRETRAINED)
 
@@ -91,6 +98,7 @@ class RunConfig:
                 raise ValueError(f"RunConfig.{name} must be an int >= 1, got {v!r}")
         if isinstance(self.seed, bool) or not isinstance(self.seed, int) or self.seed < 0:
             raise ValueError(f"RunConfig.seed must be an int >= 0, got {self.seed!r}")
+        learning_mode(self.mode)  # KeyError listing the modes
 
     def disturbance_config(self) -> DisturbanceConfig:
         return self.disturbance if self.disturbance is not None else preset(self.scenario)
@@ -166,25 +174,31 @@ class ClosedLoopRun:
         self.store = SensorStore(self.out / "sensors.sqlite")
         self.perception = _Timed(NeuralPerception(self.registry, self.store, self.domain))
         self.buffer = SampleBuffer(self.out / "buffer.sqlite", model_kinds(self.domain.neural()))
-        self.updater = (
-            perception_updater(
+        self.mode = learning_mode(config.mode)
+        self.updater = None
+        if config.learning:
+            replay = make_replay(self.mode, self.buffer, self.store, config.pretrained, config.seed)
+            self.updater = perception_updater(
                 self.buffer,
                 self.registry,
                 self.store,
                 threshold=config.threshold,
-                gate=config.gate,
+                gate=self.mode.gate,
                 seed=config.seed,
+                replay=replay,
             )
-            if config.learning
-            else None
+        options = rule_options(
+            self.mode,
+            store=self.store,
+            capture_tolerance_m=capture_tolerance(self.twin.layout),
         )
-        self.backward = BackwardFlow(self.domain, config.rules)
+        self.backward = BackwardFlow(self.domain, self.mode.rules, **options)
         self.learning_hook = LearningHook(self.backward, self.updater)
         self.grading = GradingHook(self.twin.oracle, self.twin.layout)
         self.flow = ForwardFlow(
             self.domain,
             UPPlanner(self.domain),
-            make_primitives(PrimitiveConfig()),
+            make_primitives(primitive_config(self.mode, PrimitiveConfig())),
             FlowConfig(n_th=config.n_th),
             hooks=[self.grading, self.learning_hook],
         )
