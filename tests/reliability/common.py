@@ -156,22 +156,40 @@ def fuzz(
     share of the ``n`` cases (rounded up), because Hypothesis favours some branches of
     ``one_of`` / ``sampled_from`` heavily and a family must cover every kind."""
     parts = [strategy] if isinstance(strategy, st.SearchStrategy) else list(strategy)
-    share = -(-n // len(parts))
+    start = result.cases
+    live = list(range(len(parts)))  # parts whose space Hypothesis has not exhausted
     # Damaged inputs make numpy warn (overflow in a cast, complex discarded): expected here,
     # and what matters is what the entry point then does, not the warning.
     with warnings.catch_warnings(), np.errstate(all="ignore"):
         warnings.simplefilter("ignore")
-        for k, part in enumerate(parts):
-
-            @hypothesis_seed(seed * 1009 + k)
-            @settings(settings.get_profile(PROFILE), max_examples=share)
-            @given(part)
-            def run(case: Any) -> None:
-                result.cases += 1
-                try:
-                    check(case)
-                except Exception as exc:
-                    result.problem("untyped", "escaped the check: " + describe_exception(exc, case))
-
-            run()
+        for rnd in range(4):  # a part with a small space ends early: the others make it up
+            missing = n - (result.cases - start)
+            if missing <= 0 or not live:
+                break
+            share = -(-missing // len(live))
+            for k in list(live):
+                before = result.cases
+                _run_part(result, parts[k], check, share, seed * 1009 + k + 7919 * rnd)
+                if result.cases - before < share:
+                    live.remove(k)
     return result
+
+
+def _run_part(
+    result: FamilyResult,
+    part: st.SearchStrategy[Any],
+    check: Callable[[Any], None],
+    n: int,
+    seed: int,
+) -> None:
+    @hypothesis_seed(seed)
+    @settings(settings.get_profile(PROFILE), max_examples=n)
+    @given(part)
+    def run(case: Any) -> None:
+        result.cases += 1
+        try:
+            check(case)
+        except Exception as exc:
+            result.problem("untyped", "escaped the check: " + describe_exception(exc, case))
+
+    run()

@@ -59,13 +59,16 @@ class MarkerPayload:
         return (Path.touch, (Path(self.marker),))
 
 
-def crafted_pickle(marker: Path, protocol: int = pickle.HIGHEST_PROTOCOL) -> bytes:
-    return pickle.dumps({"net.0.weight": MarkerPayload(str(marker))}, protocol=protocol)
+def crafted_pickle(
+    marker: Path, protocol: int = pickle.HIGHEST_PROTOCOL, extra: dict | None = None
+) -> bytes:
+    payload = {**(extra or {}), "net.0.weight": MarkerPayload(str(marker))}
+    return pickle.dumps(payload, protocol=protocol)
 
 
-def crafted_torch_save(marker: Path) -> bytes:
+def crafted_torch_save(marker: Path, extra: dict | None = None) -> bytes:
     buf = io.BytesIO()
-    torch.save({"net.0.weight": MarkerPayload(str(marker))}, buf)
+    torch.save({**(extra or {}), "net.0.weight": MarkerPayload(str(marker))}, buf)
     return buf.getvalue()
 
 
@@ -143,15 +146,18 @@ def checkpoint_cases(draw: st.DrawFn, template: dict[str, Any], kind: str) -> di
                 header["__metadata__"] = draw(JSON_VALUES)
         weights = _with_header(header, body)
     elif kind == "pickle":
-        weights = pickle.dumps(dict(state), protocol=draw(st.integers(0, 5)))
+        payload = dict(state) if draw(st.booleans()) else draw(JSON_VALUES)
+        weights = pickle.dumps(payload, protocol=draw(st.integers(0, 5)))
     elif kind == "crafted_pickle":
-        weights = crafted_pickle(template["marker"], draw(st.integers(0, 5)))
+        extra = draw(st.dictionaries(st.text(max_size=8), JSON_VALUES, max_size=3))
+        weights = crafted_pickle(template["marker"], draw(st.integers(0, 5)), extra)
     elif kind == "torch_save":
+        extra = draw(st.dictionaries(st.text(max_size=8), JSON_VALUES, max_size=3))
         if draw(st.booleans()):
-            weights = crafted_torch_save(template["marker"])
+            weights = crafted_torch_save(template["marker"], extra)
         else:
             buf = io.BytesIO()
-            torch.save(dict(state), buf)
+            torch.save({**dict(state), **extra}, buf)
             weights = buf.getvalue()
     elif kind == "tensors":
         bad = {k: v.clone() for k, v in state.items()}
@@ -209,6 +215,9 @@ def checkpoint_cases(draw: st.DrawFn, template: dict[str, Any], kind: str) -> di
                 ["no_weights", "no_card", "card_dir", "weights_dir", "dir_is_file", "empty_dir"]
             )
         )
+        # The file that is still there may be damaged too.
+        weights = weights[: draw(st.integers(0, len(weights)))]
+        card_text = template["card"][: draw(st.integers(0, len(template["card"])))]
     else:  # pointer
         pointer = draw(
             st.one_of(
