@@ -94,3 +94,35 @@ def test_trust_config_is_checked() -> None:
         TrustConfig(spread_tol_m=0.0)
     with pytest.raises(ValueError, match="disagree_tol_m"):
         TrustConfig(disagree_tol_m=float("inf"))
+
+
+def test_a_false_success_is_caught_by_the_layout_height_and_the_engagement_depth(
+    tmp_path,
+) -> None:
+    from dataclasses import replace
+
+    from nesytamp.perception.store import SensorStore
+
+    from . import geo_cases
+
+    with SensorStore(tmp_path / "s.sqlite") as store:
+        # The real thing: the socket ended 4 mm below the head top.
+        trace, _ = geo_cases.worked_case(DOMAIN, store)
+        a = assess(trace, store=store)
+        assert a.trusted and a.engaged_depth_m == pytest.approx(0.004)
+        assert a.final_height_error_m == pytest.approx(0.0)
+        # ``socketed`` said yes, but the Insert ended in the air above the head.
+        high = (0.1000, 0.2000, geo_cases.HEAD_Z + 0.005, 0.2)
+        trace, _ = geo_cases.worked_case(DOMAIN, store, engaged_tcp=high, task_id="air")
+        a = assess(trace, store=store)
+        assert not a.trusted and "did not reach the head" in a.reasons[0]
+        assert a.engaged_depth_m == pytest.approx(-0.005)
+        assert assess(trace).trusted  # without the store the record cannot be read
+        assert assess(trace, TrustConfig(engage_depth_m=None), store).trusted
+        # A final pose 4 mm above the layout's head top: implausible.
+        trace, _ = geo_cases.worked_case(DOMAIN, store, task_id="z")
+        lifted = replace(trace.final_pose, pose=(*trace.final_pose.pose[:2], 0.054, 0.1))
+        a = assess(replace(trace, final_pose=lifted))
+        assert not a.trusted and "final pose implausible" in a.reasons[0]
+        assert a.final_height_error_m == pytest.approx(0.004)
+        assert assess(replace(trace, final_pose=lifted), TrustConfig(height_tol_m=None)).trusted

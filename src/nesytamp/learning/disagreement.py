@@ -30,22 +30,44 @@ when any of these holds, each giving a reason:
    estimates exist, no vision-force pair lies within ``disagree_tol_m``, and each modality has
    an estimate more than ``disagree_tol_m`` from the final pose. (One modality disagreeing with
    the final pose is the normal case the cross-modal correction exists for: it is not a reason.)
+5. the final pose is implausible: its head-top height differs from the pack layout's (the coarse
+   pose Move aligned to, from CAD: coarse-pose errors are lateral, the pack's height is fixed by
+   its fixture) by more than ``height_tol_m``;
+6. the verifying Insert did not reach the head: the TCP where it ended (its ``InsertRecord``'s
+   ``final_tcp``, read from the sensor store when one is given) is less than
+   ``engage_depth_m`` below the layout's head top. An engaged socket sits over the head (~3-4 mm
+   down for M6); one that stopped in the air or on top of the head cannot have engaged, whatever
+   the ``socketed`` classifier said.
+
+Checks 5 and 6 catch a false "success" (a ``socketed`` false positive) that the estimates alone
+cannot reveal: every estimate then agrees with the wrong final pose because the next Mate started
+from it. ``height_tol_m`` / ``engage_depth_m`` set to None switch them off.
 
 Defaults: ``spread_tol_m`` 1.5 mm (two estimates of a working modality on the same screw differ
 by well under a millimetre on the twin; 1.5 mm is past the socket's 1 mm capture tolerance, so a
-spread that large means at least one of them would have missed), ``disagree_tol_m`` 2 mm.
+spread that large means at least one of them would have missed), ``disagree_tol_m`` 2 mm,
+``height_tol_m`` 2 mm, ``engage_depth_m`` 2 mm (half the M6 head's height).
 """
 
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, Protocol
 
 from nesytamp.trace import StepKind, StepRecord, Trace
 from nesytamp.values import Modality, PoseEstimate
 
 POSE_PRODUCERS = ("Mate_vision", "Mate_force")
+VERIFYING_PRIMITIVE = "Insert"  # its verified effect (socketed) confirms the pose it aligned to
+
+
+class RecordStore(Protocol):
+    """What the trust check reads from the sensor store (``perception.store.SensorStore``)."""
+
+    def get(self, ref: str) -> Any: ...
+
+    def __contains__(self, ref: object) -> bool: ...
 
 
 @dataclass(frozen=True)
@@ -54,10 +76,14 @@ class TrustConfig:
 
     spread_tol_m: float = 0.0015
     disagree_tol_m: float = 0.002
+    height_tol_m: float | None = 0.002
+    engage_depth_m: float | None = 0.002
 
     def __post_init__(self) -> None:
-        for name in ("spread_tol_m", "disagree_tol_m"):
+        for name in ("spread_tol_m", "disagree_tol_m", "height_tol_m", "engage_depth_m"):
             v = getattr(self, name)
+            if v is None and name in ("height_tol_m", "engage_depth_m"):
+                continue
             if isinstance(v, bool) or not (
                 isinstance(v, int | float) and math.isfinite(v) and v > 0
             ):
@@ -99,6 +125,49 @@ def is_final(est: PoseEstimate, final: PoseEstimate | None) -> bool:
     return est.pose == final.pose and est.modality is final.modality
 
 
+def coarse_pose(trace: Trace) -> PoseEstimate | None:
+    """The layout's pose the task started from: the first symbolic pose a step aligned to
+    (Move's coarse pose)."""
+    for step in trace.steps:
+        est = step.pose_estimate
+        if est is not None and est.modality is Modality.SYMBOLIC:
+            return est
+    return None
+
+
+def verifying_step(trace: Trace) -> StepRecord | None:
+    """The last executed Insert whose verified effects were all confirmed."""
+    for step in reversed(trace.steps):
+        check = step.effect_check
+        if (
+            step.primitive == VERIFYING_PRIMITIVE
+            and step.kind is StepKind.EXECUTED
+            and check is not None
+            and check.ok
+            and check.observed
+        ):
+            return step
+    return None
+
+
+def engaged_tcp(trace: Trace, store: RecordStore | None) -> tuple[float, ...] | None:
+    """``final_tcp`` [x, y, z, yaw] of the verifying Insert's record in ``store`` (None when
+    there is no store, no verifying Insert or no such record)."""
+    step = verifying_step(trace)
+    if store is None or step is None or step.effect_check is None:
+        return None
+    for pv in step.effect_check.observed.values():
+        if pv.input_ref is None or pv.input_ref not in store:
+            continue
+        stored = store.get(pv.input_ref)
+        tcp = stored.arrays.get("final_tcp") if stored.kind == "insert" else None
+        if tcp is not None and len(tcp) == 4:
+            values = tuple(float(v) for v in tcp)
+            if all(math.isfinite(v) for v in values):
+                return values
+    return None
+
+
 def _spread(ests: list[PoseEstimate]) -> float | None:
     if len(ests) < 2:
         return None
@@ -120,6 +189,8 @@ class ModalityAgreement:
     final_to_force_m: tuple[float, ...]
     trusted: bool
     reasons: tuple[str, ...] = field(default_factory=tuple)
+    final_height_error_m: float | None = None  # final pose z - layout head-top z
+    engaged_depth_m: float | None = None  # layout head-top z - verifying Insert's final TCP z
 
     def details(self) -> dict[str, Any]:
         """JSON-ready figures in millimetres (for ``RuleDecision.details``)."""
@@ -136,14 +207,18 @@ class ModalityAgreement:
             "cross_min_mm": mm(self.cross_min_m),
             "final_to_vision_mm": [mm(v) for v in self.final_to_vision_m],
             "final_to_force_mm": [mm(v) for v in self.final_to_force_m],
+            "final_height_error_mm": mm(self.final_height_error_m),
+            "engaged_depth_mm": mm(self.engaged_depth_m),
             "trusted": self.trusted,
             "reasons": list(self.reasons),
         }
 
 
-def assess(trace: Trace, cfg: TrustConfig | None = None) -> ModalityAgreement:
+def assess(
+    trace: Trace, cfg: TrustConfig | None = None, store: RecordStore | None = None
+) -> ModalityAgreement:
     """Measure the task's modality agreement and decide whether its verified pose is trusted
-    (criteria: module docstring)."""
+    (criteria: module docstring; check 6 needs ``store``)."""
     cfg = cfg or TrustConfig()
     final = trace.final_pose
     ests = mate_estimates(trace)
@@ -180,6 +255,25 @@ def assess(trace: Trace, cfg: TrustConfig | None = None) -> ModalityAgreement:
             f"both modalities disagree with each other (closest pair {cross * 1e3:.2f} mm) and "
             f"with the final pose (by more than {x * 1e3:.2f} mm each)"
         )
+    coarse = coarse_pose(trace)
+    dz = depth = None
+    if final is not None and coarse is not None:
+        dz = final.pose[2] - coarse.pose[2]
+        h = cfg.height_tol_m
+        if h is not None and abs(dz) > h:
+            reasons.append(
+                f"final pose implausible: its head top is {dz * 1e3:+.2f} mm from the pack "
+                f"layout's (more than {h * 1e3:.2f} mm)"
+            )
+        tcp = engaged_tcp(trace, store)
+        if tcp is not None:
+            depth = coarse.pose[2] - tcp[2]
+            need = cfg.engage_depth_m
+            if need is not None and depth < need:
+                reasons.append(
+                    f"the verifying Insert did not reach the head: it ended {depth * 1e3:.2f} mm "
+                    f"below the layout's head top (an engaged socket is >= {need * 1e3:.2f} mm)"
+                )
     return ModalityAgreement(
         final_modality=None if final is None else str(final.modality),
         n_vision=len(vision),
@@ -191,4 +285,6 @@ def assess(trace: Trace, cfg: TrustConfig | None = None) -> ModalityAgreement:
         final_to_force_m=tuple(others_f),
         trusted=not reasons,
         reasons=tuple(reasons),
+        final_height_error_m=dz,
+        engaged_depth_m=depth,
     )

@@ -81,6 +81,7 @@ from nesytamp.learning.disagreement import (
     ModalityAgreement,
     TrustConfig,
     assess,
+    engaged_tcp,
     is_final,
     mate_estimates,
     planar,
@@ -97,8 +98,6 @@ TRUST_RULE = "geometric.trust"
 
 GEOMETRIC_PREDICATES = ("target_aim", "above_screw")
 """The neural predicates geometry decides (both vision predicates of the domain)."""
-
-VERIFYING_PRIMITIVE = "Insert"  # its verified effect (socketed) confirms the pose it aligned to
 
 
 class MetaStore(Protocol):
@@ -145,21 +144,6 @@ class VerifiedAxis:
     source: str
 
 
-def verifying_step(trace: Trace) -> StepRecord | None:
-    """The last executed Insert whose verified effects were all confirmed."""
-    for step in reversed(trace.steps):
-        check = step.effect_check
-        if (
-            step.primitive == VERIFYING_PRIMITIVE
-            and step.kind is StepKind.EXECUTED
-            and check is not None
-            and check.ok
-            and check.observed
-        ):
-            return step
-    return None
-
-
 def verified_axis(
     trace: Trace, store: MetaStore | None, cfg: GeometryConfig
 ) -> VerifiedAxis | None:
@@ -168,17 +152,10 @@ def verified_axis(
     if final is None:
         return None
     x, y, z, _ = final.pose
-    step = verifying_step(trace)
-    if store is not None and step is not None and step.effect_check is not None:
-        for pv in step.effect_check.observed.values():
-            ref = pv.input_ref
-            if ref is None or ref not in store:
-                continue
-            stored = store.get(ref)
-            tcp = stored.arrays.get("final_tcp") if stored.kind == "insert" else None
-            if tcp is not None and len(tcp) == 4 and all(math.isfinite(float(v)) for v in tcp):
-                ex, ey, _, yaw = (float(v) for v in tcp)
-                return VerifiedAxis(ex, ey, z, yaw, cfg.engaged_uncertainty_m, "engaged_tcp")
+    tcp = engaged_tcp(trace, store)
+    if tcp is not None:
+        ex, ey, _, yaw = tcp
+        return VerifiedAxis(ex, ey, z, yaw, cfg.engaged_uncertainty_m, "engaged_tcp")
     return VerifiedAxis(x, y, z, None, cfg.capture_tolerance_m, "final_pose")
 
 
@@ -525,7 +502,7 @@ class GeometricRules:
             return Corrections(trace.task_id, self.name, (), decisions)
         head: list[RuleDecision] = []
         if self.trust is not None:
-            agreement = assess(trace, self.trust)
+            agreement = assess(trace, self.trust, self.store)
             if not agreement.trusted:
                 withheld = withheld_all(rules, agreement, TRUST_RULE)
                 return Corrections(trace.task_id, self.name, (), withheld)

@@ -8,8 +8,10 @@ For every finished trace, in this order:
 2. **Trust** (``improved.trust``, ``nesytamp.learning.disagreement``) — the verified pose is the
    ground truth of everything below, so it must be trustworthy: when the task's force estimates
    contradict each other, or the final pose's own modality does, or both modalities disagree
-   with each other and with the final pose (every modality disturbed at once), the rule set
-   **abstains**: every rule is WITHHELD with the reasons, no sample is produced.
+   with each other and with the final pose (every modality disturbed at once), or the success
+   is physically implausible (the final pose's height off the pack layout's, or the verifying
+   Insert ending above the head: a ``socketed`` false positive), the rule set **abstains**:
+   every rule is WITHHELD with the reasons, no sample is produced.
 3. **Geometry where it decides** (``geometric.predicate``, ``nesytamp.learning.rules_geometric``)
    — at every failed step, each perceived vision precondition (``target_aim``, ``above_screw``)
    gets its truth from the TCP at capture and the verified axis, whenever the geometry is
@@ -177,7 +179,7 @@ class ImprovedRules:
         if refusal is not None:
             decisions += [RuleDecision(r, Verdict.NOT_APPLICABLE, refusal) for r in rules]
         else:
-            agreement = assess(trace, self.trust) if self.trust is not None else None
+            agreement = assess(trace, self.trust, self.store) if self.trust is not None else None
             if agreement is not None and not agreement.trusted:
                 decisions += withheld_all(rules, agreement, TRUST_RULE)
             else:
