@@ -13,6 +13,8 @@ import numpy as np
 from nesytamp.execution.backend import RGBDFrame, TcpPose
 from nesytamp.execution.probes import (
     PUSH_DIRECTIONS,
+    TOUCH_SIDE,
+    TOUCH_TOP,
     ForceProbe,
     InsertRecord,
     PushTest,
@@ -40,58 +42,65 @@ def vision_capture(rng: np.random.Generator, size: int = 128) -> VisionCapture:
     return VisionCapture(frame, tcp)
 
 
-def force_probe(rng: np.random.Generator, k: int = 6) -> ForceProbe:
-    center = (0.3, 0.0, 0.02, float(rng.uniform(-0.5, 0.5)))
-    offsets = rng.uniform(-0.002, 0.002, (k, 2))
+def force_probe(rng: np.random.Generator, passes: int = 3) -> ForceProbe:
+    """A top touch and ``passes`` side pairs around a centre a few mm off the head."""
+    screw = np.array([0.3, 0.0, 0.02])
+    center = (*(screw + np.append(rng.normal(0, 0.002, 2), 0.0005)), float(rng.uniform(-0.5, 0.5)))
     yaw = center[3] + math.pi / 6
-    tcp = np.column_stack(
-        [
-            center[0] + offsets[:, 0],
-            center[1] + offsets[:, 1],
-            center[2] + rng.normal(0, 3e-4, k),
-            np.full(k, yaw),
-        ]
-    )
-    fz = rng.uniform(5.0, 6.0, k)
-    lever = rng.normal(0, 0.004, (k, 2))
-    wrench = np.column_stack(
-        [
-            rng.normal(0, 0.2, (k, 2)),
-            fz,
-            lever[:, 1] * fz,
-            -lever[:, 0] * fz,
-            rng.normal(0, 1e-3, k),
-        ]
-    )
+    kinds, starts, dirs, stops = [TOUCH_TOP], [], [], []
+    c = np.array(center[:3])
+    starts.append([c[0], c[1], c[2] + 0.003, yaw])
+    dirs.append([0.0, 0.0, -1.0])
+    stops.append([c[0], c[1], screw[2] - 2e-4, yaw])
+    for p in range(passes):
+        a = np.array([1.0, 0.0]) if p % 2 == 0 else np.array([0.0, 1.0])
+        for side in (1.0, -1.0):
+            s0 = c[:2] + side * 0.018 * a
+            kinds.append(TOUCH_SIDE)
+            starts.append([s0[0], s0[1], screw[2] - 0.002, yaw])
+            dirs.append([-side * a[0], -side * a[1], 0.0])
+            stop = s0.copy()
+            along = float((screw[:2] + side * 0.0125 * a - s0) @ a)  # the head's flank
+            stop += along * a + rng.normal(0, 2e-5, 2)
+            stops.append([stop[0], stop[1], screw[2] - 0.002, yaw])
+    k = len(kinds)
+    forces = rng.normal(0, 1, (k, 3)) + np.array([0.0, 0.0, 4.0])
+    wrench = np.column_stack([forces, rng.normal(0, 0.05, (k, 3))])
     window = np.repeat(wrench[:, None, :], 4, axis=1) * np.linspace(0.2, 1, 4)[None, :, None]
-    return ForceProbe(center, offsets, tcp, wrench, np.ones(k, bool), window, 5.0)
+    return ForceProbe(
+        center, np.array(kinds, np.int8), np.array(starts), np.array(dirs), np.array(stops),
+        wrench, np.ones(k, bool), window, 4.0,
+    )  # fmt: skip
 
 
 def insert_record(rng: np.random.Generator, engaged: bool | None = None) -> InsertRecord:
     engaged = bool(rng.integers(0, 2)) if engaged is None else engaged
     target = (0.3, 0.0, 0.02, 0.1)
     t = 40
-    depth = 0.005 if engaged else 0.0
-    z = np.linspace(target[2] + 0.003, target[2] - depth, t)
+    depth = 0.004 if engaged else 0.0
+    z = np.linspace(target[2] + 0.002, target[2] - depth, t)
     tcp_log = np.column_stack([np.full(t, 0.3), np.zeros(t), z, np.linspace(0.1, 0.8, t)])
     wrench_log = rng.normal(0, 0.3, (t, 6))
-    wrench_log[-5:, 2] += 12.0
+    wrench_log[-5:, 2] += 15.0
     wrench_log[:, 5] += 0.3 if engaged else 0.02
     resistance = rng.uniform(15, 25, 4) if engaged else rng.uniform(0, 3, 4)
     push_wrench = np.zeros((4, 6))
     push_wrench[:, :2] = -resistance[:, None] * PUSH_DIRECTIONS
     push_wrench[:, 2] = 10.0
     origin = (0.3, 0.0, target[2] - depth, 0.8)
-    travel = 0.0002 if engaged else 0.001
+    travel = 0.0 if engaged else 0.001
     reached = np.array([[origin[0] + ux * travel, origin[1] + uy * travel, origin[2], 0.0]
                         for ux, uy in PUSH_DIRECTIONS])  # fmt: skip
     push = PushTest(
         origin, 0.001, push_wrench, np.abs(resistance) + 1, reached,
-        ("force_limit",) * 4 if engaged else ("reached",) * 4,
+        ("contact",) * 4 if engaged else ("reached",) * 4,
     )  # fmt: skip
+    turned = not engaged
     return InsertRecord(
-        target, tcp_log[0], tcp_log[-1], wrench_log, tcp_log, np.zeros(t, np.int8), 1.2, push
-    )
+        target, tcp_log[0], tcp_log[-1], tcp_log[-1], "contact" if turned else "reached",
+        math.pi / 3 if turned else 0.0, 0.3 if turned else 0.0, "reached" if turned else "",
+        wrench_log, tcp_log, np.zeros(t, np.int8), 1.2, push,
+    )  # fmt: skip
 
 
 def unscrew_record(rng: np.random.Generator, free: bool | None = None) -> UnscrewRecord:

@@ -90,28 +90,14 @@ def test_vision_target_is_in_the_tcp_frame():
 
 
 def test_force_features_pad_and_mask():
-    rec = synth.force_probe(np.random.default_rng(0), k=3)
-    x = fx.probe_features(*rec.to_arrays())
-    assert x.shape == (fx.PROBE_MAX_TOUCHES, fx.PROBE_TOUCH_FEATURES)
+    rec = synth.force_probe(np.random.default_rng(0), passes=1)
+    x = fx.probe_features(*rec.to_arrays()).reshape(fx.PROBE_MAX_TOUCHES, -1)
     np.testing.assert_array_equal(x[:, -1], [1, 1, 1, 0, 0, 0, 0, 0])
     assert not x[3:].any()
-
-
-def test_touch_set_model_ignores_touch_order_and_padding():
-    spec = MODEL_SPECS["force_pose"]
-    torch.manual_seed(0)
-    module = spec.build().eval()
-    x = torch.from_numpy(
-        fx.probe_features(*synth.force_probe(np.random.default_rng(0), 5).to_arrays())
-    )
-    shuffled = x.clone()
-    shuffled[:5] = x[[3, 0, 4, 1, 2]]
-    junk = x.clone()
-    junk[5:, :-1] = 7.0  # garbage in padding rows (mask 0) must not matter
-    with torch.inference_mode():
-        a, b, c = (module(v[None]) for v in (x, shuffled, junk))
-    torch.testing.assert_close(a, b)
-    torch.testing.assert_close(a, c)
+    # The side pair brackets the head: the midpoint of its stops is the screw's x offset.
+    stops_x = x[1:3, 7]
+    target = fx.force_pose_target((0.3, 0.0, 0.02, 0.0), rec.to_arrays()[1])
+    assert abs(stops_x.mean() - target[0]) < 0.05
 
 
 def test_featuriser_refuses_missing_and_non_finite_input():

@@ -24,23 +24,35 @@ def test_round_trip_through_arrays(kind):
 
 
 def test_force_probe_validation_names_the_field():
-    p = synth.force_probe(np.random.default_rng(0), k=4)
+    p = synth.force_probe(np.random.default_rng(0), passes=2)
+    k = p.n_touches
+    assert k == 5
+
+    def probe(**change):
+        fields = dict(
+            center=p.center, touch_kind=p.touch_kind, start=p.start, direction=p.direction,
+            contact_tcp=p.contact_tcp, contact_wrench=p.contact_wrench, contacted=p.contacted,
+        )  # fmt: skip
+        return ForceProbe(**(fields | change))
+
     bad_wrench = np.array(p.contact_wrench)
     bad_wrench[2, 3] = np.nan
     with pytest.raises(ValueError, match=r"ForceProbe\.contact_wrench: contains NaN"):
-        ForceProbe(p.center, p.offsets, p.contact_tcp, bad_wrench, p.contacted)
-    with pytest.raises(ValueError, match=r"ForceProbe\.contact_tcp: shape must be \(4, 4\)"):
-        ForceProbe(p.center, p.offsets, p.contact_tcp[:3], p.contact_wrench, p.contacted)
+        probe(contact_wrench=bad_wrench)
+    with pytest.raises(ValueError, match=r"ForceProbe\.contact_tcp: shape must be \(5, 4\)"):
+        probe(contact_tcp=p.contact_tcp[:3])
     with pytest.raises(ValueError, match=r"ForceProbe\.center"):
-        ForceProbe((0, 0, 0), p.offsets, p.contact_tcp, p.contact_wrench, p.contacted)
-    with pytest.raises(ValueError, match="at least one touch"):
-        ForceProbe(p.center, np.zeros((0, 2)), np.zeros((0, 4)), np.zeros((0, 6)), np.zeros(0))
+        probe(center=(0, 0, 0))
+    with pytest.raises(ValueError, match=r"ForceProbe\.direction: rows must be unit"):
+        probe(direction=np.array(p.direction) * 2)
+    with pytest.raises(ValueError, match=r"ForceProbe\.touch_kind: codes"):
+        probe(touch_kind=np.full(k, 3))
 
 
 def test_records_are_read_only():
     p = synth.force_probe(np.random.default_rng(0))
     with pytest.raises(ValueError):
-        p.offsets[0, 0] = 1.0
+        p.start[0, 0] = 1.0
 
 
 def test_unscrew_validation():

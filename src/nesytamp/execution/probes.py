@@ -22,7 +22,7 @@ backend's result; the calling primitive turns it into a FAILED outcome (FAULT wh
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any, ClassVar
 
@@ -166,48 +166,55 @@ class VisionCapture:
 # ---------------------------------------------------------------------------------------------
 # force probing (Mate_force)
 
+TOUCH_TOP, TOUCH_SIDE = 0, 1  # ForceProbe.touch_kind codes
+
 
 @dataclass(frozen=True)
 class ForceProbe:
-    """Exploratory touches around a pose estimate: what the force pose estimator reads.
+    """Exploratory contacts around a pose estimate: what the force pose estimator reads.
 
-    For touch k (K >= 1 touches), the tool was placed above ``center`` shifted by
-    ``offsets[k] = (dx, dy)`` (m, world axes) at yaw ``center θ + yaw_offset`` and lowered by a
-    force-guarded move. Touching down near the screw, the socket's rim lands on the head or on the
-    cover: the contact height ``contact_tcp[k, 2]`` says which, and the wrench at contact gives
-    the contact point's lever arm (``T = r × F``: for a vertical push ``rx = -Ty/Fz``,
-    ``ry = Tx/Fz``, relative to the sensor axis), i.e. on which side the head lies.
-
-    Fields:
-    - ``center`` [x, y, z, θ]: the world pose estimate the touches were placed around;
-    - ``offsets`` (K, 2) m: commanded lateral offsets from ``center``;
-    - ``contact_tcp`` (K, 4) [x, y, z, yaw]: the TCP where each descent stopped;
-    - ``contact_wrench`` (K, 6): the F/T reading right after the stop (sensor frame);
-    - ``contacted`` (K,) bool: the descent stopped on contact (False: it reached its lowest
-      point without touching anything);
-    - ``wrench_window`` (K, W, 6): the last W wrench samples of each descent up to the stop,
-      zero-padded at the front when the backend logged fewer (W may be 0);
-    - ``force_threshold_n``: the guarded moves' stop threshold.
+    Each touch k is one force-guarded straight motion that stops on contact: ``start[k]`` (TCP
+    [x, y, z, yaw], world) where it began, ``direction[k]`` (unit 3-vector, world) where it
+    headed, ``contact_tcp[k]`` where it stopped, ``contact_wrench[k]`` (6,) the F/T reading
+    right after the stop (sensor frame), ``contacted[k]`` whether it stopped on contact (False:
+    it reached its target without touching anything), ``touch_kind[k]`` ``TOUCH_TOP`` (a
+    vertical touch onto the head top: its stop height is the head's top) or ``TOUCH_SIDE`` (a
+    horizontal touch from beside the head towards its axis: the socket's outer wall stops on the
+    head's flank, so opposite side touches bracket the head: their stop positions' midpoint is
+    the head axis along that line, whatever the sizes of head and socket).
+    ``wrench_window`` (K, W, 6) keeps the last W wrench samples of each touch up to the stop
+    (zero-padded at the front; W may be 0). ``center`` [x, y, z, θ] is the estimate the probe
+    was built around (the model predicts the screw relative to it). Touches are stored in the
+    program's order, which the force model relies on (see ``run_force_probe``).
     """
 
     KIND: ClassVar[str] = "force_probe"
 
     center: tuple[float, float, float, float]
-    offsets: np.ndarray
+    touch_kind: np.ndarray
+    start: np.ndarray
+    direction: np.ndarray
     contact_tcp: np.ndarray
     contact_wrench: np.ndarray
     contacted: np.ndarray
     wrench_window: np.ndarray = field(default_factory=lambda: np.zeros((0, 0, 6)))
-    force_threshold_n: float = 5.0
+    force_threshold_n: float = 4.0
 
     def __post_init__(self) -> None:
         n = "ForceProbe"
         object.__setattr__(self, "center", _pose4(n, "center", self.center))
-        offsets = _array(n, "offsets", self.offsets, (None, 2))
-        k = offsets.shape[0]
+        kinds = _array(n, "touch_kind", self.touch_kind, (None,), np.int8)
+        k = kinds.shape[0]
         if k < 1:
-            raise ValueError(f"{n}.offsets: needs at least one touch, got 0")
-        object.__setattr__(self, "offsets", offsets)
+            raise ValueError(f"{n}.touch_kind: needs at least one touch, got 0")
+        if not np.isin(kinds, (TOUCH_TOP, TOUCH_SIDE)).all():
+            raise ValueError(f"{n}.touch_kind: codes must be {TOUCH_TOP} or {TOUCH_SIDE}")
+        object.__setattr__(self, "touch_kind", kinds)
+        object.__setattr__(self, "start", _array(n, "start", self.start, (k, 4)))
+        direction = _array(n, "direction", self.direction, (k, 3))
+        if not np.allclose(np.linalg.norm(direction, axis=1), 1.0, atol=1e-6):
+            raise ValueError(f"{n}.direction: rows must be unit vectors")
+        object.__setattr__(self, "direction", direction)
         object.__setattr__(self, "contact_tcp", _array(n, "contact_tcp", self.contact_tcp, (k, 4)))
         object.__setattr__(
             self, "contact_wrench", _array(n, "contact_wrench", self.contact_wrench, (k, 6))
@@ -222,16 +229,13 @@ class ForceProbe:
 
     @property
     def n_touches(self) -> int:
-        return int(self.offsets.shape[0])
-
-    @property
-    def contact_z(self) -> np.ndarray:
-        """(K,) TCP z (m, world) at each stop."""
-        return self.contact_tcp[:, 2]
+        return int(self.touch_kind.shape[0])
 
     def to_arrays(self) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
         arrays = {
-            "offsets": np.asarray(self.offsets),
+            "touch_kind": np.asarray(self.touch_kind),
+            "start": np.asarray(self.start),
+            "direction": np.asarray(self.direction),
             "contact_tcp": np.asarray(self.contact_tcp),
             "contact_wrench": np.asarray(self.contact_wrench),
             "contacted": np.asarray(self.contacted),
@@ -244,7 +248,9 @@ class ForceProbe:
     def from_arrays(cls, arrays: Mapping[str, np.ndarray], meta: Mapping[str, Any]):
         return cls(
             center=tuple(meta["center"]),
-            offsets=arrays["offsets"],
+            touch_kind=arrays["touch_kind"],
+            start=arrays["start"],
+            direction=arrays["direction"],
             contact_tcp=arrays["contact_tcp"],
             contact_wrench=arrays["contact_wrench"],
             contacted=arrays["contacted"],
@@ -256,7 +262,7 @@ class ForceProbe:
 class ProbeMotionError(RuntimeError):
     """A motion inside a probing program ended in a way the program cannot continue from.
 
-    ``step`` names the motion (e.g. ``"touch 3 descent"``), ``status`` the backend's
+    ``step`` names the motion (e.g. ``"side touch 3"``), ``status`` the backend's
     ``MotionStatus`` and ``result`` the full ``MotionResult`` / ``SpindleResult``. A primitive
     maps it to a FAILED outcome, or FAULT when ``status is MotionStatus.FAULT``.
     """
@@ -268,7 +274,10 @@ class ProbeMotionError(RuntimeError):
         super().__init__(f"{step}: motion ended with {result.status.value}: {result.message}")
 
 
-def _require(step: str, result, allowed: tuple[MotionStatus, ...]):
+_OK = (MotionStatus.REACHED, MotionStatus.CONTACT)
+
+
+def _require(step: str, result, allowed: tuple[MotionStatus, ...] = _OK):
     if result.status not in allowed:
         raise ProbeMotionError(step, result)
     return result
@@ -282,69 +291,121 @@ def _window(log: np.ndarray, width: int) -> np.ndarray:
     return out
 
 
+@dataclass(frozen=True)
+class ProbeConfig:
+    """Parameters of ``run_force_probe`` (SI units), chosen on the twin's M6 pack.
+
+    ``standoff_m`` must exceed the socket's outer radius plus the head's corner radius plus the
+    estimate's error (8 + 5.8 + up to 8 mm for the M6 tool); ``side_depth_m`` puts the socket's wall
+    below the head top but above the cover (head height 4 mm); ``clearance_m`` is the travel
+    height above the head top. ``passes`` side-touch pairs alternate x, y, x, ... (3: the second
+    x pair runs through the y-corrected centre, removing the bias the hex corners give a line
+    that misses the axis). ``axis_jitter_rad``: the probing axes are the world's x/y turned by
+    a random angle within ±this (from the caller's rng), so repeated probes of a screw sample
+    different lines and a systematic error of one line geometry does not repeat.
+    """
+
+    standoff_m: float = 0.022
+    side_depth_m: float = 0.002
+    clearance_m: float = 0.003
+    top_depth_m: float = 0.004
+    force_threshold_n: float = 4.0
+    touch_speed_m_s: float = 0.01
+    travel_speed_m_s: float = 0.25
+    yaw_offset_rad: float = math.pi / 6
+    passes: int = 3
+    axis_jitter_rad: float = math.pi / 12
+    window: int = 16
+
+    def __post_init__(self) -> None:
+        for name in ("standoff_m", "side_depth_m", "clearance_m", "top_depth_m",
+                     "force_threshold_n", "touch_speed_m_s", "travel_speed_m_s"):  # fmt: skip
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v > 0):
+                raise ValueError(f"ProbeConfig.{name}: must be > 0, got {v}")
+        if not 1 <= self.passes <= 3:
+            raise ValueError(f"ProbeConfig.passes: 1..3 (at most 7 touches), got {self.passes}")
+
+
 def run_force_probe(
     backend: RobotBackend,
     center: Sequence[float],
     rng: np.random.Generator,
-    n_touches: int = 6,
-    radius_m: float = 0.0025,
-    clearance_m: float = 0.004,
-    depth_m: float = 0.006,
-    force_threshold_n: float = 5.0,
-    descent_speed_m_s: float = 0.005,
-    travel_speed_m_s: float = 0.05,
-    yaw_offset_rad: float = math.pi / 6,
-    window: int = 16,
+    cfg: ProbeConfig | None = None,
 ) -> ForceProbe:
-    """Touch down ``n_touches`` times around ``center`` = [x, y, z, θ] (world, z = estimated
-    head top) and record each contact.
+    """Locate the head around ``center`` = [x, y, z, θ] (world, z = estimated head top) by
+    touching it, and record every touch.
 
-    Each touch: move to ``clearance_m`` above the centre shifted by an offset drawn uniformly
-    over the disc of ``radius_m`` (from ``rng``), at yaw ``θ + yaw_offset_rad`` (30° by default:
-    the socket then sits half a hex step off the estimated head angle, so it lands *on* the head
-    rather than dropping over it and every touch reads a rim contact); lower by a guarded move to
-    ``depth_m`` below the centre, stopping at ``force_threshold_n``; read the wrench; go back up
-    to the clearance height. The tool ends above the last touch point.
+    Program (the touch order the force model relies on):
+    1. top touch: from ``clearance_m`` above the centre, a guarded descent (yaw θ + 30°, so the
+       hex socket cannot drop over the head and its rim lands on it) gives the head-top height
+       ``z_top`` (the estimate's z if nothing was touched);
+    2. ``passes`` side-touch pairs along axis a (x, y, x: the probing axes, see ``ProbeConfig``):
+       for each side s = +1, -1, travel above ``c + s·standoff·a`` at ``z_top + clearance``, lower
+       to ``z_top - side_depth`` (guarded), then a guarded horizontal touch towards the current
+       centre c, and back up. After a pair the centre along a is moved to the midpoint of the
+       two stops, so the next pair's line runs through the corrected centre.
+    The tool ends ``clearance_m`` above the head top, beside the head.
     """
-    c = _pose4("run_force_probe", "center", center)
-    if n_touches < 1 or not (radius_m >= 0 and clearance_m > 0 and depth_m > 0):
-        raise ValueError(
-            f"run_force_probe: need n_touches >= 1, radius_m >= 0, clearance_m > 0, depth_m > 0; "
-            f"got {n_touches}, {radius_m}, {clearance_m}, {depth_m}"
-        )
-    r = radius_m * np.sqrt(rng.uniform(size=n_touches))
-    phi = rng.uniform(0.0, 2.0 * math.pi, size=n_touches)
-    offsets = np.stack([r * np.cos(phi), r * np.sin(phi)], axis=1)
-    yaw = c[3] + yaw_offset_rad
-    tcps, wrenches, contacted, windows = [], [], [], []
-    for k, (dx, dy) in enumerate(offsets):
-        x, y = c[0] + float(dx), c[1] + float(dy)
-        above = TcpPose(x, y, c[2] + clearance_m, yaw)
-        _require(f"touch {k} approach", backend.move_tcp(above, travel_speed_m_s), _OK)
+    cfg = cfg or ProbeConfig()
+    c0 = _pose4("run_force_probe", "center", center)
+    yaw = c0[3] + cfg.yaw_offset_rad
+    phi = float(rng.uniform(-cfg.axis_jitter_rad, cfg.axis_jitter_rad))
+    axes = [np.array([math.cos(phi), math.sin(phi)]), np.array([-math.sin(phi), math.cos(phi)])]
+    rows: list[tuple[int, np.ndarray, np.ndarray, MotionResult, np.ndarray]] = []
+
+    def touch(kind: int, name: str, begin: TcpPose, target: TcpPose) -> MotionResult:
         res = _require(
-            f"touch {k} descent",
-            backend.guarded_move(
-                TcpPose(x, y, c[2] - depth_m, yaw), force_threshold_n, descent_speed_m_s
-            ),
-            _OK,
+            name, backend.guarded_move(target, cfg.force_threshold_n, cfg.touch_speed_m_s)
         )
-        wrenches.append(np.asarray(backend.read_wrench(), dtype=float))
-        tcps.append(_tcp_array(res.tcp))
-        contacted.append(res.status is MotionStatus.CONTACT)
-        windows.append(_window(res.wrench_log, window))
-        _require(f"touch {k} retract", backend.move_tcp(above, travel_speed_m_s), _OK)
+        d = target.xyz - begin.xyz
+        rows.append((kind, _tcp_array(begin), d / np.linalg.norm(d), res, backend.read_wrench()))
+        return res
+
+    x, y, z = c0[0], c0[1], c0[2]
+    above = TcpPose(x, y, z + cfg.clearance_m, yaw)
+    _require("top approach", backend.move_tcp(above, cfg.travel_speed_m_s))
+    top = touch(TOUCH_TOP, "top touch", above, TcpPose(x, y, z - cfg.top_depth_m, yaw))
+    z_top = top.tcp.z if top.status is MotionStatus.CONTACT else z
+    high, low = z_top + cfg.clearance_m, z_top - cfg.side_depth_m
+    _require("top retract", backend.move_tcp(TcpPose(x, y, high, yaw), cfg.travel_speed_m_s))
+    centre = np.array([x, y])
+    for p in range(cfg.passes):
+        a = axes[p % 2]
+        stops = []
+        for side in (1.0, -1.0):
+            sx, sy = centre + side * cfg.standoff_m * a
+            name = f"side touch {len(rows)}"
+            over = TcpPose(sx, sy, high, yaw)
+            _require(f"{name} approach", backend.move_tcp(over, cfg.travel_speed_m_s))
+            begin = TcpPose(sx, sy, low, yaw)
+            # Lowering beside the head meets nothing unless the estimate is far off; a contact
+            # here is recorded by the side touch that follows (it cannot move: stop at once).
+            _require(f"{name} lower", backend.guarded_move(begin, cfg.force_threshold_n, 0.02))
+            begin = backend.tcp_pose()
+            res = touch(TOUCH_SIDE, name, begin, TcpPose(centre[0], centre[1], begin.z, yaw))
+            stops.append(np.array([res.tcp.x, res.tcp.y]))
+            _require(f"{name} retract", backend.move_tcp(
+                TcpPose(res.tcp.x, res.tcp.y, high, yaw), cfg.travel_speed_m_s
+            ))  # fmt: skip
+        # Move the centre along a only: the midpoint of the two stops along this axis.
+        mid = 0.5 * (stops[0] + stops[1])
+        centre = centre + float((mid - centre) @ a) * a
+    k = len(rows)
     return ForceProbe(
-        center=c,
-        offsets=offsets,
-        contact_tcp=np.array(tcps),
-        contact_wrench=np.array(wrenches),
-        contacted=np.array(contacted),
-        wrench_window=np.array(windows).reshape(n_touches, window, 6),
-        force_threshold_n=force_threshold_n,
+        center=c0,
+        touch_kind=np.array([r[0] for r in rows], np.int8),
+        start=np.array([r[1] for r in rows]),
+        direction=np.array([r[2] for r in rows]),
+        contact_tcp=np.array([_tcp_array(r[3].tcp) for r in rows]),
+        contact_wrench=np.array([np.asarray(r[4], float) for r in rows]),
+        contacted=np.array([r[3].status is MotionStatus.CONTACT for r in rows]),
+        wrench_window=np.array([_window(r[3].wrench_log, cfg.window) for r in rows]).reshape(
+            k, cfg.window, 6
+        ),
+        force_threshold_n=cfg.force_threshold_n,
     )
 
-
-_OK = (MotionStatus.REACHED, MotionStatus.CONTACT)
 
 # ---------------------------------------------------------------------------------------------
 # Insert and the lateral push test (socketed)
@@ -356,16 +417,16 @@ PUSH_DIRECTIONS = np.array([[1.0, 0.0], [-1.0, 0.0], [0.0, 1.0], [0.0, -1.0]])
 class PushTest:
     """Lateral pushes from a rest pose: the engagement test of the paper group's cell.
 
-    From ``origin`` (TCP [x, y, z, yaw]) the tool was commanded ``distance_m`` along each of
-    ``PUSH_DIRECTIONS`` (+x, -x, +y, -y, world) and back. An engaged socket is held by the hex
-    head, so the arm meets a large lateral reaction (the group's rule: > 10 N both ways); a
-    socket resting on the head or the cover slides with little resistance.
+    From ``origin`` (TCP [x, y, z, yaw]) the tool was pushed by a guarded move ``distance_m``
+    along each of ``PUSH_DIRECTIONS`` (+x, -x, +y, -y, world) and back. An engaged socket is
+    held by the hex head: the push stops on its force threshold almost at once with a large
+    lateral reaction (the group's rule: > 10 N both ways); a socket resting on the head or the
+    cover slides the whole distance with little resistance.
 
     - ``wrench`` (4, 6): the F/T reading at the end of each push (sensor frame);
-    - ``max_force_n`` (4,): the peak contact force magnitude the backend reported for the push;
+    - ``max_force_n`` (4,): the peak contact force magnitude during the push;
     - ``reached`` (4, 4): the TCP where each push ended;
-    - ``statuses``: each push's ``MotionStatus`` value (FORCE_LIMIT / TIMEOUT are ordinary here:
-      the head stopped the push).
+    - ``statuses``: each push's ``MotionStatus`` value (``contact``: stopped by resistance).
     """
 
     origin: tuple[float, float, float, float]
@@ -396,28 +457,29 @@ class PushTest:
         return -np.einsum("ij,ij->i", world[:, :2], PUSH_DIRECTIONS)
 
     def paper_rule_engaged(self, threshold_n: float = 10.0) -> bool:
-        """The paper group's rule: engaged when the lateral reaction exceeds ``threshold_n`` in
-        both senses of both axes. A reference baseline, not the learned classifier."""
-        return bool((self.resistance_n() > threshold_n).all())
+        """The paper group's rule: engaged when the peak lateral force exceeds ``threshold_n``
+        in both senses of both axes. A reference baseline, not the learned classifier."""
+        return bool((self.max_force_n > threshold_n).all())
 
 
 def run_push_test(
-    backend: RobotBackend, distance_m: float = 0.001, speed_m_s: float = 0.002
+    backend: RobotBackend,
+    distance_m: float = 0.001,
+    force_threshold_n: float = 12.0,
+    speed_m_s: float = 0.005,
 ) -> PushTest:
-    """Push ±``distance_m`` in world x and y from the current TCP and return after each."""
+    """Push ±``distance_m`` in world x and y from the current TCP (guarded, stopping at
+    ``force_threshold_n``) and come back after each push."""
     origin = backend.tcp_pose()
     wrenches, forces, reached, statuses = [], [], [], []
     for i, (ux, uy) in enumerate(PUSH_DIRECTIONS):
-        res = backend.move_tcp(origin.offset(dx=ux * distance_m, dy=uy * distance_m), speed_m_s)
-        if res.status in (MotionStatus.FAULT, MotionStatus.WORKSPACE):
-            raise ProbeMotionError(f"push {i}", res)
+        target = origin.offset(dx=ux * distance_m, dy=uy * distance_m)
+        res = _require(f"push {i}", backend.guarded_move(target, force_threshold_n, speed_m_s))
         wrenches.append(np.asarray(backend.read_wrench(), dtype=float))
         forces.append(res.max_force_n)
         reached.append(_tcp_array(res.tcp))
         statuses.append(res.status.value)
-        back = backend.move_tcp(origin, speed_m_s)
-        if back.status in (MotionStatus.FAULT, MotionStatus.WORKSPACE):
-            raise ProbeMotionError(f"push {i} return", back)
+        _require(f"push {i} return", backend.guarded_move(origin, force_threshold_n, speed_m_s))
     return PushTest(
         origin=tuple(_tcp_array(origin)),
         distance_m=distance_m,
@@ -429,7 +491,7 @@ def run_push_test(
 
 
 # phase codes of InsertRecord.phase
-PHASE_DESCENT, PHASE_TURN, PHASE_STEP = 0, 1, 2
+PHASE_DESCENT, PHASE_TURN = 0, 1
 
 
 @dataclass(frozen=True)
@@ -437,12 +499,15 @@ class InsertRecord:
     """What Insert sensed: the input of the ``socketed`` classifier.
 
     - ``target`` [x, y, z, θ]: the world pose estimate the tool was aligned to (z = head top);
-    - ``start_tcp`` / ``final_tcp`` (4,): TCP where the descent began / where Insert ended;
-    - ``wrench_log`` (T, 6), ``tcp_log`` (T, 4): the backend's logs of every motion of the
-      insertion, concatenated in order; ``phase`` (T,) int8 says which motion each sample came
-      from (``PHASE_DESCENT`` spinning descent to first contact, ``PHASE_TURN`` a spindle step,
-      ``PHASE_STEP`` a guarded step down);
-    - ``spin_rad``: total spindle rotation commanded (rad);
+    - ``start_tcp`` (4,): TCP where the descent began; ``descent_tcp`` (4,): where it stopped;
+      ``final_tcp`` (4,): where Insert ended (after the turn, before the push test);
+    - ``descent_status``: how the descent ended (``contact`` / ``reached``);
+    - ``turn_angle_rad`` / ``turn_max_torque_nm`` / ``turn_status``: the spindle turn made when
+      the descent stopped shallow (angle actually turned, peak torque, ``torque_limit`` = the
+      socket gripped something); 0 / 0 / ``""`` when no turn was needed;
+    - ``wrench_log`` (T, 6), ``tcp_log`` (T, 4): the backend's logs of the descent and the turn,
+      concatenated; ``phase`` (T,) int8: ``PHASE_DESCENT`` or ``PHASE_TURN`` per sample;
+    - ``spin_rad``: total socket rotation (descent spin commanded + turn), rad;
     - ``push``: the lateral push test made after the insertion (``None`` only if the caller
       skipped it; the socketed classifier needs it).
     """
@@ -451,7 +516,12 @@ class InsertRecord:
 
     target: tuple[float, float, float, float]
     start_tcp: np.ndarray
+    descent_tcp: np.ndarray
     final_tcp: np.ndarray
+    descent_status: str
+    turn_angle_rad: float
+    turn_max_torque_nm: float
+    turn_status: str
     wrench_log: np.ndarray
     tcp_log: np.ndarray
     phase: np.ndarray
@@ -461,26 +531,41 @@ class InsertRecord:
     def __post_init__(self) -> None:
         n = "InsertRecord"
         object.__setattr__(self, "target", _pose4(n, "target", self.target))
-        object.__setattr__(self, "start_tcp", _array(n, "start_tcp", self.start_tcp, (4,)))
-        object.__setattr__(self, "final_tcp", _array(n, "final_tcp", self.final_tcp, (4,)))
+        for name in ("start_tcp", "descent_tcp", "final_tcp"):
+            object.__setattr__(self, name, _array(n, name, getattr(self, name), (4,)))
+        known = {s.value for s in MotionStatus}
+        if self.descent_status not in known:
+            raise ValueError(f"{n}.descent_status: {self.descent_status!r} not in {sorted(known)}")
+        if self.turn_status not in known | {""}:
+            raise ValueError(f"{n}.turn_status: {self.turn_status!r} not in {sorted(known)}")
+        for name in ("turn_angle_rad", "turn_max_torque_nm", "spin_rad"):
+            if not _isfinite(getattr(self, name)):
+                raise ValueError(f"{n}.{name}: not finite")
         wl = _array(n, "wrench_log", np.asarray(self.wrench_log).reshape(-1, 6), (None, 6))
         t = wl.shape[0]
         object.__setattr__(self, "wrench_log", wl)
         tl = _array(n, "tcp_log", np.asarray(self.tcp_log).reshape(-1, 4), (t, 4))
         object.__setattr__(self, "tcp_log", tl)
         object.__setattr__(self, "phase", _array(n, "phase", self.phase, (t,), np.int8))
-        if not _isfinite(self.spin_rad):
-            raise ValueError(f"{n}.spin_rad: not finite")
 
     def to_arrays(self) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
         arrays = {
             "start_tcp": np.asarray(self.start_tcp),
+            "descent_tcp": np.asarray(self.descent_tcp),
             "final_tcp": np.asarray(self.final_tcp),
             "wrench_log": np.asarray(self.wrench_log),
             "tcp_log": np.asarray(self.tcp_log),
             "phase": np.asarray(self.phase),
         }
-        meta: dict[str, Any] = {"target": list(self.target), "spin_rad": self.spin_rad}
+        meta: dict[str, Any] = {
+            "target": list(self.target),
+            "descent_status": self.descent_status,
+            "turn_angle_rad": self.turn_angle_rad,
+            "turn_max_torque_nm": self.turn_max_torque_nm,
+            "turn_status": self.turn_status,
+            "spin_rad": self.spin_rad,
+            "push": None,
+        }
         if self.push is not None:
             p = self.push
             arrays |= {
@@ -511,7 +596,12 @@ class InsertRecord:
         return cls(
             target=tuple(meta["target"]),
             start_tcp=arrays["start_tcp"],
+            descent_tcp=arrays["descent_tcp"],
             final_tcp=arrays["final_tcp"],
+            descent_status=meta["descent_status"],
+            turn_angle_rad=float(meta["turn_angle_rad"]),
+            turn_max_torque_nm=float(meta["turn_max_torque_nm"]),
+            turn_status=meta["turn_status"],
             wrench_log=arrays["wrench_log"],
             tcp_log=arrays["tcp_log"],
             phase=arrays["phase"],
@@ -528,64 +618,85 @@ def _logs(step: str, res: MotionResult | SpindleResult) -> tuple[np.ndarray, np.
     return w, t
 
 
-def run_insert(
-    backend: RobotBackend,
-    pose: Sequence[float],
-    clearance_m: float = 0.003,
-    depth_m: float = 0.008,
-    force_threshold_n: float = 12.0,
-    descent_speed_m_s: float = 0.004,
-    spin_rad_s: float = 2.0,
-    n_steps: int = 4,
-    step_turn_rad: float = math.radians(10.0),
-    step_depth_m: float = 0.001,
-    turn_torque_limit_nm: float = 2.0,
-    travel_speed_m_s: float = 0.05,
-    push: bool = True,
-    push_distance_m: float = 0.001,
-) -> InsertRecord:
-    """Insert at ``pose`` = [x, y, z, θ] (world, z = estimated head top).
+@dataclass(frozen=True)
+class InsertConfig:
+    """Parameters of ``run_insert`` (SI units), chosen on the twin's M6 pack.
 
-    Move to ``clearance_m`` above the pose at yaw θ; lower with a guarded move to ``depth_m``
-    below the head top while spinning at ``spin_rad_s`` (the hex drops in at a matching angle
-    modulo 60°); then ``n_steps`` times turn the socket by ``step_turn_rad`` and step down
-    ``step_depth_m`` (guarded), as the paper group's Insert turns 40° in 10° steps descending
-    1 mm a step; finally, if ``push``, run the lateral push test. The tool is left where the
-    insertion ended (pressing lightly on whatever it stands on).
+    The descent starts ``clearance_m`` above the head top at yaw θ - ``lead_rad`` and spins
+    counter-clockwise at ``spin_rad_s``, so the hex comes into line as the socket reaches the
+    head (the scripted removal of the twin does the same); it aims ``depth_m`` below the head
+    top (the socket mouth meets the cover at the head height, 4 mm for M6) and stops at
+    ``force_threshold_n``. If it stopped less than ``seated_depth_m`` below the head top (the
+    socket rests on the head's corners or its rim), one spindle turn of ``turn_rad`` (60°: every
+    hex angle) at ``turn_torque_limit_nm`` (below a seated screw's breakaway torque, so the
+    screw is not loosened) lets the socket drop over the head where the flats line up; a socket
+    that went deep is not turned (twisting a seated socket would lift it off the flats).
     """
+
+    clearance_m: float = 0.002
+    depth_m: float = 0.0045
+    lead_rad: float = 0.1
+    spin_rad_s: float = 0.5
+    descent_speed_m_s: float = 0.004
+    force_threshold_n: float = 15.0
+    seated_depth_m: float = 0.0035
+    turn_rad: float = math.pi / 3
+    turn_speed_rad_s: float = 1.5
+    turn_torque_limit_nm: float = 1.0
+    travel_speed_m_s: float = 0.25
+    push: bool = True
+    push_distance_m: float = 0.001
+    push_threshold_n: float = 12.0
+    push_speed_m_s: float = 0.005
+
+
+def run_insert(
+    backend: RobotBackend, pose: Sequence[float], cfg: InsertConfig | None = None
+) -> InsertRecord:
+    """Insert at ``pose`` = [x, y, z, θ] (world, z = estimated head top), see ``InsertConfig``;
+    then, if ``cfg.push``, the lateral push test. The tool is left where the insertion ended."""
+    cfg = cfg or InsertConfig()
     p = _pose4("run_insert", "pose", pose)
-    x, y, z, yaw = p
-    above = TcpPose(x, y, z + clearance_m, yaw)
-    _require("insert approach", backend.move_tcp(above, travel_speed_m_s), _OK)
+    x, y, z, th = p
+    yaw = th - cfg.lead_rad
+    above = TcpPose(x, y, z + cfg.clearance_m, yaw)
+    _require("insert approach", backend.move_tcp(above, cfg.travel_speed_m_s))
     start = _tcp_array(backend.tcp_pose())
-    bottom = TcpPose(x, y, z - depth_m, yaw)
-    parts: list[tuple[np.ndarray, np.ndarray, int]] = []
     res = _require(
         "insert descent",
-        backend.guarded_move(bottom, force_threshold_n, descent_speed_m_s, spin_rad_s),
-        _OK,
+        backend.guarded_move(
+            TcpPose(x, y, z - cfg.depth_m, yaw),
+            cfg.force_threshold_n,
+            cfg.descent_speed_m_s,
+            cfg.spin_rad_s,
+        ),
     )
-    parts.append((*_logs("insert descent", res), PHASE_DESCENT))
-    spin = spin_rad_s * res.duration_s
-    for i in range(n_steps):
-        turn = backend.rotate_spindle(step_turn_rad, spin_rad_s, turn_torque_limit_nm)
-        # A stalled turn is information (the socket may be gripping the head), not a failure.
-        _require(f"insert turn {i}", turn, (*_OK, MotionStatus.TORQUE_LIMIT))
-        parts.append((*_logs(f"insert turn {i}", turn), PHASE_TURN))
+    parts = [(*_logs("insert descent", res), PHASE_DESCENT)]
+    spin = cfg.spin_rad_s * res.duration_s
+    descent = _tcp_array(res.tcp)
+    turn_angle, turn_torque, turn_status = 0.0, 0.0, ""
+    if descent[2] > z - cfg.seated_depth_m:
+        turn = backend.rotate_spindle(cfg.turn_rad, cfg.turn_speed_rad_s, cfg.turn_torque_limit_nm)
+        # A stall is information (the socket gripped the head), not a failure.
+        _require("insert turn", turn, (*_OK, MotionStatus.TORQUE_LIMIT))
+        parts.append((*_logs("insert turn", turn), PHASE_TURN))
+        turn_angle, turn_torque, turn_status = turn.angle_rad, turn.max_torque_nm, turn.status.value
         spin += turn.angle_rad
-        here = backend.tcp_pose()
-        down = TcpPose(here.x, here.y, max(here.z - step_depth_m, bottom.z), here.yaw)
-        step = _require(
-            f"insert step {i}",
-            backend.guarded_move(down, force_threshold_n, descent_speed_m_s),
-            _OK,
-        )
-        parts.append((*_logs(f"insert step {i}", step), PHASE_STEP))
-    push_test = run_push_test(backend, push_distance_m) if push else None
+    final = _tcp_array(backend.tcp_pose())
+    push_test = (
+        run_push_test(backend, cfg.push_distance_m, cfg.push_threshold_n, cfg.push_speed_m_s)
+        if cfg.push
+        else None
+    )
     return InsertRecord(
         target=p,
         start_tcp=start,
-        final_tcp=_tcp_array(backend.tcp_pose()),
+        descent_tcp=descent,
+        final_tcp=final,
+        descent_status=res.status.value,
+        turn_angle_rad=float(turn_angle),
+        turn_max_torque_nm=float(turn_torque),
+        turn_status=turn_status,
         wrench_log=np.concatenate([w for w, _, _ in parts]),
         tcp_log=np.concatenate([t for _, t, _ in parts]),
         phase=np.concatenate([np.full(len(w), ph, np.int8) for w, _, ph in parts]),
@@ -672,6 +783,7 @@ def run_unscrew(
     step_rad: float = math.pi / 2,
     speed_rad_s: float = 3.0,
     torque_limit_nm: float = 10.0,
+    on_step: Callable[[int], None] | None = None,
 ) -> UnscrewRecord:
     """Turn the socket counter-clockwise by ``total_angle_rad`` in steps of ``step_rad``.
 
@@ -679,6 +791,8 @@ def run_unscrew(
     is not on the head and cannot transmit torque does not stall, so it simply keeps turning).
     Axial travel is measured from the arm's kinematics (TCP z), so it does not depend on the
     backend filling ``SpindleResult.axial_travel_m`` the same way a real cell would.
+    ``on_step(i)`` is called after step i (e.g. to record ground truth alongside, in tests and
+    data generation).
     """
     if not (total_angle_rad > 0 and step_rad > 0):
         raise ValueError(
@@ -701,6 +815,8 @@ def run_unscrew(
         torque.append(res.max_torque_nm)
         travel.append(backend.tcp_pose().z - z0)
         statuses.append(res.status.value)
+        if on_step is not None:
+            on_step(i)
         i += 1
         if res.status is MotionStatus.TORQUE_LIMIT or res.angle_rad <= 1e-6:
             break

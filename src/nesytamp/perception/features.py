@@ -12,8 +12,8 @@ Pose targets (what a pose model regresses):
   ``Δθ = θ_screw - yaw_tcp`` as ``(cos 6Δθ, sin 6Δθ)`` (6Δθ makes the target continuous over
   the head's 60° symmetry): 5 numbers ``[dx, dy, dz (mm), cos 6Δθ, sin 6Δθ]``.
 - ``force_pose``: the screw's head-top position relative to the probe centre, world axes, mm:
-  ``[dx, dy, dz]``. The touches carry no usable information about the hex angle, and Insert
-  finds the angle by spinning, so the force estimate keeps the centre's θ.
+  ``[dx, dy, dz]``. The touches locate the head's axis and top; they say little about its hex
+  angle, and Insert finds the angle by spinning, so the force estimate keeps the centre's θ.
 """
 
 from __future__ import annotations
@@ -72,10 +72,11 @@ class VisionFeatureConfig:
 
     size: int = 64
     # Half the frame: the twin's 128-px wrist camera looks at the tool axis below the socket,
-    # so the head sits near the centre and a 64-px window at full resolution (~1 px per mm at
-    # approach height) keeps the resolution sub-mm poses need, with room for coarse-pose error.
+    # so the head appears just above the image centre (the socket fills the bottom); a 64-px
+    # window at full resolution (~1.2 px per mm at approach height) keeps the resolution
+    # sub-mm poses need, with room for ~10 mm of coarse-pose error.
     crop_frac: float = 0.5
-    center_frac: tuple[float, float] = (0.5, 0.5)
+    center_frac: tuple[float, float] = (0.5, 0.45)
 
     def __post_init__(self) -> None:
         if self.size < 8:
@@ -170,54 +171,54 @@ def vision_pose_decode(out: np.ndarray, meta: Mapping[str, Any]) -> tuple[float,
 # force probe
 
 PROBE_MAX_TOUCHES = 8
-PROBE_TOUCH_FEATURES = 15
+PROBE_TOUCH_FEATURES = 18
+PROBE_FEATURES = PROBE_MAX_TOUCHES * PROBE_TOUCH_FEATURES
 _FORCE_N = 10.0  # force unit: 10 N
-_TORQUE_NM = 0.1  # torque unit: 0.1 N·m (a 10 N push 10 mm off the axis)
-_LEVER_CLIP_MM = 20.0
+_TORQUE_NM = 0.1  # torque unit: 0.1 N·m
 
 
 def probe_features(arrays: Mapping[str, np.ndarray], meta: Mapping[str, Any]) -> np.ndarray:
-    """``(8, 15)`` float32 from a ``force_probe`` record, one row per touch (rows beyond the
-    record's K touches are zero with mask 0; more than 8 touches is an error).
+    """``(144,)`` float32 from a ``force_probe`` record: 8 rows of 18, flattened, one row per
+    touch in the probing program's order (rows beyond the record's touches are zero, mask 0;
+    more than 8 touches is an error).
 
-    Row = [commanded dx, dy (mm); reached x, y - centre (mm); contact z - centre z (mm);
-    contacted (0/1); Fx, Fy, Fz / 10 N and Tx, Ty, Tz / 0.1 N·m rotated into world axes;
-    lever arm (-Ty/Fz, Tx/Fz) mm, world axes, clipped to ±20 mm, 0 when |Fz| < 0.5 N;
-    mask = 1]. Rows are a set: the model pools over them.
+    Row = [touch kind (0 top, 1 side); start - centre (mm, x y z); direction (unit, x y z);
+    stop - centre (mm, x y z); contacted (0/1); Fx, Fy, Fz / 10 N and Tx, Ty, Tz / 0.1 N·m
+    rotated into world axes; mask = 1]. Positions are relative to the probe's centre, so the
+    target (screw minus centre) is translation-free; the order matters because a side touch
+    is only meaningful with its opposite partner (their stops bracket the head).
     """
     kind = "force_probe"
-    offsets = _get(arrays, "offsets", kind).astype(float)
+    kinds = _get(arrays, "touch_kind", kind).astype(float)
+    start = _get(arrays, "start", kind).astype(float)
+    direction = _get(arrays, "direction", kind).astype(float)
     tcp = _get(arrays, "contact_tcp", kind).astype(float)
     wrench = _get(arrays, "contact_wrench", kind).astype(float)
     contacted = _get(arrays, "contacted", kind).astype(float)
     center = np.asarray(_meta(meta, "center", kind), dtype=float)
-    k = offsets.shape[0]
+    k = kinds.shape[0]
     if not 1 <= k <= PROBE_MAX_TOUCHES:
         raise FeatureError(f"force_probe record: {k} touches; supported 1..{PROBE_MAX_TOUCHES}")
-    if tcp.shape != (k, 4) or wrench.shape != (k, 6) or contacted.shape != (k,):
-        raise FeatureError("force_probe record: per-touch arrays disagree on the touch count")
+    shapes = (start.shape, direction.shape, tcp.shape, wrench.shape, contacted.shape)
+    if shapes != ((k, 4), (k, 3), (k, 4), (k, 6), (k,)):
+        raise FeatureError(f"force_probe record: per-touch arrays disagree: {shapes}")
     w = sensor_to_world(wrench, tcp[:, 3])
-    fz = w[:, 2]
-    safe = np.abs(fz) >= 0.5
-    fz_safe = np.where(safe, fz, 1.0)
-    lever = np.stack([-w[:, 4] / fz_safe, w[:, 3] / fz_safe], axis=1) * 1e3
-    lever = np.where(safe[:, None], np.clip(lever, -_LEVER_CLIP_MM, _LEVER_CLIP_MM), 0.0)
     rows = np.concatenate(
         [
-            offsets * 1e3,
-            (tcp[:, :2] - center[:2]) * 1e3,
-            ((tcp[:, 2] - center[2]) * 1e3)[:, None],
+            kinds[:, None],
+            (start[:, :3] - center[:3]) * 1e3,
+            direction,
+            (tcp[:, :3] - center[:3]) * 1e3,
             contacted[:, None],
             w[:, :3] / _FORCE_N,
             w[:, 3:] / _TORQUE_NM,
-            lever,
             np.ones((k, 1)),
         ],
         axis=1,
     )
     out = np.zeros((PROBE_MAX_TOUCHES, PROBE_TOUCH_FEATURES), np.float32)
     out[:k] = rows
-    return out
+    return out.reshape(-1)
 
 
 def force_pose_target(label: tuple[float, ...], meta: Mapping[str, Any]) -> np.ndarray:
@@ -237,7 +238,7 @@ def force_pose_decode(out: np.ndarray, meta: Mapping[str, Any]) -> tuple[float, 
 # insert (socketed)
 
 INSERT_TRACE_POINTS = 16
-INSERT_FEATURES = 4 * 4 + 6 + 3 * INSERT_TRACE_POINTS
+INSERT_FEATURES = 16 + 12 + 3 * INSERT_TRACE_POINTS
 
 
 def _resample(series: np.ndarray, n: int) -> np.ndarray:
@@ -252,13 +253,14 @@ def _resample(series: np.ndarray, n: int) -> np.ndarray:
 
 
 def insert_features(arrays: Mapping[str, np.ndarray], meta: Mapping[str, Any]) -> np.ndarray:
-    """``(70,)`` float32 from an ``insert`` record (which must hold its push test).
+    """``(76,)`` float32 from an ``insert`` record (which must hold its push test).
 
-    [push: resistance against each of +x, -x, +y, -y / 10 N (4); peak force / 10 N (4); distance
-    actually travelled along the push / commanded (4); vertical force Fz / 10 N (4)] +
-    [insert: final z - target z (mm); final z - start z (mm); peak Fz / 10 N; peak |Tz| / 0.1
-    N·m; total spin / 2π; log length / 100 (6)] + [insert trace resampled to 16 points: Fz /
-    10 N, lateral |F| / 10 N, Tz / 0.1 N·m (48)].
+    [push (16): resistance against each of +x, -x, +y, -y / 10 N; peak force / 10 N; distance
+    travelled along the push / commanded; vertical force Fz / 10 N] + [insert (12): descent stop
+    z, final z (each minus target z, mm); final minus descent stop z (mm); descent ended on
+    contact (0/1); turned (0/1); turn angle / 60°; turn peak torque (N·m); turn stalled (0/1);
+    peak Fz / 10 N; peak |Tz| / 0.1 N·m; total spin / 2π; log length / 100] + [trace (48): Fz /
+    10 N, lateral |F| / 10 N, Tz / 0.1 N·m over the logs, each resampled to 16 points].
     """
     kind = "insert"
     if meta.get("push") is None:
@@ -272,17 +274,23 @@ def insert_features(arrays: Mapping[str, np.ndarray], meta: Mapping[str, Any]) -
     resistance = -np.einsum("ij,ij->i", world[:, :2], PUSH_DIRECTIONS)
     travelled = np.einsum("ij,ij->i", reached[:, :2] - origin[:2], PUSH_DIRECTIONS) / dist
     target = np.asarray(_meta(meta, "target", kind), dtype=float)
-    start = _get(arrays, "start_tcp", kind).astype(float)
+    descent = _get(arrays, "descent_tcp", kind).astype(float)
     final = _get(arrays, "final_tcp", kind).astype(float)
     wl = _get(arrays, "wrench_log", kind).astype(float).reshape(-1, 6)
     tl = _get(arrays, "tcp_log", kind).astype(float).reshape(-1, 4)
-    ww = sensor_to_world(wl, tl[:, 3]) if len(wl) else wl
-    fz = ww[:, 2] if len(ww) else np.zeros(0)
-    lateral = np.hypot(ww[:, 0], ww[:, 1]) if len(ww) else np.zeros(0)
-    tz = ww[:, 5] if len(ww) else np.zeros(0)
+    ww = sensor_to_world(wl, tl[:, 3]) if len(wl) else np.zeros((0, 6))
+    fz, tz = ww[:, 2], ww[:, 5]
+    lateral = np.hypot(ww[:, 0], ww[:, 1])
+    turn_status = _meta(meta, "turn_status", kind)
     summary = [
+        (descent[2] - target[2]) * 1e3,
         (final[2] - target[2]) * 1e3,
-        (final[2] - start[2]) * 1e3,
+        (final[2] - descent[2]) * 1e3,
+        1.0 if _meta(meta, "descent_status", kind) == "contact" else 0.0,
+        1.0 if turn_status else 0.0,
+        float(_meta(meta, "turn_angle_rad", kind)) / (math.pi / 3),
+        float(_meta(meta, "turn_max_torque_nm", kind)),
+        1.0 if turn_status == "torque_limit" else 0.0,
         (fz.max() if fz.size else 0.0) / _FORCE_N,
         (np.abs(tz).max() if tz.size else 0.0) / _TORQUE_NM,
         float(_meta(meta, "spin_rad", kind)) / (2 * math.pi),

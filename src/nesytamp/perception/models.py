@@ -41,36 +41,6 @@ class RGBDNet(nn.Module):
         return self.head(self.features(x))
 
 
-class TouchSetNet(nn.Module):
-    """A permutation-invariant network over a set of probe touches ``(B, K, F)`` whose last
-    feature is a 0/1 mask (padding rows are ignored) -> ``(B, out_dim)``.
-
-    Each touch is embedded alone, then the masked mean and max over touches feed the head:
-    touch order carries no information, and the pooling lets one model read any K <= K_max.
-    """
-
-    def __init__(self, touch_features: int, out_dim: int, hidden: int = 64) -> None:
-        super().__init__()
-        self.embed = nn.Sequential(
-            nn.Linear(touch_features - 1, hidden),
-            nn.ReLU(),
-            nn.Linear(hidden, hidden),
-            nn.ReLU(),
-        )
-        self.head = nn.Sequential(
-            nn.Linear(2 * hidden, hidden), nn.ReLU(), nn.Linear(hidden, out_dim)
-        )
-
-    def forward(self, x: torch.Tensor) -> torch.Tensor:
-        mask = x[..., -1:]
-        h = self.embed(x[..., :-1]) * mask
-        count = mask.sum(dim=1).clamp_min(1.0)
-        mean = h.sum(dim=1) / count
-        # Padding rows are pushed far below any real embedding (>= 0 after ReLU) for the max.
-        top = (h - (1.0 - mask) * 1e4).amax(dim=1)
-        return self.head(torch.cat([mean, top], dim=1))
-
-
 class VectorMLP(nn.Module):
     """A two-hidden-layer MLP over a fixed feature vector ``(B, D)`` -> ``(B, out_dim)``."""
 

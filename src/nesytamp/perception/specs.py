@@ -22,7 +22,7 @@ from torch import nn
 
 from nesytamp.execution.probes import ForceProbe, InsertRecord, UnscrewRecord, VisionCapture
 from nesytamp.perception import features as fx
-from nesytamp.perception.models import RGBDNet, TouchSetNet, VectorMLP
+from nesytamp.perception.models import RGBDNet, VectorMLP
 from nesytamp.values import Modality
 
 if TYPE_CHECKING:
@@ -69,7 +69,10 @@ class ModelSpec:
     output for one sample (no batch axis); ``featuriser`` + ``featuriser_config`` identify the
     featurisation (stored in every checkpoint card and checked on load); ``log_key`` is the
     ``TaskContext.logs`` key a force predicate reads its record from (``None`` for vision,
-    which captures a fresh frame).
+    which captures a fresh frame). ``target_scale`` (pose models): per target component, the
+    error that counts as one unit in the loss (the loss is the mean of ((output - target) /
+    scale)^2), so millimetres of lateral error, centimetres of height and a few degrees of hex
+    angle weigh alike instead of the largest-valued component drowning the rest.
     """
 
     name: str
@@ -87,6 +90,7 @@ class ModelSpec:
     target_fn: Target = field(repr=False)
     decode_fn: Decode | None = field(default=None, repr=False)
     log_key: str | None = None
+    target_scale: tuple[float, ...] | None = None
 
     def build(self) -> nn.Module:
         """A freshly initialised module (uses torch's global RNG: seed it first)."""
@@ -157,6 +161,7 @@ class ModelSpec:
             "featuriser": self.featuriser,
             "featuriser_config": dict(self.featuriser_config),
             "architecture": dict(self.architecture),
+            "target_scale": None if self.target_scale is None else list(self.target_scale),
         }
         return json.loads(json.dumps(info))
 
@@ -180,6 +185,8 @@ def _vision(name: str, task: TaskType, out_dim: int, doc: str) -> ModelSpec:
         featurise_fn=lambda a, m: fx.rgbd_features(a, m, cfg),
         target_fn=fx.vision_pose_target if pose else fx.class_target,
         decode_fn=fx.vision_pose_decode if pose else None,
+        # 1 mm lateral ~ 10 mm height ~ 0.2 of the angle code (about 2° of hex angle).
+        target_scale=(1.0, 1.0, 10.0, 0.2, 0.2) if pose else None,
     )
 
 
@@ -191,7 +198,7 @@ def _vector(name: str, kind: str, dim: int, featurise: Featurise, log_key: str, 
         record_kind=kind,
         input_shape=(dim,),
         output_dim=2,
-        featuriser=f"{kind}_vector_v1",
+        featuriser=f"{kind}_vector_v2",
         featuriser_config=MappingProxyType({}),
         architecture=MappingProxyType(
             {"class": "VectorMLP", "in_dim": dim, "hidden": 64, "out_dim": 2}
@@ -205,7 +212,6 @@ def _vector(name: str, kind: str, dim: int, featurise: Featurise, log_key: str, 
 
 
 def _specs() -> dict[str, ModelSpec]:
-    probe_shape = (fx.PROBE_MAX_TOUCHES, fx.PROBE_TOUCH_FEATURES)
     specs = [
         _vision(
             "vision_pose",
@@ -231,23 +237,21 @@ def _specs() -> dict[str, ModelSpec]:
             task=TaskType.POSE,
             modality=Modality.FORCE,
             record_kind=ForceProbe.KIND,
-            input_shape=probe_shape,
+            input_shape=(fx.PROBE_FEATURES,),
             output_dim=3,
-            featuriser="probe_touch_set_v1",
-            featuriser_config=MappingProxyType({"max_touches": fx.PROBE_MAX_TOUCHES}),
+            featuriser="probe_touch_table_v2",
+            featuriser_config=MappingProxyType(
+                {"max_touches": fx.PROBE_MAX_TOUCHES, "touch_features": fx.PROBE_TOUCH_FEATURES}
+            ),
             architecture=MappingProxyType(
-                {
-                    "class": "TouchSetNet",
-                    "touch_features": fx.PROBE_TOUCH_FEATURES,
-                    "hidden": 64,
-                    "out_dim": 3,
-                }
+                {"class": "VectorMLP", "in_dim": fx.PROBE_FEATURES, "hidden": 64, "out_dim": 3}
             ),
             doc="f_F: exploratory touches -> head-top position relative to the probe centre (mm).",
-            build_fn=lambda: TouchSetNet(fx.PROBE_TOUCH_FEATURES, 3, hidden=64),
+            build_fn=lambda: VectorMLP(fx.PROBE_FEATURES, 3, hidden=64),
             featurise_fn=fx.probe_features,
             target_fn=fx.force_pose_target,
             decode_fn=fx.force_pose_decode,
+            target_scale=(1.0, 1.0, 1.0),
         ),
         _vector(
             "socketed",

@@ -26,7 +26,7 @@ import json
 import sqlite3
 import threading
 import time
-from collections.abc import Iterator, Mapping
+from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from types import MappingProxyType
@@ -76,6 +76,24 @@ def _from_npy(ref: str, name: str, data: bytes) -> np.ndarray:
     return arr
 
 
+def _encode(
+    kind: str, arrays: Mapping[str, np.ndarray], meta: Mapping[str, Any]
+) -> tuple[str, str, str, dict[str, bytes]]:
+    """(ref, kind, meta JSON, array blobs) of one input; StoreError if it cannot be stored."""
+    if not kind or ":" in kind:
+        raise StoreError(f"kind must be a non-empty name without ':', got {kind!r}")
+    try:
+        meta_text = json.dumps(dict(meta), sort_keys=True, allow_nan=False)
+    except (TypeError, ValueError) as exc:
+        raise StoreError(f"{kind}: meta is not plain finite JSON: {exc}") from None
+    blobs = {str(n): _npy_bytes(n, a) for n, a in sorted(arrays.items())}
+    h = hashlib.sha256(kind.encode())
+    for name, blob in blobs.items():
+        h.update(b"\0" + name.encode() + b"\0" + blob)
+    h.update(b"\0meta\0" + meta_text.encode())
+    return f"{kind}:{h.hexdigest()[:24]}", kind, meta_text, blobs
+
+
 class SensorStore:
     """A durable, thread-safe store of sensor inputs keyed by content-addressed refs.
 
@@ -97,35 +115,33 @@ class SensorStore:
 
     def put(self, kind: str, arrays: Mapping[str, np.ndarray], meta: Mapping[str, Any]) -> str:
         """Store one input and return its ref, after the transaction has committed."""
-        if not kind or ":" in kind:
-            raise StoreError(f"kind must be a non-empty name without ':', got {kind!r}")
-        try:
-            meta_text = json.dumps(dict(meta), sort_keys=True, allow_nan=False)
-        except (TypeError, ValueError) as exc:
-            raise StoreError(f"{kind}: meta is not plain finite JSON: {exc}") from None
-        blobs = {str(n): _npy_bytes(n, a) for n, a in sorted(arrays.items())}
-        h = hashlib.sha256(kind.encode())
-        for name, blob in blobs.items():
-            h.update(b"\0" + name.encode() + b"\0" + blob)
-        h.update(b"\0meta\0" + meta_text.encode())
-        ref = f"{kind}:{h.hexdigest()[:24]}"
+        return self.put_many([(kind, arrays, meta)])[0]
+
+    def put_many(
+        self, items: Sequence[tuple[str, Mapping[str, np.ndarray], Mapping[str, Any]]]
+    ) -> list[str]:
+        """Store several inputs in one transaction (one fsync: bulk data generation); returns
+        their refs once it has committed. All or nothing."""
+        rows = [_encode(kind, arrays, meta) for kind, arrays, meta in items]
         with self._lock:
             self._db.execute("BEGIN IMMEDIATE")
             try:
-                cur = self._db.execute(
-                    "INSERT OR IGNORE INTO samples(ref, kind, meta, created) VALUES (?, ?, ?, ?)",
-                    (ref, kind, meta_text, time.time()),
-                )
-                if cur.rowcount:
-                    self._db.executemany(
-                        "INSERT INTO arrays(ref, name, data) VALUES (?, ?, ?)",
-                        [(ref, n, sqlite3.Binary(b)) for n, b in blobs.items()],
+                for ref, kind, meta_text, blobs in rows:
+                    cur = self._db.execute(
+                        "INSERT OR IGNORE INTO samples(ref, kind, meta, created) "
+                        "VALUES (?, ?, ?, ?)",
+                        (ref, kind, meta_text, time.time()),
                     )
+                    if cur.rowcount:
+                        self._db.executemany(
+                            "INSERT INTO arrays(ref, name, data) VALUES (?, ?, ?)",
+                            [(ref, n, sqlite3.Binary(b)) for n, b in blobs.items()],
+                        )
                 self._db.execute("COMMIT")
             except BaseException:
                 self._db.execute("ROLLBACK")
                 raise
-        return ref
+        return [r[0] for r in rows]
 
     def put_record(self, record: Any, **extra_meta: Any) -> str:
         """Store a sensor record (anything with ``KIND`` and ``to_arrays()``, see

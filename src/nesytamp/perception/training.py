@@ -1,8 +1,9 @@
 """Training: from scratch (pretraining) and fine-tuning the served version on new samples.
 
 Losses are the paper's: a pose model minimises the squared error of its target (the mean over
-target components of ``(target - output)^2``: ½‖p_true − p_B‖² up to a constant factor, in the
-target units of ``nesytamp.perception.features``: mm and the unit-circle angle code); a
+target components of ``((target - output) / scale)^2``: ½‖p_true − p_B‖² up to constant
+factors, in the target units of ``nesytamp.perception.features`` weighted by the spec's
+``target_scale``); a
 classifier minimises cross-entropy against its (possibly flipped) label. Adam, mini-batches.
 
 Determinism: the same seed, data and thread count give bit-identical weights. Initial weights
@@ -143,7 +144,10 @@ def _tensors(spec: ModelSpec, data: ArrayDataset) -> tuple[torch.Tensor, torch.T
 
 def _loss(spec: ModelSpec, out: torch.Tensor, y: torch.Tensor) -> torch.Tensor:
     if spec.task is TaskType.POSE:
-        return F.mse_loss(out, y)
+        if spec.target_scale is None:
+            return F.mse_loss(out, y)
+        scale = torch.tensor(spec.target_scale, dtype=out.dtype)
+        return F.mse_loss(out / scale, y / scale)
     return F.cross_entropy(out, y)
 
 

@@ -1,0 +1,74 @@
+"""Perception commands: ``nesytamp pretrain`` and ``nesytamp eval-perception``."""
+
+from __future__ import annotations
+
+import os
+from dataclasses import replace
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+
+def pretrain_command(
+    out: Annotated[
+        Path, typer.Option("--out", "-o", help="Run directory (data/, models/, report.json).")
+    ] = Path("runs/pretrain"),
+    seed: Annotated[int, typer.Option("--seed", help="Seeds the twin, the data and training.")] = 0,
+    scale: Annotated[
+        float, typer.Option("--scale", help="Multiply every sample count (1 = the defaults).")
+    ] = 1.0,
+    workers: Annotated[
+        int, typer.Option("--workers", "-j", help="Worker processes (default: all cores).")
+    ] = 0,
+    overwrite: Annotated[
+        bool, typer.Option("--overwrite", help="Replace an existing data/ directory.")
+    ] = False,
+) -> None:
+    """Generate oracle-labelled data on the twin (nominal sensing) and pretrain every model.
+
+    Writes the data (sensor store + labels.jsonl), registers and promotes one version of each
+    perception model under OUT/models, and prints held-out test figures.
+    """
+    os.environ.setdefault("MUJOCO_GL", "egl")
+    from rich.console import Console
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TimeElapsedColumn
+    from rich.table import Table
+
+    from nesytamp.perception.pretrain import PretrainConfig, PretrainError, pretrain
+
+    if scale <= 0:
+        raise typer.BadParameter("--scale must be > 0")
+    cfg = PretrainConfig()
+    cfg = replace(cfg.scaled(scale), workers=workers or min(2, os.cpu_count() or 1))
+    console = Console()
+    counts = cfg.counts()
+    with Progress(
+        "[progress.description]{task.description}",
+        BarColumn(),
+        MofNCompleteColumn(),
+        TimeElapsedColumn(),
+        console=console,
+    ) as bar:
+        tasks = {k: bar.add_task(f"data: {k}", total=n) for k, n in counts.items() if n}
+        tasks["train"] = bar.add_task("train models", total=6)
+
+        def progress(what: str, n: int) -> None:
+            bar.advance(tasks["train" if what.startswith("train:") else what], n)
+
+        try:
+            result = pretrain(out, cfg, seed, overwrite=overwrite, progress=progress)
+        except PretrainError as exc:
+            typer.echo(f"error: {exc}", err=True)
+            raise typer.Exit(code=2) from exc
+    table = Table(title=f"pretrained models ({out / 'models'})")
+    for col in ("model", "version", "train", "test", "held-out figures"):
+        table.add_column(col)
+    for name, r in sorted(result.report.items()):
+        figs = ", ".join(
+            f"{k}={v:.3g}" for k, v in r["test"].items() if k not in ("n", "loss") and v is not None
+        )
+        table.add_row(name, r["version"], str(r["n_train"]), str(r["n_test"]), figs)
+    console.print(table)
+    s = result.seconds
+    console.print(f"data {s['data']:.0f} s, training {s['train']:.0f} s, total {s['total']:.0f} s")

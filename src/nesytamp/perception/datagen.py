@@ -1,0 +1,256 @@
+"""Oracle-labelled sensor data from the twin: the pretraining and evaluation data of perception.
+
+Every sample is sensed exactly as the task loop senses it (``capture_rgbd``, ``run_force_probe``,
+``run_insert``, ``run_unscrew`` on the twin's ``RobotBackend``) and labelled by the twin's
+``PackOracle``: this is the only place perception touches the oracles, and only to label data
+for pretraining and evaluation. Labels (``Sample`` conventions): a world pose [x, y, z, θ] for
+the pose models, 0.0 / 1.0 for the classifiers.
+
+What the labels mean (ground truth, read from the simulation after the sensing):
+
+- ``vision_pose``, ``force_pose``: the true screw pose (head top centre, hex angle); the vision
+  pose model is trained and judged on frames from approach height (socket tip
+  ``APPROACH_MIN_M``..``APPROACH_MAX_M`` = 10-50 mm above the head top), where Mate_vision
+  looks from: closer, the head leaves the view; farther, a pixel spans too much;
+- ``above_screw``: the socket tip is within ``ABOVE_RADIUS_M`` (5 mm, inside the head's outline)
+  of the screw axis and ``ABOVE_MIN_M``..``ABOVE_MAX_M`` (8-60 mm) above the head top: hovering
+  over the head at approach height, not in contact;
+- ``target_aim``: the socket tip's lateral offset from the screw axis is within the socket's
+  capture tolerance (1.0 mm for M6), so lowering would engage (Insert spins for the angle);
+- ``socketed``: ``PackOracle.is_engaged`` after the Insert program and its push test;
+- ``disassembled``: ``PackOracle.is_removed`` at the end of the unscrew record.
+
+Vision frames are taken with the arm placed directly at the sampled pose (joint angles from the
+arm's inverse kinematics, at rest), which renders exactly what a move there would show and is
+some twenty times faster; frames of a socket resting on the head come from a real guarded
+descent. Force records always come from real contact motions.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
+
+import mujoco
+import numpy as np
+
+from nesytamp.execution.backend import MotionStatus, TcpPose
+from nesytamp.execution.probes import (
+    ProbeMotionError,
+    UnscrewRecord,
+    VisionCapture,
+    run_force_probe,
+    run_insert,
+    run_unscrew,
+)
+from nesytamp.sim.geometry import socket_for
+from nesytamp.sim.twin import Twin
+
+APPROACH_MIN_M = 0.010
+APPROACH_MAX_M = 0.050
+ABOVE_RADIUS_M = 0.005
+ABOVE_MIN_M = 0.008
+ABOVE_MAX_M = 0.060
+UNSCREW_TURNS = 7.0  # M6: 6 turns free the thread, one more for margin
+UNSCREW_STEP_RAD = math.pi
+UNSCREW_SPEED_RAD_S = 4 * math.pi
+
+
+class PlacementError(RuntimeError):
+    """The arm cannot reach a sampled pose with the tool down (inverse kinematics failed)."""
+
+
+@dataclass(frozen=True)
+class LabelledRecord:
+    """One sensed record, its labels (model name -> label) and diagnostic ground truth."""
+
+    record: Any
+    labels: dict[str, tuple[float, ...]]
+    truth: dict[str, Any]
+    task_index: int
+    screw_id: str
+
+
+def place_tool(twin: Twin, tcp: TcpPose) -> None:
+    """Put the arm at rest with its nominal TCP at ``tcp`` (data generation only)."""
+    ctl = twin.backend.controller
+    q = ctl.kin.solve(np.array([tcp.x, tcp.y, tcp.z]), tcp.yaw, ctl.joint_positions())
+    if q is None:
+        raise PlacementError(f"no tool-down joint solution for {tcp}")
+    scene = twin.scene
+    d, ix = scene.data, scene.index
+    d.qpos[ix.arm_qpos] = q
+    d.qvel[ix.arm_dof] = 0.0
+    d.ctrl[ix.arm_act] = q
+    mujoco.mj_forward(scene.model, d)
+    scene.mechanics.after_step(scene.model, d)
+    ctl.sync()
+
+
+def _disc(rng: np.random.Generator, radius: float) -> np.ndarray:
+    r = radius * math.sqrt(rng.uniform())
+    phi = rng.uniform(0.0, 2 * math.pi)
+    return np.array([r * math.cos(phi), r * math.sin(phi)])
+
+
+def _tip_truth(twin: Twin, sid: str) -> dict[str, float]:
+    dx, dy, dth = twin.oracle.socket_offset(sid)
+    return {
+        "tip_offset_m": math.hypot(dx, dy),
+        "tip_dx_m": dx,
+        "tip_dy_m": dy,
+        "tip_dtheta_rad": dth,
+        "tip_height_m": -twin.oracle.insertion(sid),
+    }
+
+
+def vision_sample(twin: Twin, rng: np.random.Generator, task_index: int) -> LabelledRecord:
+    """One wrist frame from a pose sampled around the true screw, as the task loop meets them.
+
+    Lateral offset of the TCP from the screw axis: 35 % aligned as after a Mate (2-D Gaussian,
+    0.35 mm per axis), 45 % as after Move to the coarse pose (3 mm per axis, clipped at 9 mm),
+    20 % as after a missed Insert (uniform over a 1.5-5 mm annulus). Height of the socket tip
+    above the head top: 10-50 mm (62 %, the approach height Mate_vision looks from), 0.5-8 mm
+    (18 %), 50-90 mm (12 %), or resting on the head after a guarded descent (8 %). Tool yaw
+    uniform in [-45°, 75°] (Move's 0, Mate's hex angle in ±30°, the probe's +30°, Insert's lead
+    and spin).
+    """
+    task = twin.new_task(task_index)
+    sid = task.screw_id
+    sp = twin.oracle.screw_pose(sid)
+    u = rng.uniform()
+    if u < 0.35:
+        d = rng.normal(0.0, 0.00035, 2)
+    elif u < 0.80:
+        d = np.clip(rng.normal(0.0, 0.003, 2), -0.009, 0.009)
+    else:
+        r, phi = rng.uniform(0.0015, 0.005), rng.uniform(0, 2 * math.pi)
+        d = np.array([r * math.cos(phi), r * math.sin(phi)])
+    yaw = rng.uniform(-math.pi / 4, 5 * math.pi / 12)
+    mode = rng.uniform()
+    x, y = sp[0] + d[0], sp[1] + d[1]
+    if mode < 0.08:
+        place_tool(twin, TcpPose(x, y, sp[2] + 0.003, yaw))
+        res = twin.backend.guarded_move(TcpPose(x, y, sp[2] - 0.005, yaw), 10.0, 0.01)
+        if res.status not in (MotionStatus.CONTACT, MotionStatus.REACHED):
+            raise ProbeMotionError("vision contact descent", res)
+    else:
+        h = (
+            rng.uniform(0.0005, 0.008)
+            if mode < 0.26
+            else rng.uniform(0.050, 0.090)
+            if mode < 0.38
+            else rng.uniform(0.010, 0.050)
+        )
+        place_tool(twin, TcpPose(x, y, sp[2] + h, yaw))
+    frame = twin.backend.capture_rgbd()
+    capture = VisionCapture(frame, twin.backend.tcp_pose())
+    truth = _tip_truth(twin, sid)
+    cap_tol = socket_for(twin.layout.screw).capture_tolerance
+    above = (
+        truth["tip_offset_m"] <= ABOVE_RADIUS_M
+        and ABOVE_MIN_M <= truth["tip_height_m"] <= ABOVE_MAX_M
+    )
+    labels = {
+        "vision_pose": tuple(sp),
+        "above_screw": (float(above),),
+        "target_aim": (float(truth["tip_offset_m"] <= cap_tol),),
+    }
+    return LabelledRecord(capture, labels, truth, task_index, sid)
+
+
+def probe_sample(twin: Twin, rng: np.random.Generator, task_index: int) -> LabelledRecord:
+    """A force probe around an estimate off the true screw by up to 5 mm laterally (uniform
+    over the disc), ±1 mm in height and ±0.3 rad in angle: the errors Mate_force starts from."""
+    task = twin.new_task(task_index)
+    sid = task.screw_id
+    sp = twin.oracle.screw_pose(sid)
+    d = _disc(rng, 0.005)
+    center = (
+        sp[0] + d[0],
+        sp[1] + d[1],
+        sp[2] + rng.uniform(-0.001, 0.001),
+        sp[3] + rng.uniform(-0.3, 0.3),
+    )
+    place_tool(twin, TcpPose(center[0], center[1], center[2] + 0.03, center[3]))
+    probe = run_force_probe(twin.backend, center, rng)
+    truth = {"center_error_m": float(np.hypot(*d))}
+    return LabelledRecord(probe, {"force_pose": tuple(sp)}, truth, task_index, sid)
+
+
+def _insert_pose(rng: np.random.Generator, sp, near: float) -> tuple[float, ...]:
+    """An Insert target off the true pose: within 0.8 mm with probability ``near`` (mostly
+    engages), else 0.8-3 mm (mostly fails); ±0.5 rad in angle, ±0.5 mm in height."""
+    r = 0.0008 * math.sqrt(rng.uniform()) if rng.uniform() < near else rng.uniform(0.0008, 0.003)
+    phi = rng.uniform(0, 2 * math.pi)
+    return (
+        sp[0] + r * math.cos(phi),
+        sp[1] + r * math.sin(phi),
+        sp[2] + rng.uniform(-0.0005, 0.0005),
+        sp[3] + rng.uniform(-0.5, 0.5),
+    )
+
+
+def insert_sample(
+    twin: Twin, rng: np.random.Generator, task_index: int, near: float = 0.5
+) -> LabelledRecord:
+    """One Insert (with push test) at a target sampled by ``_insert_pose``."""
+    task = twin.new_task(task_index)
+    sid = task.screw_id
+    sp = twin.oracle.screw_pose(sid)
+    pose = _insert_pose(rng, sp, near)
+    place_tool(twin, TcpPose(pose[0], pose[1], sp[2] + 0.02, pose[3]))
+    rec = run_insert(twin.backend, pose)
+    truth = {
+        "target_error_m": math.hypot(pose[0] - sp[0], pose[1] - sp[1]),
+        **_tip_truth(twin, sid),
+    }
+    labels = {"socketed": (float(twin.oracle.is_engaged(sid)),)}
+    return LabelledRecord(rec, labels, truth, task_index, sid)
+
+
+def unscrew_samples(
+    twin: Twin, rng: np.random.Generator, task_index: int, prefix_every: int = 2
+) -> list[LabelledRecord]:
+    """An Insert (near the screw: 85 % engage) then a 7-turn unscrew in half-turn steps.
+
+    Gives the Insert as a ``socketed`` sample, the whole unscrew record and its prefixes (every
+    ``prefix_every`` steps: a Disassemble cut short) as ``disassembled`` samples, each labelled
+    by whether the screw was free after that step. An Insert that missed gives the free-spinning
+    negative records."""
+    first = insert_sample(twin, rng, task_index, near=0.85)
+    sid = first.screw_id
+    removed: list[bool] = []
+    rec = run_unscrew(
+        twin.backend,
+        2 * math.pi * UNSCREW_TURNS,
+        UNSCREW_STEP_RAD,
+        UNSCREW_SPEED_RAD_S,
+        on_step=lambda _i: removed.append(twin.oracle.is_removed(sid)),
+    )
+    out = [first]
+    for m in [*range(prefix_every, rec.n_steps, prefix_every), rec.n_steps]:
+        part = (
+            rec
+            if m == rec.n_steps
+            else UnscrewRecord(rec.angle[:m], rec.torque[:m], rec.travel[:m], rec.statuses[:m])
+        )
+        truth = {
+            "steps": m,
+            "travel_m": float(rec.travel[m - 1]),
+            "socketed": first.labels["socketed"][0],
+        }
+        labels = {"disassembled": (float(removed[m - 1]),)}
+        out.append(LabelledRecord(part, labels, truth, task_index, sid))
+    return out
+
+
+Generator = Callable[[Twin, np.random.Generator, int], LabelledRecord | list[LabelledRecord]]
+GENERATORS: dict[str, Generator] = {
+    "vision": vision_sample,
+    "probe": probe_sample,
+    "insert": insert_sample,
+    "unscrew": unscrew_samples,
+}

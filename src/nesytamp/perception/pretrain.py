@@ -1,0 +1,433 @@
+"""``nesytamp pretrain``: generate oracle-labelled data on the twin, train every perception model
+from scratch, register and promote the results.
+
+Pretraining condition: the twin's ``coarse`` scenario, i.e. nominal sensing (no lighting change,
+no camera displacement, no tool wear) with the task variation every scenario has (the pack off
+its drawing by a few mm, a fresh hex angle per screw per task). The disturbances are what the
+continual-learning loop later adapts to.
+
+On-disk format of a pretraining run, under ``out`` (default ``runs/pretrain``)::
+
+    data/sensors.sqlite   SensorStore (see perception.store): every sensed record, kinds
+                          rgbd / force_probe / insert / unscrew
+    data/labels.jsonl     one JSON object per line and record:
+                          {"ref": store ref, "kind": store kind, "job": job id, "split":
+                           "train" | "test", "task_index": int, "screw_id": str,
+                           "labels": {model: [label...]}, "truth": {diagnostics}}
+                          labels follow learning.Sample: a world pose [x, y, z, θ] for a pose
+                          model, [0.0] / [1.0] for a classifier (meanings: perception.datagen)
+    data/manifest.json    seed, configuration, counts, timings, code version
+    models/               ModelRegistry (perception.registry): <model>/vNNNN + CURRENT.json
+    report.json           per model: training metrics and held-out test metrics
+
+Work is split into jobs (a chunk of samples of one generator, or the training of one model),
+each fully determined by (seed, job) and run in a pool of worker processes, each with its own
+twin: the same seed gives the same data and the same weights whatever the number of workers.
+Every ``test_every``-th chunk of each generator is held out (split "test").
+"""
+
+from __future__ import annotations
+
+import json
+import multiprocessing as mp
+import os
+import shutil
+import time
+from collections.abc import Callable, Iterator, Mapping, Sequence
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from nesytamp.perception.checkpoint import code_version, jsonable
+from nesytamp.perception.registry import Candidate, ModelRegistry
+from nesytamp.perception.specs import MODEL_SPECS, TaskType
+from nesytamp.perception.store import SensorStore
+from nesytamp.perception.training import (
+    ArrayDataset,
+    TrainConfig,
+    evaluate,
+    train,
+)
+
+KIND_CODES = {"vision": 1, "probe": 2, "insert": 3, "unscrew": 4}
+# Which generator's records train which models.
+MODEL_SOURCES: Mapping[str, tuple[str, ...]] = {
+    "vision_pose": ("vision",),
+    "above_screw": ("vision",),
+    "target_aim": ("vision",),
+    "force_pose": ("probe",),
+    "socketed": ("insert", "unscrew"),
+    "disassembled": ("unscrew",),
+}
+
+
+class PretrainError(RuntimeError):
+    """A pretraining run cannot proceed (existing output, a failed job, unusable data)."""
+
+
+def _default_train() -> dict[str, TrainConfig]:
+    # Vision: thousands of frames, a CNN: few epochs of large batches. Force: a few hundred
+    # records, small MLPs: many epochs of small batches (seconds either way).
+    return {
+        "vision_pose": TrainConfig(epochs=60, batch_size=64, lr=2e-3),
+        "above_screw": TrainConfig(epochs=30, batch_size=64, lr=2e-3),
+        "target_aim": TrainConfig(epochs=40, batch_size=64, lr=2e-3),
+        "force_pose": TrainConfig(epochs=400, batch_size=16, lr=2e-3, weight_decay=1e-4),
+        "socketed": TrainConfig(epochs=150, batch_size=32, lr=2e-3),
+        "disassembled": TrainConfig(epochs=150, batch_size=32, lr=2e-3),
+    }
+
+
+@dataclass(frozen=True)
+class PretrainConfig:
+    """How much data of each kind (and in what chunks), how to train, where to run.
+
+    Default sizes fit ``nesytamp pretrain`` into 5 minutes on two cores: ~16 ms per frame,
+    ~0.9 s per force probe, ~0.35 s per Insert, ~1.2 s per unscrew task on the twin.
+    """
+
+    n_vision: int = 3000
+    n_probe: int = 100
+    n_insert: int = 150
+    n_unscrew: int = 25
+    chunk: Mapping[str, int] = field(
+        default_factory=lambda: {"vision": 150, "probe": 10, "insert": 15, "unscrew": 5}
+    )
+    test_every: int = 5
+    disturbance: str = "coarse"
+    workers: int = 2
+    train: Mapping[str, TrainConfig] = field(default_factory=_default_train)
+
+    def __post_init__(self) -> None:
+        for name in ("n_vision", "n_probe", "n_insert", "n_unscrew"):
+            if getattr(self, name) < 0:
+                raise ValueError(f"PretrainConfig.{name}: must be >= 0")
+        if sorted(self.chunk) != sorted(KIND_CODES) or min(self.chunk.values()) < 1:
+            raise ValueError(f"PretrainConfig.chunk: a size >= 1 for each of {sorted(KIND_CODES)}")
+        if self.test_every < 2:
+            raise ValueError("PretrainConfig.test_every: must be >= 2")
+        if self.workers < 1:
+            raise ValueError("PretrainConfig.workers: must be >= 1")
+        unknown = sorted(set(self.train) - set(MODEL_SPECS))
+        if unknown:
+            raise ValueError(f"PretrainConfig.train: unknown models {unknown}")
+
+    def counts(self) -> dict[str, int]:
+        return {
+            "vision": self.n_vision,
+            "probe": self.n_probe,
+            "insert": self.n_insert,
+            "unscrew": self.n_unscrew,
+        }
+
+    def scaled(self, factor: float) -> PretrainConfig:
+        """The same run with every sample count times ``factor`` (at least one chunk each)."""
+        from dataclasses import replace
+
+        n = {k: max(self.chunk[k], round(v * factor)) for k, v in self.counts().items()}
+        return replace(
+            self,
+            n_vision=n["vision"],
+            n_probe=n["probe"],
+            n_insert=n["insert"],
+            n_unscrew=n["unscrew"],
+        )
+
+
+@dataclass(frozen=True)
+class DataJob:
+    """``n`` samples of generator ``kind``, tasks ``first_task``.., on a twin seeded ``seed``."""
+
+    kind: str
+    chunk: int
+    n: int
+    seed: int
+    first_task: int
+    split: str
+    disturbance: str
+
+    @property
+    def job_id(self) -> str:
+        return f"{self.kind}-{self.chunk:03d}"
+
+
+def job_seed(seed: int, *parts: int) -> int:
+    """A deterministic 31-bit seed for one job of a run."""
+    return int(np.random.SeedSequence([seed, *parts]).generate_state(1)[0] >> 1)
+
+
+def data_jobs(cfg: PretrainConfig, seed: int, stream: int = 0) -> list[DataJob]:
+    """The data jobs of a run, in a fixed order (``stream`` separates evaluation data)."""
+    jobs = []
+    for kind, total in cfg.counts().items():
+        size = cfg.chunk[kind]
+        for c in range(-(-total // size)):
+            n = min(size, total - c * size)
+            split = "test" if c % cfg.test_every == cfg.test_every - 1 else "train"
+            jseed = job_seed(seed, stream, KIND_CODES[kind], c)
+            jobs.append(DataJob(kind, c, n, jseed, c * size, split, cfg.disturbance))
+    return jobs
+
+
+# ---------------------------------------------------------------------------------------------
+# worker side
+
+
+def _worker_init() -> None:
+    # One sim + one torch thread per worker process: the pool's parallelism is the processes.
+    os.environ.setdefault("MUJOCO_GL", "egl")
+    torch.set_num_threads(1)
+
+
+def run_data_job(job: DataJob, store_path: str) -> list[dict[str, Any]]:
+    """Generate one job's records into the store; returns their label rows (no I/O else)."""
+    from nesytamp.perception.datagen import GENERATORS
+    from nesytamp.sim.disturbances import preset
+    from nesytamp.sim.pack import PackLayout
+    from nesytamp.sim.twin import Twin
+
+    twin = Twin.create(
+        seed=job.seed,
+        layout=PackLayout(pack_seed=job.seed % 100_000),
+        disturbance=preset(job.disturbance),
+    )
+    rng = np.random.default_rng(job.seed)
+    gen = GENERATORS[job.kind]
+    items, rows = [], []
+    try:
+        for i in range(job.n):
+            task_index = job.first_task + i
+            out = gen(twin, rng, task_index)
+            for lr in out if isinstance(out, list) else [out]:
+                arrays, meta = lr.record.to_arrays()
+                meta = {**meta, "task_id": f"{job.job_id}/{task_index}", "screw_id": lr.screw_id}
+                items.append((lr.record.KIND, arrays, meta))
+                rows.append(
+                    {
+                        "kind": lr.record.KIND,
+                        "job": job.job_id,
+                        "split": job.split,
+                        "task_index": task_index,
+                        "screw_id": lr.screw_id,
+                        "labels": {k: list(v) for k, v in lr.labels.items()},
+                        "truth": jsonable(lr.truth),
+                    }
+                )
+    finally:
+        twin.close()
+    with SensorStore(store_path) as store:
+        refs = store.put_many(items)
+    for row, ref in zip(rows, refs, strict=True):
+        row["ref"] = ref
+    return rows
+
+
+def _dataset(
+    name: str, rows: Sequence[Mapping[str, Any]], store: SensorStore
+) -> ArrayDataset | None:
+    spec = MODEL_SPECS[name]
+    xs, ys = [], []
+    for row in rows:
+        stored = store.get(row["ref"])
+        xs.append(spec.featurise(stored.arrays, stored.meta))
+        ys.append(spec.target(tuple(row["labels"][name]), stored.meta))
+    if not xs:
+        return None
+    return ArrayDataset(np.stack(xs), np.stack(ys))
+
+
+def model_rows(name: str, rows: Sequence[Mapping[str, Any]], split: str) -> list[Mapping[str, Any]]:
+    """The rows of ``split`` that train/test ``name`` (vision_pose: approach-height frames)."""
+    from nesytamp.perception.datagen import APPROACH_MAX_M, APPROACH_MIN_M
+
+    out = [r for r in rows if r["split"] == split and name in r["labels"]]
+    if name == "vision_pose":
+        out = [r for r in out if APPROACH_MIN_M <= r["truth"]["tip_height_m"] <= APPROACH_MAX_M]
+    return out
+
+
+def run_train_job(
+    name: str, cfg: TrainConfig, seed: int, labels_path: str, store_path: str
+) -> dict[str, Any]:
+    """Train one model on the run's train split; evaluate on its test split."""
+    rows = [json.loads(line) for line in Path(labels_path).read_text().splitlines()]
+    with SensorStore(store_path) as store:
+        train_data = _dataset(name, model_rows(name, rows, "train"), store)
+        test_data = _dataset(name, model_rows(name, rows, "test"), store)
+    if train_data is None:
+        raise PretrainError(f"{name}: no training samples (increase the data counts)")
+    spec = MODEL_SPECS[name]
+    module, metrics = train(
+        name, train_data, cfg, job_seed(seed, 99, sorted(MODEL_SPECS).index(name))
+    )
+    test = evaluate(spec, module, test_data) if test_data is not None else {}
+    if spec.task is TaskType.CLASSIFIER:
+        metrics["train_positive_rate"] = float(train_data.y.mean())
+    return {
+        "name": name,
+        "state": {k: v.detach().numpy().copy() for k, v in module.state_dict().items()},
+        "metrics": metrics,
+        "test": test,
+        "data_hash": train_data.digest(),
+        "n_train": len(train_data),
+        "n_test": 0 if test_data is None else len(test_data),
+    }
+
+
+# ---------------------------------------------------------------------------------------------
+# orchestration
+
+
+def _pool(workers: int):
+    ctx = mp.get_context("spawn")
+    return ctx.Pool(workers, initializer=_worker_init, maxtasksperchild=None)
+
+
+def _call(args: tuple[Callable[..., Any], tuple[Any, ...]]) -> Any:
+    fn, a = args
+    return fn(*a)
+
+
+def run_jobs(
+    calls: Sequence[tuple[Callable[..., Any], tuple[Any, ...]]],
+    workers: int,
+    on_done: Callable[[int, Any], None] | None = None,
+) -> list[Any]:
+    """Run ``calls`` (function, args) on ``workers`` processes (in-process if 1); results in
+    call order. ``on_done(index, result)`` is called as each finishes."""
+    results: list[Any] = [None] * len(calls)
+    if workers == 1:
+        _worker_init()
+        for i, call in enumerate(calls):
+            results[i] = _call(call)
+            if on_done:
+                on_done(i, results[i])
+        return results
+    with _pool(workers) as pool:
+        it: Iterator[tuple[int, Any]] = pool.imap_unordered(_indexed, list(enumerate(calls)))
+        for i, res in it:
+            results[i] = res
+            if on_done:
+                on_done(i, res)
+    return results
+
+
+def _indexed(item: tuple[int, tuple[Callable[..., Any], tuple[Any, ...]]]) -> tuple[int, Any]:
+    i, call = item
+    return i, _call(call)
+
+
+@dataclass(frozen=True)
+class PretrainResult:
+    out: Path
+    versions: dict[str, str]
+    report: dict[str, Any]
+    seconds: dict[str, float]
+
+
+def generate_data(
+    out_dir: Path,
+    cfg: PretrainConfig,
+    seed: int,
+    stream: int = 0,
+    progress: Callable[[str, int], None] | None = None,
+) -> tuple[list[dict[str, Any]], float]:
+    """Run the data jobs into ``out_dir/sensors.sqlite``; write ``labels.jsonl``; returns the
+    label rows (in job order) and the seconds it took."""
+    out_dir.mkdir(parents=True, exist_ok=True)
+    store_path = out_dir / "sensors.sqlite"
+    SensorStore(store_path).close()  # create the schema before the workers race to it
+    jobs = data_jobs(cfg, seed, stream)
+    t0 = time.perf_counter()
+    calls = [(run_data_job, (job, str(store_path))) for job in jobs]
+    done = (lambda i, _r: progress(jobs[i].kind, jobs[i].n)) if progress else None
+    results = run_jobs(calls, cfg.workers, done)
+    rows = [row for res in results for row in res]
+    tmp = out_dir / ".labels.jsonl.tmp"
+    with open(tmp, "w") as f:
+        for row in rows:
+            f.write(json.dumps(row, sort_keys=True) + "\n")
+        f.flush()
+        os.fsync(f.fileno())
+    os.replace(tmp, out_dir / "labels.jsonl")
+    return rows, time.perf_counter() - t0
+
+
+def pretrain(
+    out: Path | str,
+    cfg: PretrainConfig,
+    seed: int,
+    overwrite: bool = False,
+    progress: Callable[[str, int], None] | None = None,
+) -> PretrainResult:
+    """Generate the data, train every model, register and promote them (see module doc).
+
+    ``progress(what, n)`` is called as work completes: ``what`` a generator kind (``n``
+    samples) or ``"train:<model>"`` (``n`` = 1).
+    """
+    out = Path(out)
+    data_dir = out / "data"
+    if data_dir.exists():
+        if not overwrite:
+            raise PretrainError(
+                f"{data_dir} exists; pass overwrite=True (--overwrite) to replace it"
+            )
+        shutil.rmtree(data_dir)
+    t_start = time.perf_counter()
+    rows, t_data = generate_data(data_dir, cfg, seed, 0, progress)
+    labels_path, store_path = data_dir / "labels.jsonl", data_dir / "sensors.sqlite"
+    names = sorted(MODEL_SPECS)
+    tcfg = {n: cfg.train.get(n, _default_train()[n]) for n in names}
+    # The vision CNNs dominate: start them first so the pool stays busy to the end.
+    order = sorted(names, key=lambda n: MODEL_SPECS[n].modality.value != "vision")
+    t1 = time.perf_counter()
+    calls = [(run_train_job, (n, tcfg[n], seed, str(labels_path), str(store_path))) for n in order]
+    done = (lambda i, _r: progress(f"train:{order[i]}", 1)) if progress else None
+    results = run_jobs(calls, cfg.workers, done)
+    t_train = time.perf_counter() - t1
+    registry = ModelRegistry(out / "models")
+    versions, report = {}, {}
+    for res in sorted(results, key=lambda r: r["name"]):
+        name = res["name"]
+        cand = Candidate(
+            model=name,
+            parent_version=None,
+            state={k: torch.from_numpy(v) for k, v in res["state"].items()},
+            training_data_hash=res["data_hash"],
+            metrics={**res["metrics"], **{f"test_{k}": v for k, v in res["test"].items()}},
+            train_config={
+                "kind": "pretrain",
+                "seed": seed,
+                **asdict(tcfg[name]),
+                "data": str(data_dir),
+                "condition": cfg.disturbance,
+            },
+        )
+        versions[name] = registry.register(cand, {"source": "pretrain", "seed": seed})
+        registry.promote(name, versions[name])
+        report[name] = {
+            "version": versions[name],
+            "n_train": res["n_train"],
+            "n_test": res["n_test"],
+            "train": res["metrics"],
+            "test": res["test"],
+        }
+    seconds = {"data": t_data, "train": t_train, "total": time.perf_counter() - t_start}
+    counts: dict[str, dict[str, int]] = {}
+    for row in rows:
+        c = counts.setdefault(row["kind"], {"train": 0, "test": 0})
+        c[row["split"]] += 1
+    manifest = {
+        "seed": seed,
+        "config": jsonable(asdict(cfg) | {"train": {k: asdict(v) for k, v in tcfg.items()}}),
+        "counts": counts,
+        "seconds": seconds,
+        "code_version": code_version(),
+        "versions": versions,
+    }
+    (data_dir / "manifest.json").write_text(json.dumps(manifest, indent=2, sort_keys=True))
+    (out / "report.json").write_text(json.dumps(jsonable(report), indent=2, sort_keys=True))
+    return PretrainResult(out, versions, report, seconds)
