@@ -20,38 +20,42 @@ COLUMNS = (
     "time (s)",
 )
 
-# What each family checks, for the Markdown page (its module docstring has the details).
+# What each family checks, for the Markdown page (its module docstring has the details), keyed
+# by the start of the family's name.
 CHECKS = {
-    "PDDL": "mutated `disassembly.pddl` (token deletions, duplicates, swaps, unknown predicates, "
-    "unbalanced and deeply nested parentheses, random bytes) → `Domain` or `DomainError`; a "
-    "domain that loads is consistent",
-    "metadata": "mutated `disassembly.json` (missing / extra / retyped fields, truncation, "
-    "nesting) → `DomainError`",
-    "literals": "random `--state`/`--goal` text and arbitrary collections → `DomainError`",
-    "scenario": "`DisturbanceConfig` fields of any type and range → `DisturbanceConfigError`; "
-    "accepted configs give finite schedules and finite model values on the twin",
-    "checkpoint": "damaged weights (random bytes, truncation, bit flips, mutated safetensors "
-    "headers, pickles, crafted pickles, wrong shapes / dtypes, NaN / Inf), damaged cards, "
-    "layouts and pointer files → `CheckpointError`; no crafted pickle runs code",
-    "records": "record fields (NaN / Inf, huge, wrong shape / dtype, non-arrays) → "
-    "`ValueError`; accepted records are finite",
-    "featurisers": "damaged stored records → `FeatureError`; accepted inputs are finite "
-    "float32 of the model's shape",
+    "PDDL domain text": "mutated `disassembly.pddl` (token deletions, duplicates, swaps, unknown "
+    "predicates, unbalanced and deeply nested parentheses, random bytes) → `Domain` or "
+    "`DomainError`; a domain that loads is consistent",
+    "domain metadata JSON": "mutated `disassembly.json` (missing / extra / retyped fields, "
+    "truncation, nesting) → `DomainError`",
+    "state/goal literals": "random `--state`/`--goal` text and arbitrary collections → "
+    "`DomainError`",
+    "scenario config": "`DisturbanceConfig` fields of any type and range → "
+    "`DisturbanceConfigError`; accepted configs give finite schedules and finite model values "
+    "on the twin",
+    "checkpoint files": "damaged weights (random bytes, truncation, bit flips, mutated "
+    "safetensors headers, pickles, crafted pickles, wrong shapes / dtypes, NaN / Inf), damaged "
+    "cards, layouts and pointer files → `CheckpointError`; no crafted pickle runs code",
+    "sensor arrays → records": "record fields (NaN / Inf, huge, wrong shape / dtype, "
+    "non-arrays) → `ValueError`; accepted records are finite",
+    "sensor arrays → featurisers": "damaged stored records → `FeatureError`; accepted inputs are "
+    "finite float32 of the model's shape",
     "values": "`PredicateValue`, `PoseEstimate`, `Sample` from arbitrary input, and NaN / Inf "
     "model outputs decoded into poses → `ValueError`",
-    "motion": "invalid motion commands (NaN, non-numbers, out-of-range speeds / thresholds / "
-    "torques, targets outside the workspace) → `ValueError` or status WORKSPACE, and "
-    "`data.ctrl`, torque range, joint state and clock unchanged",
-    "buffer appends": "SIGKILL of a child appending samples; acknowledged ids all present, "
-    "`PRAGMA integrity_check` ok",
-    "checkpoint saves": "SIGKILL of a child saving checkpoints; acknowledged versions present and "
-    "exact, no half-written checkpoint loads",
-    "model updates": "SIGKILL of a child running the real continual updater (fine-tune, gate, "
-    "register, promote, lineage); nothing acknowledged lost, the served model complete, "
-    "promoted and no older than the last acknowledged promotion, consumed samples have lineage",
-    "gate": "deliberately bad candidates (scrambled labels, NaN / Inf outputs, corrupted "
-    "weights, constant outputs) and honest ones through the updater's gate with the real "
-    "held-out evaluator; crafted pickle / torch.save files given to `promote`",
+    "motion targets": "invalid motion commands (NaN, non-numbers, out-of-range speeds / "
+    "thresholds / torques, targets outside the workspace) → `ValueError` or status WORKSPACE, "
+    "and `data.ctrl`, torque range, joint state and clock unchanged",
+    "SIGKILL during buffer appends": "a child appending samples killed at random; acknowledged "
+    "ids all present, `PRAGMA integrity_check` ok, every row readable",
+    "SIGKILL during checkpoint saves": "a child saving checkpoints killed at random; "
+    "acknowledged versions present and exact, no half-written checkpoint loads",
+    "SIGKILL during model updates": "a child running the real continual updater (fine-tune, "
+    "gate, register, promote, lineage, appends) killed at random or as the update thread enters "
+    "a phase; nothing acknowledged lost, the served model complete, promoted by the gate and no "
+    "older than the last acknowledged promotion, consumed samples have lineage",
+    "bad candidates": "deliberately bad candidates (scrambled labels, NaN / Inf outputs, "
+    "corrupted weights, constant outputs) and honest ones through the updater's gate with the "
+    "real held-out evaluator; crafted pickle / torch.save files given to `promote`",
     "hot-swap": "promotions while 3 inference threads and another process load and run the "
     "served model; outputs must match the served version bit for bit",
     "simulator faults": "NaN / blown-up joint velocities (MuJoCo's silent auto-reset), a MuJoCo "
@@ -115,7 +119,7 @@ def render_markdown(results: list[FamilyResult], header: str, partial: bool = Fa
     out += ["| " + " | ".join(row(r)) + " |" for r in results]
     out += ["", "## What each family does and what it measured", ""]
     for r in results:
-        check = next((v for k, v in CHECKS.items() if k in r.family), "")
+        check = next((v for k, v in CHECKS.items() if r.family.startswith(k)), "")
         out.append(f"- **{r.family}** — {check}.")
         if r.open_issue:
             out.append(f"  **{r.open_issue}.**")

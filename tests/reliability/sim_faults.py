@@ -159,7 +159,7 @@ def sim_fault_family(cases: int = 60, seed: int = 0, twin: Any = None) -> Family
 
     from nesytamp.sim.twin import Twin
 
-    result = FamilyResult("simulator faults and force cap (MujocoBackend)")
+    result = FamilyResult("simulator faults injected (MujocoBackend)")
     own = twin is None
     twin = twin or Twin.create(seed=seed)
     rng = np.random.default_rng(seed)
@@ -291,7 +291,10 @@ def force_cap_family(
             twin.reset()
             sx, sy, sz = _spot(twin, rng)
             yaw = float(rng.uniform(-0.5, 0.5))
-            pre = backend.move_tcp(TcpPose(sx, sy, sz + 0.01, yaw), 0.2)
+            # Guarded moves start 4 mm above (their top speed is reached within 2.5 mm);
+            # unguarded ones 10 mm above, to reach up to ~0.1 m/s at the path's acceleration.
+            clearance = 0.004 if guarded else 0.010
+            pre = backend.move_tcp(TcpPose(sx, sy, sz + clearance, yaw), 0.2)
             if pre.status is not MotionStatus.REACHED:
                 result.problem("untyped", f"case {i}: the set-up move ended {pre.status}")
                 continue
