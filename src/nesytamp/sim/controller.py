@@ -45,11 +45,11 @@ import enum
 import math
 from dataclasses import dataclass
 
+import mujoco
 import numpy as np
 
 from nesytamp.sim.kinematics import (
     ArmKinematics,
-    rotation_error,
     tool_down_rotation,
     wrap_angle,
 )
@@ -212,10 +212,34 @@ class CellController:
         self.spindle_ref = float(scene.data.qpos[ix.spindle_qpos])
         self._warnings = scene.warning_count()
         self.last_wrench = np.zeros(6)
-        self._ik_last = (np.zeros(3), 0.0)
+        self._ik_last = (0.0, 0.0, 0.0, 0.0)  # (x, y, z, yaw) the last IK step aimed at
         self._inv_speed_limit = 1.0 / self.kin.max_speed
         self._inv_step_limit = 1.0 / (self.kin.max_speed * self.dt)
         self._zeros6 = np.zeros(6)
+        # Per-tick working set, resolved once (the tick runs at 500 Hz, so Python's per-call
+        # costs matter): views of the simulation arrays (fixed for the life of scene.data),
+        # the limits as Python floats, and the byte patterns of "all finite".
+        d = scene.data
+        self._period = config.control_period_steps
+        self._qpos = d.qpos
+        self._arm_ctrl = _run_view(d.ctrl, ix.arm_act)
+        self._arm_qvel = _run_view(d.qvel, ix.arm_dof)
+        self._warn_number = d.warning.number
+        self._warn_bytes = self._warn_number.tobytes()
+        self._qpos_ok = np.ones(len(d.qpos), dtype=bool).tobytes()
+        self._wrench_ok = np.ones(6, dtype=bool).tobytes()
+        self._inv_speed_list = self._inv_speed_limit.tolist()
+        self._inv_step_list = self._inv_step_limit.tolist()
+        self._lam_eye = config.ik_damping**2 * np.eye(6)
+        self._want = np.zeros(2)
+        self._jinv_views: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
+        self._pose_error = np.empty(6)
+        self._rot_rel = np.empty((3, 3))
+        self._rot_rel_flat = self._rot_rel.reshape(9)
+        self._quat = np.empty(4)
+        self._tool_down: tuple[float, np.ndarray] | None = None
+        self._lower_list = self.kin.lower.tolist()
+        self._upper_list = self.kin.upper.tolist()
 
     # --- state -----------------------------------------------------------------------------
     def sync(self) -> None:
@@ -224,6 +248,7 @@ class CellController:
         self.q_ref = d.qpos[ix.arm_qpos].copy()
         self.spindle_ref = float(d.qpos[ix.spindle_qpos])
         self._warnings = self.scene.warning_count()
+        self._warn_bytes = self._warn_number.tobytes()
         self.ft.reset_filter()
         # A non-finite reading left by an F/T dropout must not feed the next motion's
         # admittance (it would turn every reference, and so data.ctrl, into NaN).
@@ -247,7 +272,11 @@ class CellController:
     # --- low level -------------------------------------------------------------------------
     def _command(self, qd_ref: np.ndarray, spin_rate: float) -> None:
         d, ix = self.scene.data, self._ix
-        d.ctrl[ix.arm_act] = self.q_ref + self._ff * qd_ref
+        ctrl = self._arm_ctrl
+        if ctrl is None:
+            d.ctrl[ix.arm_act] = self.q_ref + self._ff * qd_ref
+        else:  # the same sum, written in place
+            np.add(self.q_ref, np.multiply(self._ff, qd_ref, out=ctrl), out=ctrl)
         d.ctrl[ix.spindle_act] = self.spindle_ref + self._spin_ff * spin_rate
 
     def _set_spindle_torque_limit(self, limit: float) -> None:
@@ -256,38 +285,45 @@ class CellController:
 
     def _tick(self) -> Stop | None:
         """Step the physics one control period; return FAULT/FORCE_LIMIT if safety trips."""
-        self.scene.step(self.config.control_period_steps)
-        d = self.scene.data
-        n = self.scene.warning_count()
-        if n != self._warnings:
-            self._warnings = n
-            return Stop.FAULT
+        self.scene.step(self._period)
+        # The warning counters are summed only when their bytes changed (unchanged counters,
+        # unchanged sum): the same test as comparing the sum every tick.
+        warn = self._warn_number.tobytes()
+        if warn != self._warn_bytes:
+            self._warn_bytes = warn
+            n = self.scene.warning_count()
+            if n != self._warnings:
+                self._warnings = n
+                return Stop.FAULT
         # (MuJoCo flags bad velocities and accelerations through its warning counters.)
-        if not np.isfinite(d.qpos).all():
+        if np.isfinite(self._qpos).tobytes() != self._qpos_ok:
             return Stop.FAULT
-        self.ft.update(self.dt)
-        self.last_wrench = self.ft.read()
-        if not np.isfinite(self.last_wrench).all():
+        ft = self.ft
+        ft.update(self.dt)
+        self.last_wrench = w = ft.read()
+        if np.isfinite(w).tobytes() != self._wrench_ok:
             return Stop.FAULT
         return None
 
     def _force_magnitude(self) -> float:
-        w = self.last_wrench
-        return math.sqrt(w[0] * w[0] + w[1] * w[1] + w[2] * w[2])
+        fx, fy, fz = self.last_wrench[:3].tolist()
+        return math.sqrt(fx * fx + fy * fy + fz * fz)
 
     def _protective_stop(self) -> None:
         self.sync()
 
     def _ik_track(
         self,
-        p_des: np.ndarray,
+        px: float,
+        py: float,
+        pz: float,
         yaw_des: float,
         tick: int,
         jinv: np.ndarray | None,
         v_ff: np.ndarray | None = None,
     ) -> tuple[np.ndarray, np.ndarray]:
-        """Advance q_ref towards the pose; return (joint velocity feed-forward, Jacobian
-        pseudo-inverse used).
+        """Advance q_ref towards the pose (px, py, pz) m, ``yaw_des`` rad; return (joint
+        velocity feed-forward, Jacobian pseudo-inverse used).
 
         The feed-forward is the path's own twist ``v_ff`` (linear m/s, angular rad/s) mapped
         to the joints, never the finite difference of q_ref: differencing the admittance and
@@ -295,46 +331,75 @@ class CellController:
         full = jinv is None or tick % self.config.jacobian_refresh_ticks == 0
         if full:
             # Full step: fresh Jacobian and the true pose error of the reference.
-            jac, p, r = self.kin.jacobian(self.q_ref)
-            lam2 = self.config.ik_damping**2
-            jinv = jac.T @ np.linalg.inv(jac @ jac.T + lam2 * np.eye(6))
-            e = np.empty(6)
-            e[:3] = p_des - p
-            e[3:] = rotation_error(tool_down_rotation(yaw_des), r)
+            jac, p, r = self.kin.jacobian_view(self.q_ref)
+            jinv = jac.T @ np.linalg.inv(jac @ jac.T + self._lam_eye)
+            e = self._pose_error
+            x, y, z = p.tolist()
+            e[0], e[1], e[2] = px - x, py - y, pz - z
+            self._rotation_error_into(e[3:], yaw_des, r)
             dq = jinv @ e
         else:
             # In between: map only the change of the desired pose (quasi-Newton); whatever
             # this leaves is removed at the next full step.
-            lp, lyaw = self._ik_last
-            dq = jinv[:, :3] @ (p_des - lp) + jinv[:, 5] * (yaw_des - lyaw)
-        self._ik_last = (p_des.copy(), yaw_des)
-        scale = float(np.max(np.abs(dq) * self._inv_step_limit))
+            views = self._jinv_views
+            if views is None or views[0] is not jinv:
+                views = self._jinv_views = (jinv, jinv[:, :3], jinv[:, 5])
+            lx, ly, lz, lyaw = self._ik_last
+            dq = views[1] @ np.array((px - lx, py - ly, pz - lz)) + views[2] * (yaw_des - lyaw)
+        self._ik_last = (px, py, pz, yaw_des)
+        scale = _peak_ratio(dq, self._inv_step_list)
         if scale > 1.0:
             dq /= scale
         q = self.q_ref + dq
-        if full and ((q < self.kin.lower).any() or (q > self.kin.upper).any()):
+        if full and _outside(q, self._lower_list, self._upper_list):
             q = np.clip(q, self.kin.lower, self.kin.upper)
         self.q_ref = q
         if v_ff is None:
             return self._zeros6, jinv
         qd = jinv @ v_ff
-        scale = float(np.max(np.abs(qd) * self._inv_speed_limit))
+        scale = _peak_ratio(qd, self._inv_speed_list)
         return (qd / scale if scale > 1.0 else qd), jinv
 
-    def _yield_laterally(self, offset: np.ndarray, yaw: float, along: np.ndarray) -> None:
+    def _rotation_error_into(self, out: np.ndarray, yaw_des: float, r: np.ndarray) -> None:
+        """``rotation_error(tool_down_rotation(yaw_des), r)`` written into ``out`` (3,), with
+        the tool-down rotation kept while the yaw is the same (bit for bit: -0.0 is not 0.0)."""
+        cached = self._tool_down
+        if (
+            cached is None
+            or cached[0] != yaw_des
+            or (yaw_des == 0.0 and math.copysign(1.0, yaw_des) != math.copysign(1.0, cached[0]))
+        ):
+            cached = self._tool_down = (yaw_des, tool_down_rotation(yaw_des))
+        np.matmul(cached[1], r.T, out=self._rot_rel)
+        mujoco.mju_mat2Quat(self._quat, self._rot_rel_flat)
+        mujoco.mju_quat2Vel(out, self._quat, 1.0)
+
+    def _yield_laterally(self, offset: list[float], yaw: float, along: np.ndarray | None) -> None:
         """Update the lateral admittance ``offset`` (m, world x/y, in place) towards the
         measured horizontal force / stiffness, except along ``along`` (a probe stays stiff in
-        its own direction and feels what it pushes against)."""
+        its own direction and feels what it pushes against; None: yield in every direction).
+
+        Plain float arithmetic, element by element, as numpy's would be; the one dot product
+        stays numpy's (its BLAS kernel rounds differently from a written-out sum)."""
         cfg = self.config
         c, s = math.cos(yaw), math.sin(yaw)
-        fx, fy = self.last_wrench[0], self.last_wrench[1]  # sensor frame: turned by yaw
-        want = np.array([c * fx - s * fy, s * fx + c * fy])
-        want -= (want @ along) * along
-        want /= cfg.guard_lateral_stiffness_n_m
-        offset += cfg.guard_lateral_filter * (want - offset)
-        norm = math.hypot(offset[0], offset[1])
+        fx, fy = self.last_wrench[:2].tolist()  # sensor frame: turned by yaw
+        wx, wy = c * fx - s * fy, s * fx + c * fy
+        if along is not None:
+            want = self._want
+            want[0], want[1] = wx, wy
+            dot = float(want @ along)
+            wx, wy = wx - dot * float(along[0]), wy - dot * float(along[1])
+        k = cfg.guard_lateral_stiffness_n_m
+        wx, wy = wx / k, wy / k
+        g = cfg.guard_lateral_filter
+        ox = offset[0] + g * (wx - offset[0])
+        oy = offset[1] + g * (wy - offset[1])
+        norm = math.hypot(ox, oy)
         if norm > cfg.guard_max_lateral_m:
-            offset *= cfg.guard_max_lateral_m / norm
+            shrink = cfg.guard_max_lateral_m / norm
+            ox, oy = ox * shrink, oy * shrink
+        offset[0], offset[1] = ox, oy
 
     def _log(self, log: MotionLog, tick: int, force_mag: float) -> None:
         log.max_force = max(log.max_force, force_mag)
@@ -343,8 +408,12 @@ class CellController:
             log.tcp.append(self.measured_tcp())
 
     def _at_rest(self) -> bool:
-        d, ix = self.scene.data, self._ix
-        return float(np.abs(d.qvel[ix.arm_dof]).max()) <= self.config.settle_joint_speed
+        qvel = self._arm_qvel
+        if qvel is None:
+            qvel = self.scene.data.qvel[self._ix.arm_dof]
+        limit = self.config.settle_joint_speed
+        # Every |qd| <= limit (False for a NaN, as numpy's max would make it).
+        return all(abs(v) <= limit for v in qvel.tolist())
 
     def _settled(self, p_goal: np.ndarray, yaw_goal: float) -> bool:
         cfg = self.config
@@ -399,27 +468,34 @@ class CellController:
         saturated = 0
         act = self._ix.spindle_act
         data = self.scene.data
-        offset = np.zeros(2)
+        offset = [0.0, 0.0]
         # Horizontal part of the path's unit direction (zero for a vertical move, unit for a
         # horizontal one): the admittance does not yield along it.
         hn = float(np.linalg.norm(path.delta))
-        along = path.delta[:2] / hn if hn > 0.0 else np.zeros(2)
+        along = path.delta[:2] / hn if hn > 0.0 else None
         jinv = None
         t = 0.0
         tick = 0
         t_end = path.duration + cfg.settle_timeout_s
         stop = Stop.TIMEOUT
+        # The path evaluated in floats, element by element (what path.at does in numpy).
+        dt = self.dt
+        x0, y0, z0 = path.p0.tolist()
+        dx, dy, dz = path.delta.tolist()
+        yaw0, dyaw = path.yaw0, path.dyaw
+        s_at = path.s
+        v_ff = np.zeros(6)
         while t < t_end:
-            p_des, yaw_des = path.at(t + self.dt)
-            p_nxt, yaw_nxt = path.at(t + 2.0 * self.dt)
-            v_ff = np.zeros(6)
-            v_ff[:3] = (p_nxt - p_des) / self.dt
-            v_ff[5] = (yaw_nxt - yaw_des) / self.dt
+            s1, s2 = s_at(t + dt), s_at(t + 2.0 * dt)
+            px, py, pz, yaw_des = x0 + s1 * dx, y0 + s1 * dy, z0 + s1 * dz, yaw0 + s1 * dyaw
+            v_ff[0] = (x0 + s2 * dx - px) / dt
+            v_ff[1] = (y0 + s2 * dy - py) / dt
+            v_ff[2] = (z0 + s2 * dz - pz) / dt
+            v_ff[5] = (yaw0 + s2 * dyaw - yaw_des) / dt
             if compliant:
                 self._yield_laterally(offset, yaw_des, along)
-                p_des = p_des.copy()
-                p_des[:2] += offset
-            qd, jinv = self._ik_track(p_des, yaw_des, tick, jinv, v_ff)
+                px, py = px + offset[0], py + offset[1]
+            qd, jinv = self._ik_track(px, py, pz, yaw_des, tick, jinv, v_ff)
             if spinning:
                 self.spindle_ref += spin_rate * self.dt
             self._command(qd, spin_rate if spinning else 0.0)
@@ -489,9 +565,8 @@ class CellController:
         rate = math.copysign(speed, angle) if angle != 0.0 else 0.0
         cur_rate = 0.0
         x0, y0, z0, yaw0 = self.reference_tcp()
-        p_hold = np.array([x0, y0, z0])
-        offset = np.zeros(2)
-        no_direction = np.zeros(2)
+        hold_z = z0
+        offset = [0.0, 0.0]
         log = MotionLog.empty()
         d, act = self.scene.data, self._ix.spindle_act
         stall_ticks = max(1, round(cfg.stall_time_s / self.dt))
@@ -519,19 +594,17 @@ class CellController:
             else:
                 cur_rate = 0.0
             # Axial admittance: rise when pushed harder than the press force, sink when less.
-            fz = self.last_wrench[2]
+            fz = float(self.last_wrench[2])
             vz = cfg.spindle_admittance * (fz - cfg.spindle_press_n)
             vz = max(-cfg.spindle_max_axial_speed, min(cfg.spindle_max_axial_speed, vz))
-            p_hold[2] = min(
+            hold_z = min(
                 z0 + cfg.spindle_max_rise_m,
-                max(z0 - cfg.spindle_max_sink_m, p_hold[2] + vz * self.dt),
+                max(z0 - cfg.spindle_max_sink_m, hold_z + vz * self.dt),
             )
             # Lateral admittance too: the socket centres itself on the screw it turns (and
             # a socket searching for the hex angle can slide onto the head's axis).
-            self._yield_laterally(offset, yaw0, no_direction)
-            p_des = p_hold.copy()
-            p_des[:2] += offset
-            qd, jinv = self._ik_track(p_des, yaw0, tick, jinv)
+            self._yield_laterally(offset, yaw0, None)
+            qd, jinv = self._ik_track(x0 + offset[0], y0 + offset[1], hold_z, yaw0, tick, jinv)
             self._command(qd, cur_rate)
             fault = self._tick()
             t += self.dt
@@ -604,3 +677,24 @@ class CellController:
                 self._protective_stop()
                 return fault
         return None
+
+
+def _run_view(array: np.ndarray, index: np.ndarray) -> np.ndarray | None:
+    """``array[index]`` as a view (writes go through, reads follow the array) when ``index``
+    is a run of consecutive addresses, else None (the caller then indexes every time)."""
+    if len(index) and np.array_equal(index, index[0] + np.arange(len(index))):
+        return array[int(index[0]) : int(index[0]) + len(index)]
+    return None
+
+
+def _peak_ratio(values: np.ndarray, inv_limits: list[float]) -> float:
+    """``float(np.max(np.abs(values) * inv_limits))`` in plain floats (the same products and
+    maximum; NaN if any value is NaN, as numpy's max)."""
+    ratios = [abs(v) * k for v, k in zip(values.tolist(), inv_limits, strict=True)]
+    total = sum(ratios)
+    return max(ratios) if total == total else math.nan
+
+
+def _outside(q: np.ndarray, lower: list[float], upper: list[float]) -> bool:
+    """``(q < lower).any() or (q > upper).any()`` in plain floats."""
+    return any(v < lo or v > hi for v, lo, hi in zip(q.tolist(), lower, upper, strict=True))

@@ -56,14 +56,18 @@ class ArmKinematics:
         self.tcp_offset = float(tcp_offset)
         self._site = self.model.site("flange").id
         self._body = int(self.model.site_bodyid[self._site])
-        self._jacp = np.zeros((3, self.model.nv))
-        self._jacr = np.zeros((3, self.model.nv))
         self.max_speed = np.array(MAX_JOINT_SPEED)
         self.lower = self.model.jnt_range[:, 0].copy()
         self.upper = self.model.jnt_range[:, 1].copy()
+        # Views for the controller's per-tick calls (``tcp_pose``, ``jacobian_view``).
+        self._qpos = self.data.qpos[:6]
+        self._xpos = self.data.site_xpos[self._site]
+        self._xmat = self.data.site_xmat[self._site]
+        self._jac = np.zeros((6, self.model.nv))
+        self._jac_p, self._jac_r = self._jac[:3], self._jac[3:]
 
     def _update(self, q: np.ndarray) -> None:
-        self.data.qpos[:6] = q
+        self._qpos[:] = q
         mujoco.mj_kinematics(self.model, self.data)
 
     def fk(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -75,8 +79,12 @@ class ArmKinematics:
 
     def tcp_pose(self, q: np.ndarray) -> tuple[float, float, float, float]:
         """(x, y, z, yaw) of the nominal TCP; yaw is the flange x axis' heading (rad)."""
-        p, r = self.fk(q)
-        return float(p[0]), float(p[1]), float(p[2]), math.atan2(r[1, 0], r[0, 0])
+        self._update(q)
+        # fk's sum, element by element: flange position + offset × flange z axis (column 2).
+        r00, _, r02, r10, _, r12, _, _, r22 = self._xmat.tolist()
+        x, y, z = self._xpos.tolist()
+        off = self.tcp_offset
+        return x + off * r02, y + off * r12, z + off * r22, math.atan2(r10, r00)
 
     def tilt(self, q: np.ndarray) -> float:
         """Angle (rad) between the tool axis and the world's -z."""
@@ -86,10 +94,16 @@ class ArmKinematics:
     def jacobian(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(J 6x6, TCP position, flange rotation) at ``q``: J maps joint rates to the TCP's
         linear and the flange's angular velocity (world frame)."""
+        jac, p, r = self.jacobian_view(q)
+        return jac.copy(), p, r
+
+    def jacobian_view(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """``jacobian(q)`` with J in the kinematics' own buffer, overwritten by the next call
+        (for the controller, which uses it at once)."""
         p, r = self.fk(q)
         mujoco.mj_comPos(self.model, self.data)
-        mujoco.mj_jac(self.model, self.data, self._jacp, self._jacr, p, self._body)
-        return np.vstack([self._jacp[:, :6], self._jacr[:, :6]]), p, r
+        mujoco.mj_jac(self.model, self.data, self._jac_p, self._jac_r, p, self._body)
+        return self._jac[:, :6], p, r
 
     def ik_step(
         self, q: np.ndarray, p_des: np.ndarray, yaw_des: float, damping: float = 1e-3

@@ -29,6 +29,7 @@ from nesytamp.sim.tool import CameraSpec, SpindleSpec, add_tool
 from nesytamp.sim.ur10e import JOINT_NAMES, ServoGains, add_ur10e
 
 TIMESTEP = 0.001  # s
+_NO_SENSORS = int(mujoco.mjtDisableBit.mjDSBL_SENSOR)
 
 
 @dataclass(frozen=True)
@@ -239,11 +240,29 @@ class Scene:
 
     def step(self, n: int = 1) -> None:
         """Advance the physics by ``n`` steps, running the pack's mechanics after each (and
-        the observers, if any, every their period)."""
+        the observers, if any, every their period).
+
+        Without observers, the steps before the last run with MuJoCo's sensor stage disabled:
+        ``mj_step`` evaluates the sensors (here the F/T sensor, whose force and torque need a
+        full pass over the bodies and contacts) on the state it starts from, nothing in the
+        dynamics reads them, and the next step overwrites them; so only the last step's are
+        ever seen, and the trajectory is bit for bit the same."""
         model, data, hook = self.model, self.data, self.mechanics.after_step
         if not self._observers:
-            for _ in range(n):
-                mujoco.mj_step(model, data)
+            step = mujoco.mj_step
+            opt = model.opt
+            flags = opt.disableflags
+            quiet = n > 1 and not flags & _NO_SENSORS
+            if quiet:
+                opt.disableflags = flags | _NO_SENSORS
+                try:
+                    for _ in range(n - 1):
+                        step(model, data)
+                        hook(model, data)
+                finally:
+                    opt.disableflags = flags
+            for _ in range(1 if quiet else n):
+                step(model, data)
                 hook(model, data)
             self._steps += n
             return

@@ -65,6 +65,17 @@ class ForceTorqueSensor:
         self._tau = noise.filter_time_constant_s
         self._filtered = np.zeros(6)
         self.noise_scale = 1.0
+        # Per-tick working memory (``_exact_into``/``update`` run at 500 Hz): the static
+        # wrench [weight; arm × weight] whose first row never changes, and the filter gain of
+        # the last dt.
+        self._static = np.empty((2, 3))
+        self._static[0] = self._weight
+        self._static_sensor = np.empty((2, 3))
+        self._static_sensor_flat = self._static_sensor.reshape(6)
+        self._exact = np.empty(6)
+        self._step = np.empty(6)
+        self._gain: tuple[float, float] | None = None
+        self._bound: object = None
 
     def set_noise_scale(self, scale: float) -> None:
         """Multiply the noise standard deviations by ``scale`` (>= 0) from the next read on.
@@ -77,22 +88,45 @@ class ForceTorqueSensor:
 
     def exact(self) -> np.ndarray:
         """The noise-free contact wrench [Fx, Fy, Fz, Tx, Ty, Tz] (N, N·m), sensor frame."""
+        return self._exact_into().copy()
+
+    def _bind(self, d) -> None:
+        """Views of the simulation arrays ``_exact_into`` reads (valid while ``d`` lives)."""
+        self._r = d.site_xmat[self._site].reshape(3, 3)
+        self._com = d.subtree_com[self._body]
+        self._pos = d.site_xpos[self._site]
+        self._reading = d.sensordata[self._ft]
+        self._bound = d
+
+    def _exact_into(self) -> np.ndarray:
+        """``exact()`` into the sensor's own buffer (overwritten by the next call)."""
         d = self._scene.data
-        r = d.site_xmat[self._site].reshape(3, 3)
+        if d is not self._bound:
+            self._bind(d)
         wx, wy, wz = self._weight  # world frame
-        ax, ay, az = d.subtree_com[self._body] - d.site_xpos[self._site]
+        cx, cy, cz = self._com.tolist()
+        px, py, pz = self._pos.tolist()
+        ax, ay, az = cx - px, cy - py, cz - pz
         # Holding the payload still, the flange supplies -weight and -(arm × weight); both
         # rotated into the sensor frame at once (row vectors times R = (Rᵀ v)ᵀ).
-        static = (
-            np.array([[wx, wy, wz], [ay * wz - az * wy, az * wx - ax * wz, ax * wy - ay * wx]]) @ r
-        )
-        return -static.ravel() - self._scene.data.sensordata[self._ft]
+        static = self._static
+        static[1, 0] = ay * wz - az * wy
+        static[1, 1] = az * wx - ax * wz
+        static[1, 2] = ax * wy - ay * wx
+        out = self._exact
+        np.matmul(static, self._r, out=self._static_sensor)
+        np.negative(self._static_sensor_flat, out=out)
+        return np.subtract(out, self._reading, out=out)
 
     def update(self, dt: float) -> None:
         """Advance the sensor's low-pass filter by ``dt`` seconds on the current physics
         wrench (the controller calls this once per control tick)."""
-        alpha = 1.0 - math.exp(-dt / self._tau) if self._tau > 0.0 else 1.0
-        self._filtered += alpha * (self.exact() - self._filtered)
+        gain = self._gain
+        if gain is None or gain[0] != dt:
+            gain = self._gain = (dt, 1.0 - math.exp(-dt / self._tau) if self._tau > 0.0 else 1.0)
+        step = np.subtract(self._exact_into(), self._filtered, out=self._step)
+        np.multiply(step, gain[1], out=step)
+        np.add(self._filtered, step, out=self._filtered)
 
     def reset_filter(self) -> None:
         """Start the filter from the current physics wrench (after a reset or teleport)."""

@@ -1,0 +1,88 @@
+"""The controller's per-tick shortcuts compute exactly (bit for bit) what the plain numpy
+expressions they replace compute: the F/T payload compensation and filter, the TCP pose, the
+Jacobian, the orientation error with its cached tool-down rotation, and the step limits."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from nesytamp.sim.controller import _outside, _peak_ratio
+from nesytamp.sim.kinematics import rotation_error, tool_down_rotation
+
+
+def _bits(a) -> bytes:
+    return np.ascontiguousarray(np.asarray(a, dtype=float)).tobytes()
+
+
+@pytest.fixture(scope="module")
+def twin():
+    from nesytamp.sim.twin import Twin
+
+    t = Twin.create(seed=5)
+    yield t
+    t.close()
+
+
+def test_ft_wrench_and_filter_match_the_plain_expressions(twin):
+    from nesytamp.execution.backend import TcpPose
+
+    ft, d = twin.backend.ft, twin.scene.data
+    x, y, z, yaw = twin.home_pose
+    twin.backend.move_tcp(TcpPose(x + 0.02, y - 0.01, z - 0.02, yaw + 0.3), 0.3)  # tilted load
+    site = twin.scene.model.site("ft_site").id
+    body = twin.scene.index.tool_housing_body
+    weight = ft._mass * twin.scene.model.opt.gravity
+    r = d.site_xmat[site].reshape(3, 3)
+    ax, ay, az = d.subtree_com[body] - d.site_xpos[site]
+    wx, wy, wz = weight
+    static = np.array([[wx, wy, wz], [ay * wz - az * wy, az * wx - ax * wz, ax * wy - ay * wx]]) @ r
+    expected = -static.ravel() - d.sensordata[ft._ft]
+    assert _bits(ft.exact()) == _bits(expected)
+    before = ft.filtered()
+    ft.update(0.002)
+    alpha = 1.0 - math.exp(-0.002 / ft._tau)
+    assert _bits(ft.filtered()) == _bits(before + alpha * (expected - before))
+
+
+def test_tcp_pose_and_jacobian_match_fk(twin):
+    kin = twin.backend.controller.kin
+    rng = np.random.default_rng(0)
+    for _ in range(20):
+        q = twin.home_q + rng.uniform(-0.3, 0.3, 6)
+        p, r = kin.fk(q)
+        assert _bits(kin.tcp_pose(q)) == _bits([p[0], p[1], p[2], math.atan2(r[1, 0], r[0, 0])])
+        jac, p2, r2 = kin.jacobian(q)
+        view, _, _ = kin.jacobian_view(q)
+        assert _bits(jac) == _bits(view) and _bits(p2) == _bits(p) and _bits(r2) == _bits(r)
+        assert jac is not view and not np.shares_memory(jac, view)
+
+
+@pytest.mark.parametrize("yaw", [0.0, -0.0, 0.7, -2.9])
+def test_rotation_error_with_cached_tool_down_matches(twin, yaw):
+    ctl = twin.backend.controller
+    rng = np.random.default_rng(1)
+    out = np.empty(3)
+    for k in range(5):
+        q = twin.home_q + rng.uniform(-0.2, 0.2, 6)
+        _, r = ctl.kin.fk(q)
+        # Alternate the sign of zero so the cache must tell 0.0 from -0.0.
+        y = -yaw if (k % 2 and yaw == 0.0) else yaw
+        ctl._rotation_error_into(out, y, r)
+        assert _bits(out) == _bits(rotation_error(tool_down_rotation(y), r))
+
+
+def test_step_limit_helpers_match_numpy():
+    rng = np.random.default_rng(2)
+    inv = (1.0 / rng.uniform(1.0, 4.0, 6)).tolist()
+    lo, hi = [-1.0] * 6, [1.0] * 6
+    for _ in range(200):
+        v = rng.normal(0.0, 1.0, 6)
+        if rng.uniform() < 0.2:
+            v[rng.integers(6)] = rng.choice([np.nan, np.inf, -np.inf])
+        ref = float(np.max(np.abs(v) * np.array(inv)))
+        got = _peak_ratio(v, inv)
+        assert (math.isnan(ref) and math.isnan(got)) or got == ref
+        assert _outside(v, lo, hi) == bool((v < lo).any() or (v > hi).any())
