@@ -2,8 +2,10 @@
 
 Prints the table (case family | cases tried | faults injected | untyped exceptions | unsafe
 outcomes | samples lost | bad promotions) and writes it, with each family's notes, to
-``docs/reliability.md``. ``--fast`` runs the small subsets of ``make test`` instead (and writes
-nothing unless ``--write``); ``--only WORD`` runs the families whose name contains WORD.
+``docs/reliability.md``. ``--fast`` runs the small subsets of ``make test`` instead; ``--only WORD``
+runs the families whose key contains WORD (pddl, metadata, literals, config, checkpoint, records,
+featurisers, values, motion, kill-buffer, kill-checkpoint, kill-update, gate, hotswap,
+sim-faults, force-cap-...). Either writes nothing unless ``--write``.
 Exit status 1 if any family counted a problem, except the families that measure a known open
 problem (marked ``[open]`` in the table, with what is open).
 """
@@ -42,7 +44,7 @@ def main(argv: list[str] | None = None) -> int:
         for line in r.examples:
             print(f"  {r.family}: {line}")
     print(f"\n{len(results)} families in {wall:.0f} s")
-    if not args.fast or args.write:
+    if (not args.fast and not args.only) or args.write:  # a partial run keeps the page as is
         out = ROOT / "docs" / "reliability.md"
         header = (
             f"{platform.processor() or platform.machine()}, {platform.system()} "
