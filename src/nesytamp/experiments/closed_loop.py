@@ -35,11 +35,11 @@ from typing import Any
 
 import numpy as np
 
-from nesytamp.domain import load_domain
 from nesytamp.execution.primitive import TaskContext
 from nesytamp.execution.primitives import PrimitiveConfig, make_primitives
 from nesytamp.experiments.grading import GradingHook
 from nesytamp.experiments.metrics import TaskOutcome, per_iteration
+from nesytamp.experiments.sensing import sensing_variant
 from nesytamp.forward_flow import FlowConfig, ForwardFlow
 from nesytamp.learning.backward import BackwardFlow
 from nesytamp.learning.buffer import SampleBuffer
@@ -77,7 +77,12 @@ class RunConfig:
     the last iteration runs; ``max_tasks`` bounds the run whatever happens. ``learning=False``
     freezes the models (the no-continual-learning ablation). ``mode`` names a row of
     ``nesytamp.learning.modes.MODES`` (rule set, validation gate, replay, exploratory
-    fallback): ``paper`` is the paper's loop exactly, ``improved`` the project's."""
+    fallback): ``paper`` is the paper's loop exactly, ``improved`` the project's.
+    ``sensing`` names a row of ``nesytamp.experiments.sensing.SENSING``: ``both`` (the paper),
+    or the ``vision_only`` / ``force_only`` ablations. ``sync_updates``: after a task that
+    started a model update, wait for it before the next task, so which task first runs on the
+    new version no longer depends on wall time (runs become bit-reproducible whatever the
+    machine's load; off = the paper's background updates)."""
 
     seed: int = 0
     scenario: str = "all"
@@ -90,6 +95,8 @@ class RunConfig:
     mode: str = "paper"
     learning: bool = True
     pretrained: str = str(DEFAULT_PRETRAINED)
+    sensing: str = "both"
+    sync_updates: bool = False
 
     def __post_init__(self) -> None:
         for name in ("iterations", "tasks_last_iteration", "max_tasks", "n_th", "threshold"):
@@ -99,6 +106,10 @@ class RunConfig:
         if isinstance(self.seed, bool) or not isinstance(self.seed, int) or self.seed < 0:
             raise ValueError(f"RunConfig.seed must be an int >= 0, got {self.seed!r}")
         learning_mode(self.mode)  # KeyError listing the modes
+        sensing_variant(self.sensing)  # KeyError listing the variants
+        for name in ("learning", "sync_updates"):
+            if not isinstance(getattr(self, name), bool):
+                raise ValueError(f"RunConfig.{name} must be a bool, got {getattr(self, name)!r}")
 
     def disturbance_config(self) -> DisturbanceConfig:
         return self.disturbance if self.disturbance is not None else preset(self.scenario)
@@ -168,11 +179,13 @@ class ClosedLoopRun:
         self.out.mkdir(parents=True, exist_ok=True)
         shutil.copytree(pre, self.out / "models")
 
-        self.domain = load_domain()
+        self.sensing = sensing_variant(config.sensing)
+        self.domain = self.sensing.domain(self.out)
         self.twin = Twin.create(seed=config.seed, disturbance=config.disturbance_config())
         self.registry = ModelRegistry(self.out / "models")
         self.store = SensorStore(self.out / "sensors.sqlite")
         self.perception = _Timed(NeuralPerception(self.registry, self.store, self.domain))
+        self.flow_perception = self.sensing.perception(self.perception, self.domain)
         self.buffer = SampleBuffer(self.out / "buffer.sqlite", model_kinds(self.domain.neural()))
         self.mode = learning_mode(config.mode)
         self.updater = None
@@ -195,10 +208,11 @@ class ClosedLoopRun:
         self.backward = BackwardFlow(self.domain, self.mode.rules, **options)
         self.learning_hook = LearningHook(self.backward, self.updater)
         self.grading = GradingHook(self.twin.oracle, self.twin.layout)
+        pconfig = primitive_config(self.mode, PrimitiveConfig())
         self.flow = ForwardFlow(
             self.domain,
             UPPlanner(self.domain),
-            make_primitives(primitive_config(self.mode, PrimitiveConfig())),
+            self.sensing.primitives(make_primitives(pconfig), pconfig),
             FlowConfig(n_th=config.n_th),
             hooks=[self.grading, self.learning_hook],
         )
@@ -217,11 +231,13 @@ class ClosedLoopRun:
         served = dict(self.perception.inner.served_versions())
         task = self.twin.new_task(index)
         rng = np.random.default_rng([self.config.seed, index])
-        ctx = TaskContext(task, self.twin.task_backend, self.perception, rng)
+        ctx = TaskContext(task, self.twin.task_backend, self.flow_perception, rng)
         t0, s0, p0 = time.perf_counter(), self.twin.task_backend.time_s(), self.perception.seconds
         trace = self.flow.run(ctx)
         wall = time.perf_counter() - t0
         corrections = self.learning_hook.corrections[-1]
+        if self.config.sync_updates and self.updater is not None:
+            self.updater.wait_idle()
         removed = self.twin.oracle.is_removed(task.screw_id)
         if trace.status is TaskStatus.SUCCESS and not removed:
             # The flow believed the goal verified but the screw is still in: a false success.
