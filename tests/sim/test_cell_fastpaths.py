@@ -86,3 +86,13 @@ def test_step_limit_helpers_match_numpy():
         got = _peak_ratio(v, inv)
         assert (math.isnan(ref) and math.isnan(got)) or got == ref
         assert _outside(v, lo, hi) == bool((v < lo).any() or (v > hi).any())
+
+
+def test_lapack_inverse_is_numpys_inverse():
+    from nesytamp.sim.controller import _inv
+
+    rng = np.random.default_rng(3)
+    for _ in range(50):
+        j = rng.normal(size=(6, 6))
+        a = j @ j.T + 1e-6 * np.eye(6)
+        assert _bits(_inv(a)) == _bits(np.linalg.inv(a))

@@ -42,7 +42,9 @@ and motor torque, and the F/T sensor.
 from __future__ import annotations
 
 import enum
+import functools
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import mujoco
@@ -55,6 +57,21 @@ from nesytamp.sim.kinematics import (
 )
 from nesytamp.sim.scene import Scene
 from nesytamp.sim.sensors import ForceTorqueSensor
+
+
+def _lapack_inverse() -> Callable[[np.ndarray], np.ndarray]:
+    """``np.linalg.inv`` for a float64 matrix without its per-call set-up (array wrapping,
+    dtype dispatch, an ``errstate`` context: ~2/3 of its cost on a 6x6): the same LAPACK
+    gufunc it calls, so the same numbers. The damped JJᵀ + λ²I it inverts is positive
+    definite, never singular, so the singularity check that the context carries is not
+    needed. Falls back to the public function if numpy's layout ever changes."""
+    gufunc = getattr(getattr(np.linalg, "_umath_linalg", None), "inv", None)
+    if gufunc is None:
+        return np.linalg.inv
+    return functools.partial(gufunc, signature="d->d")
+
+
+_inv = _lapack_inverse()
 
 
 class Stop(enum.StrEnum):
@@ -211,7 +228,7 @@ class CellController:
         self.q_ref = scene.data.qpos[ix.arm_qpos].copy()
         self.spindle_ref = float(scene.data.qpos[ix.spindle_qpos])
         self._warnings = scene.warning_count()
-        self.last_wrench = np.zeros(6)
+        self.last_wrench = np.zeros(6)  # also sets _wrench_list
         self._ik_last = (0.0, 0.0, 0.0, 0.0)  # (x, y, z, yaw) the last IK step aimed at
         self._inv_speed_limit = 1.0 / self.kin.max_speed
         self._inv_step_limit = 1.0 / (self.kin.max_speed * self.dt)
@@ -242,6 +259,16 @@ class CellController:
         self._upper_list = self.kin.upper.tolist()
 
     # --- state -----------------------------------------------------------------------------
+    @property
+    def last_wrench(self) -> np.ndarray:
+        """The F/T sample of the last tick [Fx, Fy, Fz, Tx, Ty, Tz] (N, N·m, sensor frame)."""
+        return self._wrench
+
+    @last_wrench.setter
+    def last_wrench(self, wrench: np.ndarray) -> None:
+        self._wrench = wrench
+        self._wrench_list = wrench.tolist()  # the same numbers as floats, for the tick's math
+
     def sync(self) -> None:
         """Take the current joint state as the reference (after a reset or a protective stop)."""
         d, ix = self.scene.data, self._ix
@@ -275,6 +302,8 @@ class CellController:
         ctrl = self._arm_ctrl
         if ctrl is None:
             d.ctrl[ix.arm_act] = self.q_ref + self._ff * qd_ref
+        elif qd_ref is self._zeros6:  # ff · (+0) = +0: the same sum in one operation
+            np.add(self.q_ref, 0.0, out=ctrl)
         else:  # the same sum, written in place
             np.add(self.q_ref, np.multiply(self._ff, qd_ref, out=ctrl), out=ctrl)
         d.ctrl[ix.spindle_act] = self.spindle_ref + self._spin_ff * spin_rate
@@ -300,13 +329,14 @@ class CellController:
             return Stop.FAULT
         ft = self.ft
         ft.update(self.dt)
-        self.last_wrench = w = ft.read()
+        self._wrench = w = ft.read()
+        self._wrench_list = w.tolist()
         if np.isfinite(w).tobytes() != self._wrench_ok:
             return Stop.FAULT
         return None
 
     def _force_magnitude(self) -> float:
-        fx, fy, fz = self.last_wrench[:3].tolist()
+        fx, fy, fz = self._wrench_list[:3]
         return math.sqrt(fx * fx + fy * fy + fz * fz)
 
     def _protective_stop(self) -> None:
@@ -332,7 +362,7 @@ class CellController:
         if full:
             # Full step: fresh Jacobian and the true pose error of the reference.
             jac, p, r = self.kin.jacobian_view(self.q_ref)
-            jinv = jac.T @ np.linalg.inv(jac @ jac.T + self._lam_eye)
+            jinv = jac.T @ _inv(jac @ jac.T + self._lam_eye)
             e = self._pose_error
             x, y, z = p.tolist()
             e[0], e[1], e[2] = px - x, py - y, pz - z
@@ -345,7 +375,12 @@ class CellController:
             if views is None or views[0] is not jinv:
                 views = self._jinv_views = (jinv, jinv[:, :3], jinv[:, 5])
             lx, ly, lz, lyaw = self._ik_last
-            dq = views[1] @ np.array((px - lx, py - ly, pz - lz)) + views[2] * (yaw_des - lyaw)
+            dq = views[1] @ np.array((px - lx, py - ly, pz - lz))
+            dyaw = yaw_des - lyaw
+            # With dyaw = 0 the yaw column adds signed zeros, which change nothing unless an
+            # element is itself zero: skip it then only.
+            if dyaw != 0.0 or 0.0 in dq.tolist():
+                dq = dq + views[2] * dyaw
         self._ik_last = (px, py, pz, yaw_des)
         scale = _peak_ratio(dq, self._inv_step_list)
         if scale > 1.0:
@@ -374,16 +409,23 @@ class CellController:
         mujoco.mju_mat2Quat(self._quat, self._rot_rel_flat)
         mujoco.mju_quat2Vel(out, self._quat, 1.0)
 
-    def _yield_laterally(self, offset: list[float], yaw: float, along: np.ndarray | None) -> None:
+    def _yield_laterally(
+        self,
+        offset: list[float],
+        yaw: float,
+        along: np.ndarray | None,
+        yaw_cs: tuple[float, float] | None = None,
+    ) -> None:
         """Update the lateral admittance ``offset`` (m, world x/y, in place) towards the
         measured horizontal force / stiffness, except along ``along`` (a probe stays stiff in
         its own direction and feels what it pushes against; None: yield in every direction).
+        ``yaw_cs``: (cos, sin) of ``yaw`` when the caller has them.
 
         Plain float arithmetic, element by element, as numpy's would be; the one dot product
         stays numpy's (its BLAS kernel rounds differently from a written-out sum)."""
         cfg = self.config
-        c, s = math.cos(yaw), math.sin(yaw)
-        fx, fy = self.last_wrench[:2].tolist()  # sensor frame: turned by yaw
+        c, s = yaw_cs or (math.cos(yaw), math.sin(yaw))
+        fx, fy = self._wrench_list[:2]  # sensor frame: turned by yaw
         wx, wy = c * fx - s * fy, s * fx + c * fy
         if along is not None:
             want = self._want
@@ -404,7 +446,7 @@ class CellController:
     def _log(self, log: MotionLog, tick: int, force_mag: float) -> None:
         log.max_force = max(log.max_force, force_mag)
         if tick % self._log_every == 0:
-            log.wrench.append(self.last_wrench.copy())
+            log.wrench.append(self._wrench.copy())
             log.tcp.append(self.measured_tcp())
 
     def _at_rest(self) -> bool:
@@ -575,17 +617,29 @@ class CellController:
         t_end = abs(angle) / speed + speed / cfg.spindle_accel_rad_s2 + cfg.settle_timeout_s
         stop = Stop.TIMEOUT
         jinv = None
+        # Loop constants, each computed as the expressions below would compute it every tick.
+        dt = self.dt
+        speed_abs, direction = abs(rate), math.copysign(1.0, rate)
+        accel_dt = cfg.spindle_accel_rad_s2 * dt
+        two_accel = 2.0 * cfg.spindle_accel_rad_s2
+        admittance, press = cfg.spindle_admittance, cfg.spindle_press_n
+        vz_max = cfg.spindle_max_axial_speed
+        z_hi, z_lo = z0 + cfg.spindle_max_rise_m, z0 - cfg.spindle_max_sink_m
+        cap, tolerance = cfg.force_cap_n, cfg.spindle_tolerance_rad
+        saturation = 0.98 * limit
+        qpos, spindle_qpos = self._qpos, self._ix.spindle_qpos
+        yaw_cs = (math.cos(yaw0), math.sin(yaw0))
         while t < t_end:
             # Spindle reference: trapezoidal speed profile to the goal, then hold (an abrupt
             # stop at full speed would slam a loose screw against the socket's flats).
             if rate != 0.0:
-                remaining = (goal - self.spindle_ref) * math.copysign(1.0, rate)
+                remaining = (goal - self.spindle_ref) * direction
                 v = min(
-                    abs(rate),
-                    abs(cur_rate) + cfg.spindle_accel_rad_s2 * self.dt,
-                    math.sqrt(2.0 * cfg.spindle_accel_rad_s2 * max(remaining, 0.0)),
+                    speed_abs,
+                    abs(cur_rate) + accel_dt,
+                    math.sqrt(two_accel * max(remaining, 0.0)),
                 )
-                step = v * self.dt
+                step = v * dt
                 if step >= remaining:
                     self.spindle_ref, cur_rate, rate = goal, 0.0, 0.0
                 else:
@@ -594,38 +648,35 @@ class CellController:
             else:
                 cur_rate = 0.0
             # Axial admittance: rise when pushed harder than the press force, sink when less.
-            fz = float(self.last_wrench[2])
-            vz = cfg.spindle_admittance * (fz - cfg.spindle_press_n)
-            vz = max(-cfg.spindle_max_axial_speed, min(cfg.spindle_max_axial_speed, vz))
-            hold_z = min(
-                z0 + cfg.spindle_max_rise_m,
-                max(z0 - cfg.spindle_max_sink_m, hold_z + vz * self.dt),
-            )
+            vz = admittance * (self._wrench_list[2] - press)
+            vz = max(-vz_max, min(vz_max, vz))
+            hold_z = min(z_hi, max(z_lo, hold_z + vz * dt))
             # Lateral admittance too: the socket centres itself on the screw it turns (and
             # a socket searching for the hex angle can slide onto the head's axis).
-            self._yield_laterally(offset, yaw0, None)
+            self._yield_laterally(offset, yaw0, None, yaw_cs)
             qd, jinv = self._ik_track(x0 + offset[0], y0 + offset[1], hold_z, yaw0, tick, jinv)
             self._command(qd, cur_rate)
             fault = self._tick()
-            t += self.dt
+            t += dt
             tick += 1
             if fault is not None:
                 stop = fault
                 break
             torque = abs(float(d.actuator_force[act]))
-            log.max_torque = max(log.max_torque, torque)
+            if torque > log.max_torque:
+                log.max_torque = torque
             f = self._force_magnitude()
             self._log(log, tick, f)
-            if f > cfg.force_cap_n:
+            if f > cap:
                 stop = Stop.FORCE_LIMIT
-                log.message = f"protective stop: contact force {f:.1f} N > cap {cfg.force_cap_n} N"
+                log.message = f"protective stop: contact force {f:.1f} N > cap {cap} N"
                 break
-            saturated = saturated + 1 if torque >= 0.98 * limit else 0
+            saturated = saturated + 1 if torque >= saturation else 0
             if saturated >= stall_ticks:
                 stop = Stop.TORQUE_LIMIT
                 log.message = f"spindle stalled at its torque limit {limit:.2f} N·m"
                 break
-            if cur_rate == 0.0 and abs(self.spindle_angle() - goal) < cfg.spindle_tolerance_rad:
+            if cur_rate == 0.0 and abs(float(qpos[spindle_qpos]) - goal) < tolerance:
                 stop = Stop.REACHED
                 break
         turned = self.spindle_angle() - start

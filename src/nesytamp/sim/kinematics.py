@@ -63,6 +63,7 @@ class ArmKinematics:
         self._qpos = self.data.qpos[:6]
         self._xpos = self.data.site_xpos[self._site]
         self._xmat = self.data.site_xmat[self._site]
+        self._rot = self._xmat.reshape(3, 3)
         self._jac = np.zeros((6, self.model.nv))
         self._jac_p, self._jac_r = self._jac[:3], self._jac[3:]
 
@@ -95,12 +96,18 @@ class ArmKinematics:
         """(J 6x6, TCP position, flange rotation) at ``q``: J maps joint rates to the TCP's
         linear and the flange's angular velocity (world frame)."""
         jac, p, r = self.jacobian_view(q)
-        return jac.copy(), p, r
+        return jac.copy(), p, r.copy()
 
     def jacobian_view(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """``jacobian(q)`` with J in the kinematics' own buffer, overwritten by the next call
-        (for the controller, which uses it at once)."""
-        p, r = self.fk(q)
+        """``jacobian(q)`` with J and the rotation as views of the kinematics' own buffers,
+        overwritten by the next call (for the controller, which uses them at once)."""
+        self._update(q)
+        # fk's position, element by element: flange + offset × flange z axis (column 2).
+        r = self._rot
+        _, _, r02, _, _, r12, _, _, r22 = self._xmat.tolist()
+        x, y, z = self._xpos.tolist()
+        off = self.tcp_offset
+        p = np.array((x + off * r02, y + off * r12, z + off * r22))
         mujoco.mj_comPos(self.model, self.data)
         mujoco.mj_jac(self.model, self.data, self._jac_p, self._jac_r, p, self._body)
         return self._jac[:, :6], p, r

@@ -91,6 +91,7 @@ class PackMechanics:
         self._coords = coords
         self._coords_view = _view(data.qpos, coords)
         self._eq_view = _view(data.eq_active, self._eq)
+        self._views = self._coords_view is not None and self._eq_view is not None
         self._lo = np.empty(len(coords))
         self._hi = np.empty(len(coords))
         self._has_lo = False
@@ -186,7 +187,17 @@ class PackMechanics:
 
     def after_step(self, model: mujoco.MjModel, data: mujoco.MjData) -> None:
         """Update every screw's phase from the state just stepped."""
-        if self._unchanged(data):
+        if data is self._data and self._views:  # _unchanged, on the views directly
+            if (
+                self._eq_view.tobytes() == self._eq_want
+                and np.less(self._coords_view, self._hi).tobytes() == self._all_true
+                and (
+                    not self._has_lo
+                    or np.greater_equal(self._coords_view, self._lo).tobytes() == self._all_true
+                )
+            ):
+                return
+        elif self._unchanged(data):
             return
         changed = False
         for i, ph in enumerate(self._phase):
