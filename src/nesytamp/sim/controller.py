@@ -181,6 +181,7 @@ class _Path:
         # Normalised profile: peak rate v and acceleration a in s-units over `duration`.
         self._ramp = min(0.5, (speed / accel) / self.duration) if length > 0 else 0.25
         self._ramp = max(self._ramp, 1e-6)
+        self._vmax = 1.0 / (1.0 - self._ramp)  # peak ds/du so that the area is 1
 
     @staticmethod
     def _trapezoid_time(dist: float, v: float, a: float) -> float:
@@ -194,8 +195,7 @@ class _Path:
         """Path parameter at time t (0..1), trapezoidal in time with ramp fraction r."""
         if t >= self.duration:
             return 1.0
-        u, r = t / self.duration, self._ramp
-        vmax = 1.0 / (1.0 - r)  # peak ds/du so that the area is 1
+        u, r, vmax = t / self.duration, self._ramp, self._vmax
         if u < r:
             return 0.5 * vmax * u * u / r
         if u > 1.0 - r:

@@ -223,6 +223,7 @@ class Scene:
         self.spec, self.nominal_tcp_offset = build_cell_spec(self.config)
         self.model = self.spec.compile()
         self.data = mujoco.MjData(self.model)
+        self._opt = self.model.opt  # the model's own options (a view), for step()
         self.index = CellIndex.resolve(self.model)
         self.layout = self.config.layout
         self.mechanics = PackMechanics(self.model, self.data, self.layout)
@@ -249,21 +250,27 @@ class Scene:
         ever seen, and the trajectory is bit for bit the same."""
         model, data, hook = self.model, self.data, self.mechanics.after_step
         if not self._observers:
-            step = mujoco.mj_step
-            opt = model.opt
+            step, opt = mujoco.mj_step, self._opt
             flags = opt.disableflags
             quiet = n > 1 and not flags & _NO_SENSORS
             if quiet:
                 opt.disableflags = flags | _NO_SENSORS
                 try:
-                    for _ in range(n - 1):
+                    if n == 2:  # the controller's period: no loop
                         step(model, data)
                         hook(model, data)
+                    else:
+                        for _ in range(n - 1):
+                            step(model, data)
+                            hook(model, data)
                 finally:
                     opt.disableflags = flags
-            for _ in range(1 if quiet else n):
                 step(model, data)
                 hook(model, data)
+            else:
+                for _ in range(n):
+                    step(model, data)
+                    hook(model, data)
             self._steps += n
             return
         for _ in range(n):
