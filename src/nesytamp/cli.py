@@ -13,13 +13,14 @@ import typer
 
 from nesytamp.domain import DomainError, load_domain
 from nesytamp.domain.literals import parse_literals
-from nesytamp.perception.cli import pretrain_command
+from nesytamp.perception.cli import eval_command, pretrain_command
 from nesytamp.planning.planner import ENGINES, make_planner
 from nesytamp.sim.cli import app as sim_app
 
 app = typer.Typer(no_args_is_help=True, add_completion=False, rich_markup_mode="markdown")
 app.add_typer(sim_app, name="sim")
 app.command("pretrain")(pretrain_command)
+app.command("eval-perception")(eval_command)
 
 
 @app.callback()

@@ -417,7 +417,8 @@ PUSH_DIRECTIONS = np.array([[1.0, 0.0], [-1.0, 0.0], [0.0, 1.0], [0.0, -1.0]])
 class PushTest:
     """Lateral pushes from a rest pose: the engagement test of the paper group's cell.
 
-    From ``origin`` (TCP [x, y, z, yaw]) the tool was pushed by a guarded move ``distance_m``
+    From ``origin`` (TCP [x, y, z, yaw], after a small lift, see ``run_push_test``) the tool
+    was pushed by a guarded move ``distance_m``
     along each of ``PUSH_DIRECTIONS`` (+x, -x, +y, -y, world) and back. An engaged socket is
     held by the hex head: the push stops on its force threshold almost at once with a large
     lateral reaction (the group's rule: > 10 N both ways); a socket resting on the head or the
@@ -457,19 +458,31 @@ class PushTest:
         return -np.einsum("ij,ij->i", world[:, :2], PUSH_DIRECTIONS)
 
     def paper_rule_engaged(self, threshold_n: float = 10.0) -> bool:
-        """The paper group's rule: engaged when the peak lateral force exceeds ``threshold_n``
+        """The paper group's rule: engaged when the lateral reaction exceeds ``threshold_n``
         in both senses of both axes. A reference baseline, not the learned classifier."""
-        return bool((self.max_force_n > threshold_n).all())
+        return bool((self.resistance_n() > threshold_n).all())
 
 
 def run_push_test(
     backend: RobotBackend,
     distance_m: float = 0.001,
-    force_threshold_n: float = 12.0,
+    force_threshold_n: float = 20.0,
     speed_m_s: float = 0.005,
+    lift_m: float = 0.002,
 ) -> PushTest:
-    """Push ±``distance_m`` in world x and y from the current TCP (guarded, stopping at
-    ``force_threshold_n``) and come back after each push."""
+    """Lift the TCP by ``lift_m``, then push ±``distance_m`` in world x and y (guarded,
+    stopping at ``force_threshold_n``), coming back after each push.
+
+    Why the lift: after seating, a spring-loaded socket resting *on* the head presses down
+    with well over 10 N, which a guarded push (whose threshold is on the force magnitude) would
+    read as resistance; 2 mm up, a socket on the head hangs nearly free while an engaged one
+    still has the head 2 mm deep in its bore (below the lead-in), so only an engaged socket
+    pushes back. The tool goes back down to where it started (guarded) at the end.
+    """
+    seated = backend.tcp_pose()
+    # A lift that ends a little short of its target (the spring still settling) is fine.
+    _require("push lift", backend.move_tcp(seated.offset(dz=lift_m), 0.01),
+             (*_OK, MotionStatus.TIMEOUT))  # fmt: skip
     origin = backend.tcp_pose()
     wrenches, forces, reached, statuses = [], [], [], []
     for i, (ux, uy) in enumerate(PUSH_DIRECTIONS):
@@ -480,6 +493,8 @@ def run_push_test(
         reached.append(_tcp_array(res.tcp))
         statuses.append(res.status.value)
         _require(f"push {i} return", backend.guarded_move(origin, force_threshold_n, speed_m_s))
+    # Back down to where the insertion left the socket, so the test changes nothing.
+    _require("push reseat", backend.guarded_move(seated, force_threshold_n, speed_m_s))
     return PushTest(
         origin=tuple(_tcp_array(origin)),
         distance_m=distance_m,
@@ -491,7 +506,7 @@ def run_push_test(
 
 
 # phase codes of InsertRecord.phase
-PHASE_DESCENT, PHASE_TURN = 0, 1
+PHASE_DESCENT, PHASE_TURN, PHASE_SEAT = 0, 1, 2
 
 
 @dataclass(frozen=True)
@@ -499,15 +514,15 @@ class InsertRecord:
     """What Insert sensed: the input of the ``socketed`` classifier.
 
     - ``target`` [x, y, z, θ]: the world pose estimate the tool was aligned to (z = head top);
-    - ``start_tcp`` (4,): TCP where the descent began; ``descent_tcp`` (4,): where it stopped;
-      ``final_tcp`` (4,): where Insert ended (after the turn, before the push test);
-    - ``descent_status``: how the descent ended (``contact`` / ``reached``);
-    - ``turn_angle_rad`` / ``turn_max_torque_nm`` / ``turn_status``: the spindle turn made when
-      the descent stopped shallow (angle actually turned, peak torque, ``torque_limit`` = the
-      socket gripped something); 0 / 0 / ``""`` when no turn was needed;
-    - ``wrench_log`` (T, 6), ``tcp_log`` (T, 4): the backend's logs of the descent and the turn,
-      concatenated; ``phase`` (T,) int8: ``PHASE_DESCENT`` or ``PHASE_TURN`` per sample;
-    - ``spin_rad``: total socket rotation (descent spin commanded + turn), rad;
+    - ``start_tcp`` (4,): TCP where the touch began; ``descent_tcp`` (4,): where it stopped;
+      ``final_tcp`` (4,): where Insert ended (after seating, before the push test);
+    - ``descent_status``: how the touch ended (``contact`` / ``reached``);
+    - ``turn_angle_rad`` / ``turn_max_torque_nm`` / ``turn_status``: the angle-finding turn
+      (angle actually turned, peak torque, ``torque_limit`` = the socket caught the head);
+      ``""`` status if a program variant made no turn;
+    - ``wrench_log`` (T, 6), ``tcp_log`` (T, 4): the backend's logs of touch, turn and seat,
+      concatenated; ``phase`` (T,) int8: ``PHASE_DESCENT``, ``PHASE_TURN`` or ``PHASE_SEAT``;
+    - ``spin_rad``: total socket rotation during Insert, rad;
     - ``push``: the lateral push test made after the insertion (``None`` only if the caller
       skipped it; the socketed classifier needs it).
     """
@@ -620,41 +635,46 @@ def _logs(step: str, res: MotionResult | SpindleResult) -> tuple[np.ndarray, np.
 
 @dataclass(frozen=True)
 class InsertConfig:
-    """Parameters of ``run_insert`` (SI units), chosen on the twin's M6 pack.
+    """Parameters of ``run_insert`` (SI units), chosen on the twin's M6 pack and its
+    spring-loaded spindle (the socket yields upwards above a 4 N preload).
 
-    The descent starts ``clearance_m`` above the head top at yaw θ - ``lead_rad`` and spins
-    counter-clockwise at ``spin_rad_s``, so the hex comes into line as the socket reaches the
-    head (the scripted removal of the twin does the same); it aims ``depth_m`` below the head
-    top (the socket mouth meets the cover at the head height, 4 mm for M6) and stops at
-    ``force_threshold_n``. If it stopped less than ``seated_depth_m`` below the head top (the
-    socket rests on the head's corners or its rim), one spindle turn of ``turn_rad`` (60°: every
-    hex angle) at ``turn_torque_limit_nm`` (below a seated screw's breakaway torque, so the
-    screw is not loosened) lets the socket drop over the head where the flats line up; a socket
-    that went deep is not turned (twisting a seated socket would lift it off the flats).
+    1. approach: ``clearance_m`` above the head top at yaw θ - ``lead_rad``;
+    2. touch: guarded descent towards ``depth_m`` below the head top (the socket mouth meets
+       the cover at the head height, 4 mm for M6), stopping at ``touch_force_n``: the socket
+       rests on the head's corners in its lead-in, the spring pressing it (or, with the hex in
+       line, it is already over the head);
+    3. find angle: turn the socket counter-clockwise by ``turn_rad`` (more than the 60° hex
+       period plus the lead) at ``turn_speed_rad_s`` with a ``turn_torque_limit_nm`` torque
+       limit, well below a seated screw's breakaway torque so nothing is loosened: when the
+       flats line up the spring snaps the socket over the head and the spindle stalls against
+       the seated screw (TORQUE_LIMIT: the socket caught the head; a turn that completes found
+       nothing to grip);
+    4. seat: guarded descent to the same depth at ``seat_force_n``;
+    5. the lateral push test (if ``push``).
     """
 
     clearance_m: float = 0.002
     depth_m: float = 0.0045
-    lead_rad: float = 0.1
-    spin_rad_s: float = 0.5
-    descent_speed_m_s: float = 0.004
-    force_threshold_n: float = 15.0
-    seated_depth_m: float = 0.0035
-    turn_rad: float = math.pi / 3
-    turn_speed_rad_s: float = 1.5
-    turn_torque_limit_nm: float = 1.0
+    lead_rad: float = math.radians(15.0)
+    touch_speed_m_s: float = 0.005
+    touch_force_n: float = 10.0
+    turn_rad: float = math.radians(75.0)
+    turn_speed_rad_s: float = 0.5
+    turn_torque_limit_nm: float = 0.5
+    seat_force_n: float = 20.0
     travel_speed_m_s: float = 0.25
     push: bool = True
     push_distance_m: float = 0.001
-    push_threshold_n: float = 12.0
+    push_threshold_n: float = 20.0
     push_speed_m_s: float = 0.005
+    push_lift_m: float = 0.002
 
 
 def run_insert(
     backend: RobotBackend, pose: Sequence[float], cfg: InsertConfig | None = None
 ) -> InsertRecord:
-    """Insert at ``pose`` = [x, y, z, θ] (world, z = estimated head top), see ``InsertConfig``;
-    then, if ``cfg.push``, the lateral push test. The tool is left where the insertion ended."""
+    """Insert at ``pose`` = [x, y, z, θ] (world, z = estimated head top), see ``InsertConfig``.
+    The tool is left where the insertion ended (pressing on whatever it stands on)."""
     cfg = cfg or InsertConfig()
     p = _pose4("run_insert", "pose", pose)
     x, y, z, th = p
@@ -662,29 +682,29 @@ def run_insert(
     above = TcpPose(x, y, z + cfg.clearance_m, yaw)
     _require("insert approach", backend.move_tcp(above, cfg.travel_speed_m_s))
     start = _tcp_array(backend.tcp_pose())
-    res = _require(
-        "insert descent",
+    bottom = TcpPose(x, y, z - cfg.depth_m, yaw)
+    touch = _require(
+        "insert touch", backend.guarded_move(bottom, cfg.touch_force_n, cfg.touch_speed_m_s)
+    )
+    parts = [(*_logs("insert touch", touch), PHASE_DESCENT)]
+    descent = _tcp_array(touch.tcp)
+    turn = backend.rotate_spindle(cfg.turn_rad, cfg.turn_speed_rad_s, cfg.turn_torque_limit_nm)
+    # A stall is the expected ending (the socket caught the head), not a failure.
+    _require("insert find angle", turn, (*_OK, MotionStatus.TORQUE_LIMIT))
+    parts.append((*_logs("insert find angle", turn), PHASE_TURN))
+    here = backend.tcp_pose()
+    seat = _require(
+        "insert seat",
         backend.guarded_move(
-            TcpPose(x, y, z - cfg.depth_m, yaw),
-            cfg.force_threshold_n,
-            cfg.descent_speed_m_s,
-            cfg.spin_rad_s,
+            TcpPose(here.x, here.y, bottom.z, here.yaw), cfg.seat_force_n, cfg.touch_speed_m_s
         ),
     )
-    parts = [(*_logs("insert descent", res), PHASE_DESCENT)]
-    spin = cfg.spin_rad_s * res.duration_s
-    descent = _tcp_array(res.tcp)
-    turn_angle, turn_torque, turn_status = 0.0, 0.0, ""
-    if descent[2] > z - cfg.seated_depth_m:
-        turn = backend.rotate_spindle(cfg.turn_rad, cfg.turn_speed_rad_s, cfg.turn_torque_limit_nm)
-        # A stall is information (the socket gripped the head), not a failure.
-        _require("insert turn", turn, (*_OK, MotionStatus.TORQUE_LIMIT))
-        parts.append((*_logs("insert turn", turn), PHASE_TURN))
-        turn_angle, turn_torque, turn_status = turn.angle_rad, turn.max_torque_nm, turn.status.value
-        spin += turn.angle_rad
+    parts.append((*_logs("insert seat", seat), PHASE_SEAT))
     final = _tcp_array(backend.tcp_pose())
     push_test = (
-        run_push_test(backend, cfg.push_distance_m, cfg.push_threshold_n, cfg.push_speed_m_s)
+        run_push_test(
+            backend, cfg.push_distance_m, cfg.push_threshold_n, cfg.push_speed_m_s, cfg.push_lift_m
+        )
         if cfg.push
         else None
     )
@@ -693,14 +713,14 @@ def run_insert(
         start_tcp=start,
         descent_tcp=descent,
         final_tcp=final,
-        descent_status=res.status.value,
-        turn_angle_rad=float(turn_angle),
-        turn_max_torque_nm=float(turn_torque),
-        turn_status=turn_status,
+        descent_status=touch.status.value,
+        turn_angle_rad=float(turn.angle_rad),
+        turn_max_torque_nm=float(turn.max_torque_nm),
+        turn_status=turn.status.value,
         wrench_log=np.concatenate([w for w, _, _ in parts]),
         tcp_log=np.concatenate([t for _, t, _ in parts]),
         phase=np.concatenate([np.full(len(w), ph, np.int8) for w, _, ph in parts]),
-        spin_rad=float(spin),
+        spin_rad=float(turn.angle_rad),
         push=push_test,
     )
 

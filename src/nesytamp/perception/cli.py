@@ -72,3 +72,61 @@ def pretrain_command(
     console.print(table)
     s = result.seconds
     console.print(f"data {s['data']:.0f} s, training {s['train']:.0f} s, total {s['total']:.0f} s")
+
+
+def eval_command(
+    models: Annotated[
+        Path, typer.Option("--models", "-m", help="Model registry to evaluate.")
+    ] = Path("runs/pretrain/models"),
+    work: Annotated[Path, typer.Option("--work", help="Where the evaluation data goes.")] = Path(
+        "runs/eval-perception"
+    ),
+    seed: Annotated[int, typer.Option("--seed", help="Seeds the evaluation data.")] = 0,
+    scale: Annotated[float, typer.Option("--scale", help="Multiply every sample count.")] = 1.0,
+    workers: Annotated[int, typer.Option("--workers", "-j", help="Worker processes.")] = 0,
+    report: Annotated[
+        Path, typer.Option("--report", help="Markdown report to write (figure beside it).")
+    ] = Path("docs/perception.md"),
+) -> None:
+    """Accuracy of the served models, nominal and under each disturbance of the twin.
+
+    Writes the Markdown report (tables + a figure under docs/figures/) and results.json in
+    the work directory.
+    """
+    os.environ.setdefault("MUJOCO_GL", "egl")
+    from rich.console import Console
+
+    from nesytamp.perception.evaluate import (
+        EvalConfig,
+        evaluate_perception,
+        markdown_report,
+        plot,
+        write_results,
+    )
+    from nesytamp.perception.registry import ModelRegistry, NoModelError
+
+    if scale <= 0:
+        raise typer.BadParameter("--scale must be > 0")
+    base = EvalConfig()
+    cfg = EvalConfig(
+        n_vision=max(20, round(base.n_vision * scale)),
+        n_probe=max(2, round(base.n_probe * scale)),
+        n_insert=max(4, round(base.n_insert * scale)),
+        n_unscrew=max(2, round(base.n_unscrew * scale)),
+        workers=workers or min(2, os.cpu_count() or 1),
+    )
+    console = Console()
+    try:
+        with console.status("generating evaluation data and scoring ..."):
+            results = evaluate_perception(ModelRegistry(models), work, cfg, seed)
+    except NoModelError as exc:
+        typer.echo(f"error: {exc}", err=True)
+        raise typer.Exit(code=2) from exc
+    work.mkdir(parents=True, exist_ok=True)
+    write_results(results, work / "results.json")
+    figure = report.parent / "figures" / "perception_aim_error.png"
+    plot(results, figure)
+    text = markdown_report(results, str(figure.relative_to(report.parent)), seed)
+    report.parent.mkdir(parents=True, exist_ok=True)
+    report.write_text(text)
+    console.print(text)

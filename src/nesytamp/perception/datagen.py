@@ -96,13 +96,22 @@ def _disc(rng: np.random.Generator, radius: float) -> np.ndarray:
 
 
 def _tip_truth(twin: Twin, sid: str) -> dict[str, float]:
+    """Where the true socket tip is: relative to the screw axis (world, m), its height above
+    the head top, and its offset from the nominal TCP in the tool frame (the tool wear: zero on
+    a new tool), which says where the socket really goes when the TCP is sent to a pose."""
     dx, dy, dth = twin.oracle.socket_offset(sid)
+    sp = twin.oracle.screw_pose(sid)
+    tcp = twin.backend.tcp_pose()
+    wx, wy = sp[0] + dx - tcp.x, sp[1] + dy - tcp.y
+    c, s = math.cos(tcp.yaw), math.sin(tcp.yaw)
     return {
         "tip_offset_m": math.hypot(dx, dy),
         "tip_dx_m": dx,
         "tip_dy_m": dy,
         "tip_dtheta_rad": dth,
         "tip_height_m": -twin.oracle.insertion(sid),
+        "wear_tool_x_m": c * wx + s * wy,
+        "wear_tool_y_m": -s * wx + c * wy,
     }
 
 
@@ -176,7 +185,7 @@ def probe_sample(twin: Twin, rng: np.random.Generator, task_index: int) -> Label
     )
     place_tool(twin, TcpPose(center[0], center[1], center[2] + 0.03, center[3]))
     probe = run_force_probe(twin.backend, center, rng)
-    truth = {"center_error_m": float(np.hypot(*d))}
+    truth = {"center_error_m": float(np.hypot(*d)), **_tip_truth(twin, sid)}
     return LabelledRecord(probe, {"force_pose": tuple(sp)}, truth, task_index, sid)
 
 

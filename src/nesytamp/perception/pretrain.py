@@ -159,8 +159,12 @@ def job_seed(seed: int, *parts: int) -> int:
     return int(np.random.SeedSequence([seed, *parts]).generate_state(1)[0] >> 1)
 
 
-def data_jobs(cfg: PretrainConfig, seed: int, stream: int = 0) -> list[DataJob]:
-    """The data jobs of a run, in a fixed order (``stream`` separates evaluation data)."""
+def data_jobs(
+    cfg: PretrainConfig, seed: int, stream: int = 0, task_offset: int = 0
+) -> list[DataJob]:
+    """The data jobs of a run, in a fixed order. ``stream`` separates evaluation data from
+    pretraining data; ``task_offset`` is added to every task index (a disturbance schedule
+    depends on it: camera displacement starts at a task, tool wear grows with it)."""
     jobs = []
     for kind, total in cfg.counts().items():
         size = cfg.chunk[kind]
@@ -168,7 +172,8 @@ def data_jobs(cfg: PretrainConfig, seed: int, stream: int = 0) -> list[DataJob]:
             n = min(size, total - c * size)
             split = "test" if c % cfg.test_every == cfg.test_every - 1 else "train"
             jseed = job_seed(seed, stream, KIND_CODES[kind], c)
-            jobs.append(DataJob(kind, c, n, jseed, c * size, split, cfg.disturbance))
+            first = task_offset + c * size
+            jobs.append(DataJob(kind, c, n, jseed, first, split, cfg.disturbance))
     return jobs
 
 
@@ -334,13 +339,14 @@ def generate_data(
     seed: int,
     stream: int = 0,
     progress: Callable[[str, int], None] | None = None,
+    task_offset: int = 0,
 ) -> tuple[list[dict[str, Any]], float]:
     """Run the data jobs into ``out_dir/sensors.sqlite``; write ``labels.jsonl``; returns the
     label rows (in job order) and the seconds it took."""
     out_dir.mkdir(parents=True, exist_ok=True)
     store_path = out_dir / "sensors.sqlite"
     SensorStore(store_path).close()  # create the schema before the workers race to it
-    jobs = data_jobs(cfg, seed, stream)
+    jobs = data_jobs(cfg, seed, stream, task_offset)
     t0 = time.perf_counter()
     calls = [(run_data_job, (job, str(store_path))) for job in jobs]
     done = (lambda i, _r: progress(jobs[i].kind, jobs[i].n)) if progress else None

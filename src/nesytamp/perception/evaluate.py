@@ -1,0 +1,258 @@
+"""``nesytamp eval-perception``: accuracy of the served models on fresh oracle-labelled data,
+under nominal sensing and under each disturbance of the twin.
+
+Each scenario generates its own data with ``perception.datagen`` (a separate seed stream from
+pretraining, so nothing here was trained on) under a twin disturbance preset, from task indices
+at which the disturbance is in force:
+
+- ``nominal``   preset ``coarse`` (the pretraining condition), tasks 0..;
+- ``lighting``  preset ``lighting`` (intensity/direction/colour jitter and sudden regime
+  switches), tasks 200.. (regimes have switched several times by then);
+- ``camera``    preset ``camera`` (3 mm / 2° extrinsic displacement from task 60), tasks 100..;
+- ``tool_wear`` preset ``tool_wear`` (TCP drift 0.01 mm per task, up to 2.5 mm), tasks 150..
+  (1.5-2.5 mm of drift).
+
+Figures: pose models — lateral error of the estimate (median, p95, mm; vision on approach-height
+frames) and the *aim error*: how far the true socket would land from the screw axis if the tool
+were sent to the estimate (it adds the tool wear, which no estimate relative to the nominal TCP
+can see: force touches with the true socket and so compensates it, vision does not);
+classifiers — accuracy and expected calibration error (10 bins of confidence max(p0, p1)).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import time
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass, replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from nesytamp.perception.pretrain import PretrainConfig, generate_data, model_rows
+from nesytamp.perception.registry import LoadedModel, ModelRegistry
+from nesytamp.perception.specs import MODEL_SPECS, TaskType
+from nesytamp.perception.store import SensorStore
+
+
+@dataclass(frozen=True)
+class Scenario:
+    name: str
+    preset: str
+    task_offset: int
+    doc: str
+
+
+SCENARIOS: tuple[Scenario, ...] = (
+    Scenario("nominal", "coarse", 0, "nominal sensing (pretraining condition)"),
+    Scenario("lighting", "lighting", 200, "lighting jitter and regime switches"),
+    Scenario("camera", "camera", 100, "camera displaced 3 mm / 2°"),
+    Scenario("tool_wear", "tool_wear", 150, "TCP drift 1.5-2.5 mm"),
+)
+
+
+@dataclass(frozen=True)
+class EvalConfig:
+    """Samples per scenario (vision frames, force probes, Inserts, unscrew tasks) and workers.
+    Unscrew records are sensed identically under every disturbance here (no lighting or camera
+    enters them), so they are generated for the nominal scenario only."""
+
+    n_vision: int = 600
+    n_probe: int = 20
+    n_insert: int = 30
+    n_unscrew: int = 5
+    workers: int = 2
+
+
+def _ece(p1: np.ndarray, y: np.ndarray, bins: int = 10) -> float:
+    conf = np.maximum(p1, 1 - p1)
+    correct = (p1 >= 0.5) == (y >= 0.5)
+    idx = np.minimum(((conf - 0.5) / (0.5 / bins)).astype(int), bins - 1)
+    return float(
+        sum(
+            abs(correct[idx == b].mean() - conf[idx == b].mean()) * (idx == b).mean()
+            for b in range(bins)
+            if (idx == b).any()
+        )
+    )
+
+
+def _rot(yaw: float) -> np.ndarray:
+    c, s = math.cos(yaw), math.sin(yaw)
+    return np.array([[c, -s], [s, c]])
+
+
+def score_model(
+    model: LoadedModel, rows: Sequence[Mapping[str, Any]], store: SensorStore
+) -> dict[str, float]:
+    """The scenario figures of one model on its labelled rows (see the module docstring)."""
+    spec = model.spec
+    if not rows:
+        return {"n": 0.0}
+    out: dict[str, float] = {"n": float(len(rows))}
+    if spec.task is TaskType.CLASSIFIER:
+        p1, y = [], []
+        for r in rows:
+            st = store.get(r["ref"])
+            p1.append(float(model.proba(spec.featurise(st.arrays, st.meta))[1]))
+            y.append(r["labels"][spec.name][0])
+        p, t = np.array(p1), np.array(y)
+        out |= {
+            "accuracy": float(((p >= 0.5) == (t >= 0.5)).mean()),
+            "ece": _ece(p, t),
+            "positive_rate": float(t.mean()),
+        }
+        return out
+    err, aim, errz = [], [], []
+    for r in rows:
+        st = store.get(r["ref"])
+        est = np.array(spec.decode(model.forward(spec.featurise(st.arrays, st.meta)), st.meta))
+        true = np.array(r["labels"][spec.name])
+        err.append(float(np.hypot(*(est[:2] - true[:2]))))
+        errz.append(abs(est[2] - true[2]))
+        wear = np.array(
+            [r["truth"].get("wear_tool_x_m", 0.0), r["truth"].get("wear_tool_y_m", 0.0)]
+        )
+        tip = est[:2] + _rot(est[3]) @ wear
+        aim.append(float(np.hypot(*(tip - true[:2]))))
+    e, a = np.array(err) * 1e3, np.array(aim) * 1e3
+    out |= {
+        "err_xy_mm_median": float(np.median(e)),
+        "err_xy_mm_p95": float(np.percentile(e, 95)),
+        "err_z_mm_median": float(np.median(errz) * 1e3),
+        "aim_err_mm_median": float(np.median(a)),
+        "aim_err_mm_p95": float(np.percentile(a, 95)),
+    }
+    return out
+
+
+def evaluate_perception(
+    registry: ModelRegistry,
+    work: Path,
+    cfg: EvalConfig,
+    seed: int,
+    scenarios: Sequence[Scenario] = SCENARIOS,
+    progress: Callable[[str, int], None] | None = None,
+) -> dict[str, dict[str, dict[str, float]]]:
+    """scenario -> model -> figures, for the models ``registry`` serves."""
+    models = {n: registry.current(n) for n in sorted(MODEL_SPECS)}
+    results: dict[str, dict[str, dict[str, float]]] = {}
+    for k, sc in enumerate(scenarios):
+        pcfg = replace(
+            PretrainConfig(),
+            n_vision=cfg.n_vision,
+            n_probe=cfg.n_probe,
+            n_insert=cfg.n_insert,
+            n_unscrew=cfg.n_unscrew if sc.name == "nominal" else 0,
+            disturbance=sc.preset,
+            workers=cfg.workers,
+            test_every=2,
+        )
+        data_dir = work / sc.name
+        if data_dir.exists():
+            for p in sorted(data_dir.iterdir()):
+                p.unlink()
+        t0 = time.perf_counter()
+        rows, _ = generate_data(data_dir, pcfg, seed, 100 + k, progress, sc.task_offset)
+        # Evaluation data: every row counts (the generator's split is meaningless here).
+        rows = [{**r, "split": "test"} for r in rows]
+        with SensorStore(data_dir / "sensors.sqlite") as store:
+            results[sc.name] = {
+                name: score_model(m, model_rows(name, rows, "test"), store)
+                for name, m in models.items()
+            }
+        results[sc.name]["_meta"] = {"seconds": time.perf_counter() - t0}
+    results["_versions"] = {n: {"version": m.version} for n, m in models.items()}  # type: ignore[dict-item]
+    return results
+
+
+def _fmt(v: float | None, digits: int = 2) -> str:
+    return "—" if v is None else f"{v:.{digits}f}"
+
+
+def markdown_report(results: Mapping[str, Any], figure: str | None, seed: int) -> str:
+    """docs/perception.md: what was measured, by ``nesytamp eval-perception``."""
+    names = [s.name for s in SCENARIOS if s.name in results]
+    versions = results.get("_versions", {})
+    lines = [
+        "# Perception accuracy",
+        "",
+        "Written by `nesytamp eval-perception` (seed "
+        f"{seed}): the served models on fresh oracle-labelled twin data per scenario "
+        "(see `nesytamp.perception.evaluate` for how each scenario is generated). Versions: "
+        + ", ".join(f"{n} {v['version']}" for n, v in sorted(versions.items()))
+        + ".",
+        "",
+        "## Pose estimators",
+        "",
+        "Lateral error of the estimated screw position, and aim error (where the true socket "
+        "lands if the tool is sent to the estimate: adds tool wear), in mm. Targets on nominal "
+        "data: vision median ≤ 1 mm; under disturbances vision degrades, force stays ≤ 1.5 mm.",
+        "",
+        "| scenario | model | n | error median | error p95 | aim median | aim p95 | z median |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    for sc in names:
+        for m in ("vision_pose", "force_pose"):
+            r = results[sc][m]
+            lines.append(
+                f"| {sc} | {m} | {int(r['n'])} | {_fmt(r.get('err_xy_mm_median'))} | "
+                f"{_fmt(r.get('err_xy_mm_p95'))} | {_fmt(r.get('aim_err_mm_median'))} | "
+                f"{_fmt(r.get('aim_err_mm_p95'))} | {_fmt(r.get('err_z_mm_median'))} |"
+            )
+    lines += [
+        "",
+        "## Neural predicate classifiers",
+        "",
+        "Accuracy (target on nominal data ≥ 98 %) and expected calibration error (ECE, 10 bins).",
+        "",
+        "| scenario | model | n | positives | accuracy | ECE |",
+        "|---|---|---|---|---|---|",
+    ]
+    for sc in names:
+        for m in ("above_screw", "target_aim", "socketed", "disassembled"):
+            r = results[sc][m]
+            if not r.get("n"):
+                continue
+            lines.append(
+                f"| {sc} | {m} | {int(r['n'])} | {_fmt(100 * r['positive_rate'], 0)} % | "
+                f"{_fmt(100 * r['accuracy'], 1)} % | {_fmt(r['ece'], 3)} |"
+            )
+    if figure:
+        lines += ["", f"![pose error per scenario]({figure})", ""]
+    return "\n".join(lines) + "\n"
+
+
+def plot(results: Mapping[str, Any], path: Path) -> None:
+    """Bar chart: aim error median (and p95 whisker) of vision vs force per scenario."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    names = [s.name for s in SCENARIOS if s.name in results]
+    x = np.arange(len(names))
+    fig, ax = plt.subplots(figsize=(6.5, 3.2), dpi=120)
+    for j, (m, colour) in enumerate((("vision_pose", "#3b7dd8"), ("force_pose", "#d8823b"))):
+        med = [results[n][m].get("aim_err_mm_median", np.nan) for n in names]
+        p95 = [results[n][m].get("aim_err_mm_p95", np.nan) for n in names]
+        ax.bar(x + (j - 0.5) * 0.38, med, 0.36, color=colour, label=m.replace("_pose", ""))
+        ax.errorbar(x + (j - 0.5) * 0.38, med, yerr=[np.zeros(len(med)), np.subtract(p95, med)],
+                    fmt="none", ecolor="black", capsize=3, lw=0.8)  # fmt: skip
+    ax.axhline(1.0, color="grey", ls="--", lw=0.8)
+    ax.set_xticks(x, names)
+    ax.set_ylabel("aim error (mm): median, p95")
+    ax.set_title("Where the socket lands when sent to the estimate")
+    ax.legend(frameon=False)
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path)
+    plt.close(fig)
+
+
+def write_results(results: Mapping[str, Any], path: Path) -> None:
+    from nesytamp.perception.checkpoint import jsonable
+
+    path.write_text(json.dumps(jsonable(results), indent=2, sort_keys=True))
