@@ -144,4 +144,6 @@ class ForceTorqueSensor:
             self._next = 0
         n = self._noise[self._next]
         self._next += 1
+        if self.noise_scale == 1.0:  # n × 1.0 is n: the same sum, one operation fewer
+            return self._filtered + n
         return self._filtered + n * self.noise_scale
