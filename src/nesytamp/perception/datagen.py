@@ -54,8 +54,8 @@ ABOVE_RADIUS_M = 0.005
 ABOVE_MIN_M = 0.008
 ABOVE_MAX_M = 0.060
 UNSCREW_TURNS = 7.0  # M6: 6 turns free the thread, one more for margin
-UNSCREW_STEP_RAD = math.pi
-UNSCREW_SPEED_RAD_S = 4 * math.pi
+UNSCREW_STEP_RAD = math.pi / 2  # run_unscrew's default step, as Disassemble uses it
+UNSCREW_SPEED_RAD_S = 12.0  # Disassemble's speed (PrimitiveConfig.unscrew_speed_rad_s)
 
 
 class PlacementError(RuntimeError):
@@ -223,12 +223,12 @@ def insert_sample(
 def unscrew_samples(
     twin: Twin, rng: np.random.Generator, task_index: int, prefix_every: int = 2
 ) -> list[LabelledRecord]:
-    """An Insert (near the screw: 85 % engage) then a 7-turn unscrew in half-turn steps.
+    """An Insert (near the screw: 85 % engage) then a 7-turn unscrew in quarter-turn steps.
 
     Gives the Insert as a ``socketed`` sample, the whole unscrew record and its prefixes (every
-    ``prefix_every`` steps: a Disassemble cut short) as ``disassembled`` samples, each labelled
-    by whether the screw was free after that step. An Insert that missed gives the free-spinning
-    negative records."""
+    ``prefix_every`` steps: a Disassemble cut short, or one of fewer turns) as ``disassembled``
+    samples, each labelled by whether the screw was free after that step. An Insert that missed
+    gives the free-spinning negative records."""
     first = insert_sample(twin, rng, task_index, near=0.85)
     sid = first.screw_id
     removed: list[bool] = []
