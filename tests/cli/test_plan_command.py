@@ -41,7 +41,9 @@ def test_replan_state_with_every_negation_syntax():
 def test_partial_goal():
     result = runner.invoke(app, ["plan", "-g", "socketed,!above_screw"])
     assert result.exit_code == 0, result.output
-    assert "plan (3 steps):" in result.output and "4." not in result.output
+    steps = [line.strip() for line in result.output.splitlines() if line.startswith("  ")]
+    assert "plan (3 steps):" in result.output
+    assert steps == ["1. Move", "2. Mate_vision", "3. Insert"]
 
 
 def test_unsolvable_state_exits_1():
