@@ -96,3 +96,24 @@ def test_lapack_inverse_is_numpys_inverse():
         j = rng.normal(size=(6, 6))
         a = j @ j.T + 1e-6 * np.eye(6)
         assert _bits(_inv(a)) == _bits(np.linalg.inv(a))
+
+
+def test_ndarray_dot_is_the_matmul_the_tick_replaced():
+    """The tick calls ``a.dot(b)`` where the controller used ``a @ b`` (less call overhead):
+    the same BLAS routine, so the same bits, for every shape it uses."""
+    rng = np.random.default_rng(4)
+    for _ in range(300):
+        j, a = rng.normal(size=(6, 6)), rng.normal(size=(6, 6))
+        v, v3, w2, u2 = (rng.normal(size=n) for n in (6, 3, 2, 2))
+        s23, r33 = rng.normal(size=(2, 3)), rng.normal(size=(3, 3))
+        pairs = [
+            (j @ j.T, j.dot(j.T)),
+            (j.T @ a, j.T.dot(a)),
+            (j @ v, j.dot(v)),
+            (j[:, :3] @ v3, j[:, :3].dot(v3)),
+            (s23 @ r33, s23.dot(r33, out=np.empty((2, 3)))),
+            (r33 @ r33.T, r33.dot(r33.T, out=np.empty((3, 3)))),
+            (w2 @ u2, w2.dot(u2)),
+        ]
+        for ref, got in pairs:
+            assert _bits(ref) == _bits(got)

@@ -362,12 +362,13 @@ class CellController:
         if full:
             # Full step: fresh Jacobian and the true pose error of the reference.
             jac, p, r = self.kin.jacobian_view(self.q_ref)
-            jinv = jac.T @ _inv(jac @ jac.T + self._lam_eye)
+            # ndarray.dot: the same BLAS products as @, with less per-call overhead.
+            jinv = jac.T.dot(_inv(jac.dot(jac.T) + self._lam_eye))
             e = self._pose_error
             x, y, z = p.tolist()
             e[0], e[1], e[2] = px - x, py - y, pz - z
             self._rotation_error_into(e[3:], yaw_des, r)
-            dq = jinv @ e
+            dq = jinv.dot(e)
         else:
             # In between: map only the change of the desired pose (quasi-Newton); whatever
             # this leaves is removed at the next full step.
@@ -375,7 +376,7 @@ class CellController:
             if views is None or views[0] is not jinv:
                 views = self._jinv_views = (jinv, jinv[:, :3], jinv[:, 5])
             lx, ly, lz, lyaw = self._ik_last
-            dq = views[1] @ np.array((px - lx, py - ly, pz - lz))
+            dq = views[1].dot(np.array((px - lx, py - ly, pz - lz)))
             dyaw = yaw_des - lyaw
             # With dyaw = 0 the yaw column adds signed zeros, which change nothing unless an
             # element is itself zero: skip it then only.
@@ -391,7 +392,7 @@ class CellController:
         self.q_ref = q
         if v_ff is None:
             return self._zeros6, jinv
-        qd = jinv @ v_ff
+        qd = jinv.dot(v_ff)
         scale = _peak_ratio(qd, self._inv_speed_list)
         return (qd / scale if scale > 1.0 else qd), jinv
 
@@ -405,7 +406,7 @@ class CellController:
             or (yaw_des == 0.0 and math.copysign(1.0, yaw_des) != math.copysign(1.0, cached[0]))
         ):
             cached = self._tool_down = (yaw_des, tool_down_rotation(yaw_des))
-        np.matmul(cached[1], r.T, out=self._rot_rel)
+        cached[1].dot(r.T, out=self._rot_rel)
         mujoco.mju_mat2Quat(self._quat, self._rot_rel_flat)
         mujoco.mju_quat2Vel(out, self._quat, 1.0)
 
@@ -430,7 +431,7 @@ class CellController:
         if along is not None:
             want = self._want
             want[0], want[1] = wx, wy
-            dot = float(want @ along)
+            dot = float(want.dot(along))
             wx, wy = wx - dot * float(along[0]), wy - dot * float(along[1])
         k = cfg.guard_lateral_stiffness_n_m
         wx, wy = wx / k, wy / k

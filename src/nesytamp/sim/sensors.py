@@ -114,7 +114,7 @@ class ForceTorqueSensor:
         static[1, 1] = az * wx - ax * wz
         static[1, 2] = ax * wy - ay * wx
         out = self._exact
-        np.matmul(static, self._r, out=self._static_sensor)
+        static.dot(self._r, out=self._static_sensor)  # = static @ r, less call overhead
         np.negative(self._static_sensor_flat, out=out)
         return np.subtract(out, self._reading, out=out)
 
