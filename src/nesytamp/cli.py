@@ -137,7 +137,15 @@ def task(
 
 @app.command()
 def experiment(
-    scenario: Annotated[str, typer.Option(help="Disturbance scenario (preset name).")] = "all",
+    ctx: typer.Context,
+    scenario: Annotated[
+        str,
+        typer.Option(
+            help="Scenario: a preset (nominal, coarse, lighting, camera, tool_wear, all, both), "
+            "a packaged scenario, or a .toml scenario file (docs/scenarios.md); "
+            "comma-separated for several."
+        ),
+    ] = "all",
     seed: Annotated[int, typer.Option(help="Seed of the run.")] = 0,
     threshold: Annotated[
         int, typer.Option(help="Buffer size that triggers a model update (paper: 75).")
@@ -154,10 +162,40 @@ def experiment(
     out: Annotated[Path, typer.Option(help="Run directory (results on disk).")] = Path(
         "runs/experiment"
     ),
+    tasks_last_iteration: Annotated[int, typer.Option(help="Tasks the last iteration runs.")] = 40,
+    sensing: Annotated[
+        str, typer.Option(help="Sensing: both, vision_only or force_only (ablations).")
+    ] = "both",
+    sync_updates: Annotated[
+        bool, typer.Option(help="Wait for a started update before the next task (reproducible).")
+    ] = False,
+    seeds: Annotated[
+        str | None, typer.Option(help="Several seeds (0,1,2 or 0-3): one run each.")
+    ] = None,
+    ablations: Annotated[
+        str | None,
+        typer.Option(
+            help="Ablations by name, comma-separated, or 'all' (see `nesytamp ablations`)."
+        ),
+    ] = None,
+    workers: Annotated[
+        int | None, typer.Option(help="Fan the runs out on a local Ray with N worker processes.")
+    ] = None,
+    ray_address: Annotated[
+        str | None, typer.Option(help="Fan the runs out on the existing Ray cluster here.")
+    ] = None,
+    max_retries: Annotated[int, typer.Option(help="Ray: retries of a run whose worker died.")] = 2,
+    rerun: Annotated[
+        bool, typer.Option(help="Several runs: rerun those already finished on disk.")
+    ] = False,
 ) -> None:
     """The paper's experiment (Table IV) on the twin: pretrain if needed, run tasks under the
     scenario with continual learning for the given iterations, print the table beside the
-    paper's."""
+    paper's.
+
+    Several seeds, scenarios or ablations make several runs, under `OUT/<scenario>/<ablation>/
+    seed<k>`, one after the other here or on Ray with `--workers` / `--ray-address`.
+    """
     from rich.console import Console
 
     from nesytamp.experiments.closed_loop import RunError
@@ -172,8 +210,33 @@ def experiment(
         max_tasks=max_tasks,
         mode=mode,
         learning=not frozen,
+        tasks_last_iteration=tasks_last_iteration,
+        sensing=sensing,
+        sync_updates=sync_updates,
     )
+    from nesytamp.experiments.cli import explicit_fields, parse_seeds, plan_from_cli, run_specs
+
     try:
-        run_experiment(config, out, Console())
+        seed_list = parse_seeds(seeds) if seeds is not None else [seed]
+    except ValueError as exc:
+        raise _fail(str(exc)) from exc
+    specs = plan_from_cli(config, scenario, seed_list, ablations, out, explicit_fields(ctx))
+    if len(specs) > 1 or workers is not None or ray_address is not None:
+        outcomes = run_specs(specs, workers, ray_address, max_retries, rerun, Console())
+        if any(o.status == "failed" for o in outcomes):
+            raise typer.Exit(code=1)
+        return
+    try:
+        run_experiment(specs[0].config, Path(specs[0].out), Console())
     except RunError as exc:
         raise _fail(str(exc)) from exc
+
+
+def _register_experiment_commands() -> None:
+    from nesytamp.experiments.cli import ablations_command, report_command
+
+    app.command("ablations")(ablations_command)
+    app.command("report")(report_command)
+
+
+_register_experiment_commands()

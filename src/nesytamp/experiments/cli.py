@@ -1,0 +1,263 @@
+"""What ``nesytamp experiment`` (several runs), ``nesytamp ablations`` and ``nesytamp report``
+do, kept out of ``nesytamp/cli.py``: parse the run options into planned runs, run them (here or
+on Ray), print the outcome table, write reports."""
+
+from __future__ import annotations
+
+from collections.abc import Collection, Sequence
+from pathlib import Path
+from typing import TYPE_CHECKING, Annotated
+
+import typer
+
+from nesytamp.experiments.ablations import ABLATIONS, ALIASES, parse_ablations
+
+if TYPE_CHECKING:  # the run machinery (MuJoCo, torch) is imported when a command runs
+    from rich.console import Console
+
+    from nesytamp.experiments.batch import RunOutcome, RunSpec
+
+# CLI parameter -> the RunConfig field it sets (for "set explicitly, keep over a scenario's
+# [run] table").
+CLI_FIELDS = {
+    "seed": "seed",
+    "seeds": "seed",
+    "threshold": "threshold",
+    "iterations": "iterations",
+    "max_tasks": "max_tasks",
+    "tasks_last_iteration": "tasks_last_iteration",
+    "mode": "mode",
+    "frozen": "learning",
+    "pretrained": "pretrained",
+    "sensing": "sensing",
+    "sync_updates": "sync_updates",
+}
+
+
+def fail(message: str) -> typer.Exit:
+    typer.echo(f"error: {message}", err=True)
+    return typer.Exit(code=2)
+
+
+def parse_seeds(spec: str) -> list[int]:
+    """``"0,1,5"`` or ``"0-3"`` (inclusive) or a mix → the seeds; ValueError naming the part."""
+    seeds: list[int] = []
+    for part in (p.strip() for p in spec.split(",")):
+        if not part:
+            continue
+        try:
+            if "-" in part:
+                lo, hi = (int(x) for x in part.split("-", 1))
+                if hi < lo:
+                    raise ValueError
+                seeds += range(lo, hi + 1)
+            else:
+                seeds.append(int(part))
+        except ValueError:
+            raise ValueError(f"bad seed {part!r} in {spec!r}: give 0,1,2 or 0-3") from None
+    if not seeds or min(seeds) < 0:
+        raise ValueError(f"seeds must be ints >= 0, got {spec!r}")
+    return list(dict.fromkeys(seeds))
+
+
+def explicit_fields(ctx: typer.Context) -> set[str]:
+    """The RunConfig fields the user set on the command line (not left at their default)."""
+    out = set()
+    for param, fld in CLI_FIELDS.items():
+        source = ctx.get_parameter_source(param) if param in ctx.params else None
+        # By name: typer vendors its own click, whose ParameterSource is not click's.
+        if source is not None and source.name == "COMMANDLINE":
+            out.add(fld)
+    return out
+
+
+def plan_from_cli(
+    base: object,
+    scenario: str,
+    seeds: Sequence[int],
+    ablations: str | None,
+    out: Path,
+    explicit: Collection[str],
+) -> list[RunSpec]:
+    """The runs a command line asks for; typer.Exit(2) with the cause for a bad name/file."""
+    from nesytamp.experiments.batch import BatchError, plan_runs
+    from nesytamp.experiments.scenarios import ScenarioError, load_scenario
+
+    try:
+        scenarios = [load_scenario(s.strip()) for s in scenario.split(",") if s.strip()]
+        abl = parse_ablations(ablations) if ablations else None
+        return plan_runs(base, scenarios, seeds, abl, out, keep=explicit)
+    except ScenarioError as exc:
+        raise fail(str(exc)) from exc
+    except KeyError as exc:
+        raise fail(str(exc.args[0])) from exc
+    except (BatchError, ValueError) as exc:
+        raise fail(str(exc)) from exc
+
+
+def run_specs(
+    specs: Sequence[RunSpec],
+    workers: int | None,
+    ray_address: str | None,
+    max_retries: int,
+    rerun: bool,
+    console: Console,
+) -> list[RunOutcome]:
+    """Pretrain if needed, run ``specs``, print the outcome table; Exit(1) if any failed."""
+    from nesytamp.experiments.batch import BatchError, format_outcomes, run_batch
+    from nesytamp.experiments.commands import ensure_pretrained
+
+    if workers is not None and workers < 1:
+        raise fail(f"--workers must be >= 1, got {workers}")
+    for pre in sorted({s.config.pretrained for s in specs}):
+        ensure_pretrained(Path(pre), specs[0].config.seed, console)
+    where = (
+        f"on the Ray cluster at {ray_address}"
+        if ray_address
+        else (f"on a local Ray with {workers} workers" if workers else "in this process")
+    )
+    console.print(f"{len(specs)} run(s) {where}:")
+    for s in specs:
+        console.print(f"  {s.key} → {s.out}", markup=False, highlight=False)
+
+    def progress(o: RunOutcome) -> None:
+        extra = f": {o.error}" if o.error else ""
+        console.print(f"  {o.status:<8} {o.key}{extra}", markup=False, highlight=False)
+
+    try:
+        outcomes = run_batch(specs, workers, ray_address, max_retries, rerun, progress)
+    except BatchError as exc:
+        raise fail(str(exc)) from exc
+    console.print(format_outcomes(outcomes), markup=False, highlight=False)
+    return outcomes
+
+
+def ablations_command(
+    ctx: typer.Context,
+    ablations: Annotated[
+        str,
+        typer.Option(
+            help=f"Comma-separated ablations or 'all': {', '.join(ABLATIONS)} "
+            f"(aliases: {', '.join(f'{k}={v}' for k, v in ALIASES.items())})."
+        ),
+    ] = "all",
+    scenario: Annotated[
+        str,
+        typer.Option(help="Scenario name(s), comma-separated, or a .toml scenario file."),
+    ] = "all",
+    seeds: Annotated[str, typer.Option(help="Seeds: 0,1,2 or 0-3.")] = "0",
+    iterations: Annotated[int, typer.Option(help="Iterations per run (paper: 4).")] = 4,
+    tasks_last_iteration: Annotated[int, typer.Option(help="Tasks of the last iteration.")] = 40,
+    max_tasks: Annotated[int, typer.Option(help="Upper bound on the tasks of a run.")] = 600,
+    threshold: Annotated[int, typer.Option(help="Samples that trigger an update.")] = 75,
+    sync_updates: Annotated[
+        bool, typer.Option(help="Wait for a started update before the next task (reproducible).")
+    ] = False,
+    workers: Annotated[
+        int | None, typer.Option(help="Run on a local Ray with this many worker processes.")
+    ] = None,
+    ray_address: Annotated[
+        str | None, typer.Option(help="Run on the existing Ray cluster at this address.")
+    ] = None,
+    max_retries: Annotated[int, typer.Option(help="Ray: retries of a run whose worker died.")] = 2,
+    rerun: Annotated[bool, typer.Option(help="Rerun runs already finished on disk.")] = False,
+    report: Annotated[
+        bool, typer.Option(help="Write a comparison report of the runs into --out.")
+    ] = True,
+    pretrained: Annotated[
+        Path, typer.Option(help="Pretraining output; pretrained if missing.")
+    ] = Path("runs/pretrain"),
+    out: Annotated[Path, typer.Option(help="Root of the run directories.")] = Path(
+        "runs/ablations"
+    ),
+) -> None:
+    """Every ablation on the same seed(s) and scenario(s), then one comparison report.
+
+    Runs go to `OUT/<scenario>/<ablation>/seed<k>`; finished ones are not run again.
+    """
+    from rich.console import Console
+
+    from nesytamp.experiments.closed_loop import RunConfig
+
+    try:
+        base = RunConfig(
+            iterations=iterations,
+            tasks_last_iteration=tasks_last_iteration,
+            max_tasks=max_tasks,
+            threshold=threshold,
+            sync_updates=sync_updates,
+            pretrained=str(pretrained),
+        )
+        seed_list = parse_seeds(seeds)
+    except (ValueError, KeyError) as exc:
+        raise fail(str(exc)) from exc
+    specs = plan_from_cli(base, scenario, seed_list, ablations, out, explicit_fields(ctx))
+    console = Console()
+    outcomes = run_specs(specs, workers, ray_address, max_retries, rerun, console)
+    ok = [o for o in outcomes if o.status != "failed"]
+    if report and ok:
+        files = report_runs([Path(o.out) for o in ok], out, episode=True, refilm=False)
+        console.print(f"report: {files.markdown} and {files.html}")
+    if len(ok) < len(outcomes):
+        raise typer.Exit(code=1)
+
+
+def expand_run_dirs(paths: Sequence[Path]) -> list[Path]:
+    """Each path as a run directory (it holds ``config.json``), or, for a directory of runs
+    (a batch's ``--out``), every finished run below it in sorted order."""
+    found: list[Path] = []
+    for p in paths:
+        if (p / "config.json").exists():
+            found.append(p)
+            continue
+        below = sorted(
+            c.parent for c in p.rglob("metrics.json") if (c.parent / "config.json").exists()
+        )
+        if not below:
+            raise fail(f"{p}: neither a run directory (no config.json) nor a directory of runs")
+        found += below
+    return list(dict.fromkeys(found))
+
+
+def report_runs(run_dirs: Sequence[Path], out: Path | None, episode: bool, refilm: bool):
+    from nesytamp.experiments.report import write_report
+    from nesytamp.experiments.results import ResultsError
+
+    try:
+        return write_report(run_dirs, out, episode=episode, refilm=refilm)
+    except ResultsError as exc:
+        raise fail(str(exc)) from exc
+
+
+def report_command(
+    run_dirs: Annotated[
+        list[Path], typer.Argument(help="Run directories (or a directory of runs).")
+    ],
+    out: Annotated[
+        Path | None,
+        typer.Option(
+            help="Where report.md / report.html go (default: the run, or the runs' "
+            "common directory)."
+        ),
+    ] = None,
+    episode: Annotated[
+        bool, typer.Option(help="Film a task with a replan (re-simulated from the run).")
+    ] = True,
+    refilm: Annotated[bool, typer.Option(help="Film again even if a film is there.")] = False,
+) -> None:
+    """Write report.md and a self-contained report.html from finished runs (nothing is rerun;
+    the episode film re-simulates one task from the run's seed and models)."""
+    dirs = expand_run_dirs(run_dirs)
+    files = report_runs(dirs, out, episode, refilm)
+    typer.echo(f"report of {len(dirs)} run(s): {files.markdown} and {files.html}")
+
+
+__all__ = [
+    "ablations_command",
+    "expand_run_dirs",
+    "explicit_fields",
+    "parse_seeds",
+    "plan_from_cli",
+    "report_command",
+    "run_specs",
+]

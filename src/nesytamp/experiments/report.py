@@ -1,0 +1,488 @@
+"""``nesytamp report RUN_DIR [RUN_DIR ...]``: a Markdown report and a self-contained HTML page
+of finished runs, regenerated from their files alone.
+
+For each run: its configuration; the table ``Iterations | Task Count | SUS | n̄`` beside the
+paper's Table IV; the oracle-graded removal rate (and the false successes: the flow reported
+success, the screw was still in); figures (SUS and n̄ per iteration, the replans histogram,
+the pose error of every estimate over tasks, the label precision of each correction rule); the
+online accuracy of each neural predicate; the update log; and, for the first run, a film of a
+task with a replan, re-simulated from the run (``nesytamp.experiments.episode``; kept in
+``report_assets/`` with ``episode.json`` and reused by later reports of the same run).
+
+With several runs (e.g. paper vs improved mode on one seed and scenario) a comparison table
+comes first: per run the mode, sensing and learning, tasks, SUS and n̄ of the last iteration,
+tasks until SUS first reached 100 % within an iteration (the tasks run before the first
+iteration whose SUS is 100 %), the removal rate, every rule's label precision, every
+predicate's online accuracy, and the updates promoted / rejected.
+
+Files: ``report.md`` (figures as files under ``report_assets/``) and ``report.html`` (the same
+content, every image embedded as a base64 data URI: no external asset, opens anywhere).
+"""
+
+from __future__ import annotations
+
+import base64
+import html
+import json
+import os
+from collections.abc import Sequence
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+from nesytamp.experiments import plots
+from nesytamp.experiments.metrics import IterationRow, format_table
+from nesytamp.experiments.results import RunResults
+from nesytamp.sim.disturbances import DisturbanceConfig
+
+ASSETS = "report_assets"
+
+
+# --------------------------------------------------------------------------- document blocks
+
+
+@dataclass(frozen=True)
+class Heading:
+    text: str
+    level: int = 2
+
+
+@dataclass(frozen=True)
+class Para:
+    text: str
+
+
+@dataclass(frozen=True)
+class Table:
+    header: tuple[str, ...]
+    rows: tuple[tuple[str, ...], ...]
+
+
+@dataclass(frozen=True)
+class Image:
+    """An image file under the report directory (``rel``), with its alt text and caption."""
+
+    rel: str
+    data: bytes
+    mime: str
+    alt: str
+    caption: str = ""
+
+
+Block = Heading | Para | Table | Image
+
+
+def _md_cell(s: str) -> str:
+    return s.replace("|", "\\|").replace("\n", " ")
+
+
+def to_markdown(title: str, blocks: Sequence[Block]) -> str:
+    out = [f"# {title}", ""]
+    for b in blocks:
+        if isinstance(b, Heading):
+            out += [f"{'#' * b.level} {b.text}", ""]
+        elif isinstance(b, Para):
+            out += [b.text, ""]
+        elif isinstance(b, Table):
+            out.append("| " + " | ".join(_md_cell(h) for h in b.header) + " |")
+            out.append("|" + "---|" * len(b.header))
+            out += ["| " + " | ".join(_md_cell(c) for c in r) + " |" for r in b.rows]
+            out.append("")
+        else:
+            out += [f"![{b.alt}]({b.rel})", ""]
+            if b.caption:
+                out += [f"*{b.caption}*", ""]
+    return "\n".join(out)
+
+
+_CSS = """
+body { font-family: system-ui, -apple-system, "Segoe UI", sans-serif; margin: 24px auto;
+       max-width: 1180px; color: #222; line-height: 1.45; padding: 0 16px; }
+h1 { border-bottom: 2px solid #2a7; padding-bottom: 6px; }
+h2 { margin-top: 36px; border-bottom: 1px solid #ddd; }
+table { border-collapse: collapse; margin: 10px 0 18px; font-size: 14px; }
+th, td { border: 1px solid #ccc; padding: 4px 9px; text-align: left; vertical-align: top; }
+th { background: #f0f4f2; }
+tr:nth-child(even) td { background: #fafafa; }
+figure { margin: 10px 0 22px; }
+figcaption { font-size: 13px; color: #555; }
+img { max-width: 100%; border: 1px solid #eee; }
+code { background: #f4f4f4; padding: 1px 4px; }
+"""
+
+
+def _inline(text: str) -> str:
+    """HTML-escape, then render the Markdown subset the blocks use: `code` and **bold**."""
+    s = html.escape(text)
+    parts = s.split("`")
+    s = "".join(f"<code>{p}</code>" if i % 2 else p for i, p in enumerate(parts))
+    parts = s.split("**")
+    return "".join(f"<b>{p}</b>" if i % 2 else p for i, p in enumerate(parts))
+
+
+def to_html(title: str, blocks: Sequence[Block]) -> str:
+    out = [
+        "<!DOCTYPE html>",
+        '<html lang="en"><head><meta charset="utf-8">',
+        f"<title>{html.escape(title)}</title><style>{_CSS}</style></head><body>",
+        f"<h1>{html.escape(title)}</h1>",
+    ]
+    for b in blocks:
+        if isinstance(b, Heading):
+            out.append(f"<h{b.level}>{_inline(b.text)}</h{b.level}>")
+        elif isinstance(b, Para):
+            out.append(f"<p>{_inline(b.text)}</p>")
+        elif isinstance(b, Table):
+            out.append("<table><thead><tr>")
+            out += [f"<th>{_inline(h)}</th>" for h in b.header]
+            out.append("</tr></thead><tbody>")
+            for r in b.rows:
+                out.append("<tr>" + "".join(f"<td>{_inline(c)}</td>" for c in r) + "</tr>")
+            out.append("</tbody></table>")
+        else:
+            uri = f"data:{b.mime};base64,{base64.b64encode(b.data).decode('ascii')}"
+            cap = f"<figcaption>{_inline(b.caption)}</figcaption>" if b.caption else ""
+            out.append(f'<figure><img src="{uri}" alt="{html.escape(b.alt)}">{cap}</figure>')
+    out.append("</body></html>")
+    return "\n".join(out)
+
+
+# --------------------------------------------------------------------------- derived figures
+
+
+def tasks_until_full_sus(rows: Sequence[dict[str, Any]]) -> int | None:
+    """Tasks run before the first iteration whose SUS is 100 % (None: never reached)."""
+    before = 0
+    for r in rows:
+        if r["sus"] >= 1.0:
+            return before
+        before += int(r["tasks"])
+    return None
+
+
+def removal(tasks: Sequence[dict[str, Any]]) -> tuple[float | None, int]:
+    """(share of tasks whose screw the oracle found removed, false successes)."""
+    if not tasks:
+        return None, 0
+    removed = sum(bool(t["removed"]) for t in tasks)
+    false = sum(t["status"] == "success" and not t["removed"] for t in tasks)
+    return removed / len(tasks), false
+
+
+def _pct(x: float | None) -> str:
+    return "–" if x is None else f"{100 * x:.1f}%"
+
+
+def _disturbance_summary(d: dict[str, Any]) -> str:
+    """The disturbance fields that differ from the nominal twin, ``name=value``."""
+
+    def plain(v: Any) -> Any:
+        return list(v) if isinstance(v, tuple | list) else v
+
+    defaults = asdict(DisturbanceConfig())
+    changed = [f"{k}={v}" for k, v in d.items() if k in defaults and plain(v) != plain(defaults[k])]
+    return ", ".join(changed) if changed else "none (nominal twin)"
+
+
+# --------------------------------------------------------------------------- sections
+
+
+def _config_table(r: RunResults) -> Table:
+    c = r.config
+    tasks = r.tasks
+    rows = [
+        ("directory", f"`{r.path}`"),
+        ("seed", str(c.get("seed"))),
+        ("scenario", str(c.get("scenario"))),
+        ("disturbances", _disturbance_summary(c.get("disturbance") or {})),
+        ("learning mode", str(c.get("mode"))),
+        ("sensing", str(c.get("sensing", "both"))),
+        ("continual learning", "on" if c.get("learning", True) else "off (models frozen)"),
+        ("n_th / update threshold", f"{c.get('n_th')} / {c.get('threshold')}"),
+        (
+            "tasks",
+            f"{len(tasks)} ({r.metrics.get('sim_s', 0):.0f} s robot time, "
+            f"{r.metrics.get('wall_s', 0):.0f} s wall)",
+        ),
+        ("code version", str(r.code_version)),
+    ]
+    return Table(("", ""), tuple(rows))
+
+
+def _update_table(updates: Sequence[dict[str, Any]]) -> Table:
+    rows = []
+    for e in updates:
+        mix = ", ".join(f"{k}: {v}" for k, v in sorted((e.get("rule_mix") or {}).items()))
+        rows.append(
+            (
+                str(e.get("iteration")),
+                str(e.get("model")),
+                str(e.get("status")),
+                f"{e.get('parent_version')} → {e.get('version')}",
+                str(len(e.get("train_ids") or ())),
+                str(len(e.get("holdout_ids") or ())),
+                mix or "–",
+                f"{e.get('duration_s') or 0:.1f} s",
+                str(e.get("reason") or ""),
+            )
+        )
+    header = (
+        "iteration after",
+        "model",
+        "status",
+        "versions",
+        "train samples",
+        "held out",
+        "rules",
+        "duration",
+        "reason",
+    )
+    return Table(header, tuple(rows))
+
+
+def _asset(out: Path, name: str, data: bytes) -> str:
+    d = out / ASSETS
+    d.mkdir(parents=True, exist_ok=True)
+    (d / name).write_bytes(data)
+    return f"{ASSETS}/{name}"
+
+
+def run_section(r: RunResults, out: Path, prefix: str, heading: bool) -> list[Block]:
+    """The blocks of one run; its figures are written under ``out/report_assets``."""
+    m = r.metrics
+    n_th = int(r.config.get("n_th", 10))
+    rows = [IterationRow(**row) for row in m["iterations"]]
+    blocks: list[Block] = []
+    if heading:
+        blocks.append(Heading(f"Run {r.label}"))
+    blocks.append(_config_table(r))
+    blocks.append(Heading("Iterations beside the paper (Table IV)", 3))
+    table = format_table(rows).splitlines()
+    head = tuple(c.strip() for c in table[0].strip("|").split("|"))
+    body = tuple(tuple(c.strip() for c in line.strip("|").split("|")) for line in table[2:])
+    blocks.append(Table(head, body))
+    rate, false = removal(r.tasks)
+    per_it = ", ".join(
+        f"iteration {k}: {_pct(v)}" for k, v in sorted(m.get("removed_rate", {}).items())
+    )
+    faulted = sum(t["status"] == "faulted" for t in r.tasks)
+    blocks.append(
+        Para(
+            f"**Oracle-graded removal rate**: {_pct(rate)} of {len(r.tasks)} tasks ({per_it}); "
+            f"false successes (flow reported success, screw still in): {false}; "
+            f"faulted tasks: {faulted}."
+        )
+    )
+    figs = [
+        (
+            "sus",
+            plots.sus_and_replans(m["iterations"], r.label),
+            "SUS and n̄ per iteration",
+            "SUS and n̄ per iteration (green) beside the paper's Table IV (grey).",
+        ),
+        (
+            "replans",
+            plots.replans_histogram(r.tasks, n_th),
+            "replans histogram",
+            f"Replans per task, stacked by iteration; n = {n_th} is a failed task.",
+        ),
+        (
+            "pose",
+            plots.pose_errors(m.get("pose_errors", [])),
+            "pose error over tasks",
+            "Error of every Mate pose estimate against the oracle's screw pose, with running "
+            "medians.",
+        ),
+        (
+            "precision",
+            plots.label_precision(m.get("label_precision", {})),
+            "label precision per rule",
+            "Labels produced by each backward-flow rule, graded by the oracles after the fact.",
+        ),
+    ]
+    blocks.append(Heading("Figures", 3))
+    for name, data, alt, caption in figs:
+        rel = _asset(out, f"{prefix}{name}.png", data)
+        blocks.append(Image(rel, data, "image/png", alt, caption))
+    acc = m.get("online_accuracy", {})
+    if acc:
+        blocks.append(Heading("Online accuracy of the neural predicates (oracle-graded)", 3))
+        blocks.append(
+            Table(("predicate", "accuracy"), tuple((k, _pct(v)) for k, v in sorted(acc.items())))
+        )
+    prec = m.get("label_precision", {})
+    if prec:
+        blocks.append(Heading("Label precision per rule", 3))
+        blocks.append(
+            Table(
+                ("rule", "correct", "total", "precision"),
+                tuple(
+                    (
+                        k,
+                        str(v["correct"]),
+                        str(v["total"]),
+                        _pct(v["correct"] / v["total"] if v["total"] else None),
+                    )
+                    for k, v in sorted(prec.items())
+                ),
+            )
+        )
+    blocks.append(Heading("Update log", 3))
+    if r.updates:
+        blocks.append(_update_table(r.updates))
+    else:
+        blocks.append(Para("No model update ran in this run."))
+    return blocks
+
+
+def episode_section(r: RunResults, out: Path, prefix: str, refilm: bool) -> list[Block]:
+    """Film (or reuse the film of) a task with a replan (``episode.film_episode``)."""
+    from nesytamp.experiments.episode import film_episode, pick_episode
+
+    gif = out / ASSETS / f"{prefix}episode.gif"
+    meta_path = out / ASSETS / f"{prefix}episode.json"
+    want = pick_episode(r.tasks) if r.tasks else None
+    if want is None:
+        return [Heading("Episode", 3), Para("The run has no task to film.")]
+    meta = None
+    if not refilm and gif.exists() and meta_path.exists():
+        meta = json.loads(meta_path.read_text())
+        if meta.get("run") != str(r.path.resolve()) or meta.get("task_index") != want:
+            meta = None
+    if meta is None:
+        film = film_episode(r.path, gif, task_index=want)
+        meta = {k: (str(v) if isinstance(v, Path) else v) for k, v in asdict(film).items()}
+        meta["run"] = str(r.path.resolve())
+        meta_path.parent.mkdir(parents=True, exist_ok=True)
+        meta_path.write_text(json.dumps(meta, indent=2))
+    rec = meta["recorded"]
+    agree = (
+        "the replay matches the recorded task (status, replans, plans, oracle removal)"
+        if meta["matches"]
+        else f"the replay differs from the recorded task: replayed {meta['replayed']['status']}"
+        f" with n={meta['replayed']['replans']} (run made by {meta['code_version_run']}, "
+        f"replayed by {meta['code_version_replay']})"
+    )
+    plans = " ⟶ ".join("[" + " → ".join(p) + "]" for p in rec["plans"])
+    caption = (
+        f"Task {meta['task_index']} ({meta['task_id']}): {rec['status']} with n={rec['replans']}"
+        f" replans; plans {plans}. Re-simulated from the run (same seed, the model versions "
+        f"served then; {meta['replay_tasks']} task(s) replayed), external camera; {agree}."
+    )
+    rel = f"{ASSETS}/{prefix}episode.gif"
+    return [
+        Heading("Episode", 3),
+        Image(rel, gif.read_bytes(), "image/gif", "episode film", caption),
+    ]
+
+
+def comparison_section(runs: Sequence[RunResults]) -> list[Block]:
+    """One row per run (module docstring)."""
+    rules = sorted({k for r in runs for k in r.metrics.get("label_precision", {})})
+    preds = sorted({k for r in runs for k in r.metrics.get("online_accuracy", {})})
+    header = (
+        "run",
+        "mode",
+        "sensing",
+        "learning",
+        "tasks",
+        "iterations",
+        "SUS (last)",
+        "n̄ (last)",
+        "tasks until SUS 100 %",
+        "removed (oracle)",
+        "false successes",
+        *(f"precision: {k}" for k in rules),
+        *(f"accuracy: {k}" for k in preds),
+        "updates promoted / rejected",
+    )
+    rows = []
+    for r in runs:
+        its = r.metrics["iterations"]
+        last = its[-1] if its else None
+        until = tasks_until_full_sus(its)
+        rate, false = removal(r.tasks)
+        prec = r.metrics.get("label_precision", {})
+        acc = r.metrics.get("online_accuracy", {})
+        status = [str(e.get("status")) for e in r.updates]
+        rows.append(
+            (
+                r.label,
+                str(r.config.get("mode")),
+                str(r.config.get("sensing", "both")),
+                "on" if r.config.get("learning", True) else "off",
+                str(len(r.tasks)),
+                str(len(its)),
+                _pct(last["sus"]) if last else "–",
+                f"{last['mean_replans']:.3f}" if last else "–",
+                "not reached" if until is None else str(until),
+                _pct(rate),
+                str(false),
+                *(
+                    f"{_pct(prec[k]['correct'] / prec[k]['total'])} ({prec[k]['total']})"
+                    if k in prec and prec[k]["total"]
+                    else "–"
+                    for k in rules
+                ),
+                *(_pct(acc[k]) if k in acc else "–" for k in preds),
+                f"{status.count('promoted')} / {status.count('rejected')}",
+            )
+        )
+    same = {(r.config.get("seed"), r.config.get("scenario")) for r in runs}
+    note = (
+        "All runs share the seed and scenario."
+        if len(same) == 1
+        else "The runs differ in (seed, scenario): " + ", ".join(map(str, sorted(same, key=str)))
+    )
+    return [Heading("Comparison"), Para(note), Table(header, tuple(rows))]
+
+
+@dataclass
+class ReportFiles:
+    markdown: Path
+    html: Path
+    assets: list[Path] = field(default_factory=list)
+
+
+def default_out(run_dirs: Sequence[Path]) -> Path:
+    """Where a report goes by default: the run directory, or the runs' common directory."""
+    if len(run_dirs) == 1:
+        return Path(run_dirs[0])
+    return Path(os.path.commonpath([str(Path(d).resolve()) for d in run_dirs]))
+
+
+def write_report(
+    run_dirs: Sequence[Path | str],
+    out: Path | str | None = None,
+    episode: bool = True,
+    refilm: bool = False,
+    title: str | None = None,
+) -> ReportFiles:
+    """Write ``report.md`` and ``report.html`` for ``run_dirs`` into ``out`` (module doc)."""
+    if not run_dirs:
+        raise ValueError("give at least one run directory")
+    runs = [RunResults.load(d) for d in run_dirs]
+    labels = [r.label for r in runs]
+    if len(set(labels)) != len(labels):  # two runs from different batches, same key
+        for r in runs:
+            r.complete = {**(r.complete or {}), "key": str(r.path)}
+    out = Path(out) if out is not None else default_out([r.path for r in runs])
+    out.mkdir(parents=True, exist_ok=True)
+    blocks: list[Block] = []
+    if len(runs) > 1:
+        blocks += comparison_section(runs)
+    for i, r in enumerate(runs):
+        prefix = "" if len(runs) == 1 else f"run{i}_"
+        blocks += run_section(r, out, prefix, heading=len(runs) > 1)
+        if episode and i == 0:
+            blocks += episode_section(r, out, prefix, refilm)
+    if title is None:
+        title = "nesytamp run report" if len(runs) == 1 else f"nesytamp report: {len(runs)} runs"
+    md, page = out / "report.md", out / "report.html"
+    md.write_text(to_markdown(title, blocks))
+    page.write_text(to_html(title, blocks))
+    assets = sorted((out / ASSETS).glob("*")) if (out / ASSETS).is_dir() else []
+    return ReportFiles(md, page, assets)
+
+
+__all__ = ["ReportFiles", "default_out", "tasks_until_full_sus", "write_report"]
