@@ -13,9 +13,9 @@ import numpy as np
 import pytest
 
 from nesytamp.execution.exploration import (
-    INSERT_COUNT_LOG,
+    MATE_COUNT_LOG,
     ExploreConfig,
-    inserts_run,
+    failed_alignments,
     medoid,
     probe_centres,
 )
@@ -57,18 +57,18 @@ def twin():
     t.close()
 
 
-def _ctx(twin, index, perception, inserts):
+def _ctx(twin, index, perception, mates):
     task = twin.new_task(index)
     ctx = TaskContext(task, twin.backend, perception, np.random.default_rng(index))
     ctx.pose_estimate = PoseEstimate(task.coarse_pose, Modality.SYMBOLIC)
-    if inserts:
-        ctx.logs[INSERT_COUNT_LOG] = inserts
+    if mates:
+        ctx.logs[MATE_COUNT_LOG] = mates
     return ctx
 
 
 def test_config_validation_names_the_field() -> None:
-    with pytest.raises(ValueError, match="explore_after_failed_inserts"):
-        PrimitiveConfig(explore_after_failed_inserts=-1)
+    with pytest.raises(ValueError, match="explore_after_failed_alignments"):
+        PrimitiveConfig(explore_after_failed_alignments=-1)
     with pytest.raises(ValueError, match="probes"):
         ExploreConfig(probes=1)
     with pytest.raises(ValueError, match="radius_m"):
@@ -86,30 +86,32 @@ def test_probe_centres_ring_and_medoid() -> None:
     assert medoid(est[:1] * 2) == 0  # ties keep the earlier probe
 
 
-def test_insert_counts_its_runs(twin) -> None:
+def test_mates_count_the_alignments(twin) -> None:
     prims = make_primitives()
-    ctx = _ctx(twin, 0, ScriptedForce(twin.oracle, []), 0)
-    assert inserts_run(ctx) == 0
-    prims["Insert"].execute(ctx)
-    prims["Insert"].execute(ctx)
-    assert ctx.logs[INSERT_COUNT_LOG] == 2
+    force = ScriptedForce(twin.oracle, [(0.0, 0.0), (0.0, 0.0)])
+    ctx = _ctx(twin, 0, force, 0)
+    assert failed_alignments(ctx) == 0
+    prims["Mate_force"].execute(ctx)
+    assert failed_alignments(ctx) == 1
+    prims["Mate_force"].execute(ctx)
+    assert ctx.logs[MATE_COUNT_LOG] == 2
 
 
-def test_below_k_failed_inserts_mate_force_probes_once(twin) -> None:
-    prims = make_primitives(PrimitiveConfig(explore_after_failed_inserts=2))
+def test_below_k_failed_alignments_mate_force_probes_once(twin) -> None:
+    prims = make_primitives(PrimitiveConfig(explore_after_failed_alignments=2))
     force = ScriptedForce(twin.oracle, [(0.0, 0.0)])
-    ctx = _ctx(twin, 1, force, inserts=1)
+    ctx = _ctx(twin, 1, force, mates=1)
     out = prims["Mate_force"].execute(ctx)
     assert out.status is OutcomeStatus.DONE and len(force.centres) == 1
     assert out.input_refs == ("p/0",)
 
 
-def test_after_k_failed_inserts_the_medoid_outvotes_an_outlier_probe(twin) -> None:
-    cfg = PrimitiveConfig(explore_after_failed_inserts=2, explore=ExploreConfig(3, 0.0015))
+def test_after_k_failed_alignments_the_medoid_outvotes_an_outlier_probe(twin) -> None:
+    cfg = PrimitiveConfig(explore_after_failed_alignments=2, explore=ExploreConfig(3, 0.0015))
     prims = make_primitives(cfg)
     # The first probe (at the current estimate) is an outlier 4 mm off; the others agree.
     force = ScriptedForce(twin.oracle, [(0.004, 0.0), (0.0002, 0.0), (0.0, -0.0001)])
-    ctx = _ctx(twin, 2, force, inserts=2)
+    ctx = _ctx(twin, 2, force, mates=2)
     start = ctx.pose_estimate.pose
     out = prims["Mate_force"].execute(ctx)
     assert out.status is OutcomeStatus.DONE, out.message
@@ -122,3 +124,26 @@ def test_after_k_failed_inserts_the_medoid_outvotes_an_outlier_probe(twin) -> No
     assert "exploratory: 3 probes" in out.message and "kept probe 1" in out.message
     # The tool hovers over the kept estimate: within 0.3 mm of the true axis.
     assert math.hypot(*twin.oracle.socket_offset(ctx.task.screw_id)[:2]) < 0.0004
+
+
+def test_exploration_probes_at_the_layout_height(twin) -> None:
+    """An estimate 15 mm too high (a displaced camera's vision z) would put every touch in the
+    air: the exploratory probes use the layout's head height instead."""
+    cfg = PrimitiveConfig(explore_after_failed_alignments=1)
+    force = ScriptedForce(twin.oracle, [(0.0, 0.0)] * 3)
+    ctx = _ctx(twin, 3, force, mates=1)
+    x, y, z, th = ctx.task.coarse_pose
+    ctx.pose_estimate = PoseEstimate((x, y, z + 0.015, th), Modality.VISION)
+    out = make_primitives(cfg)["Mate_force"].execute(ctx)
+    assert out.status is OutcomeStatus.DONE, out.message
+    assert [c[2] for c in force.centres] == pytest.approx([z] * 3)
+    # Off: the probes follow the estimate's height.
+    cfg = PrimitiveConfig(
+        explore_after_failed_alignments=1, explore=ExploreConfig(z_from_coarse=False)
+    )
+    force = ScriptedForce(twin.oracle, [(0.0, 0.0)] * 3)
+    ctx = _ctx(twin, 4, force, mates=1)
+    x, y, z, th = ctx.task.coarse_pose
+    ctx.pose_estimate = PoseEstimate((x, y, z + 0.015, th), Modality.VISION)
+    make_primitives(cfg)["Mate_force"].execute(ctx)
+    assert [c[2] for c in force.centres] == pytest.approx([z + 0.015] * 3)

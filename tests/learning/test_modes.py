@@ -27,11 +27,11 @@ DOMAIN = load_domain()
 
 def test_paper_and_improved_rows() -> None:
     paper, improved = learning_mode("paper"), learning_mode("improved")
-    assert (paper.rules, paper.gate, paper.replay, paper.explore_after_failed_inserts) == (
+    assert (paper.rules, paper.gate, paper.replay, paper.explore_after_failed_alignments) == (
         "paper", False, False, 0,
     )  # fmt: skip
     assert (improved.rules, improved.gate, improved.replay) == ("improved", True, True)
-    assert improved.explore_after_failed_inserts >= 1
+    assert improved.explore_after_failed_alignments >= 1
     with pytest.raises(KeyError, match="known"):
         learning_mode("better")
 
@@ -48,7 +48,7 @@ def test_every_mode_builds_its_backward_flow(tmp_path: Path) -> None:
             )
             assert flow.name == mode.rules
             cfg = primitive_config(mode)
-            assert cfg.explore_after_failed_inserts == mode.explore_after_failed_inserts
+            assert cfg.explore_after_failed_alignments == mode.explore_after_failed_alignments
 
 
 def test_make_replay_copies_the_pretraining_slice_into_the_run_store(tmp_path: Path) -> None:

@@ -2,22 +2,27 @@
 
 Why: when every modality is disturbed at once (F/T noise with a displaced camera, say), one
 force probe can give an outlier estimate, and the paper's loop then alternates vision and force
-until n_th replans. The forward flow switches ``Mate_force`` to this program from the k-th
-failed Insert of a task on (``PrimitiveConfig.explore_after_failed_inserts``; 0 = never, the
-paper's behaviour):
+until n_th replans. ``Mate_force`` switches to this program once k alignments of the task
+have failed (``PrimitiveConfig.explore_after_failed_alignments``; 0 = never, the paper's
+behaviour):
 
 - ``probes`` standard force probes (``run_force_probe`` with its default ``ProbeConfig``: the
   touch program the force model was pretrained on, so every record stays in its distribution),
   the first centred on the current estimate, the others on a circle of ``radius_m`` around it
   at evenly spaced angles with a random phase (the task's rng): more touches over a wider area;
+- with ``z_from_coarse`` (default) the probes are made at the pack layout's head height (the
+  task's coarse pose z, from CAD: coarse-pose errors are lateral, the pack's height is fixed)
+  instead of the estimate's: an estimate off in height (a displaced camera puts vision's z
+  15-20 mm high on the twin) would otherwise put every touch in the air;
 - each probe is estimated by f_F; the estimate kept is the **medoid**, the one whose summed
   planar distance to the others is smallest (ties: the earlier probe), so one outlier probe
   cannot move the tool. It is the model's own output for one stored input, so the backward flow
   can relabel that input like any other force estimate.
 
-It costs ``probes`` times the touches and motions of one Mate_force. Failed Inserts are counted
-per task in ``ctx.logs[INSERT_COUNT_LOG]`` (by ``Insert``): when a Mate runs again, every
-earlier Insert of the task left the socket unengaged (the domain plans a Mate only then).
+It costs ``probes`` times the touches and motions of one Mate_force. Failed alignments are
+counted per task in ``ctx.logs[MATE_COUNT_LOG]`` (by both Mates): when a Mate runs again, the
+previous alignment failed (its Insert missed, or Insert's preconditions did not hold there;
+the domain plans a Mate only then), so the Mates run before are the failed alignments.
 """
 
 from __future__ import annotations
@@ -33,8 +38,8 @@ from nesytamp.execution.primitive import TaskContext
 from nesytamp.execution.probes import ForceProbe, ProbeMotionError, run_force_probe
 from nesytamp.values import PoseEstimate
 
-INSERT_COUNT_LOG = "Insert.count"
-"""``ctx.logs`` key: how many Inserts this task has run (an int, written by ``Insert``)."""
+MATE_COUNT_LOG = "Mate.count"
+"""``ctx.logs`` key: how many Mates (vision or force) this task has run (an int)."""
 
 MAX_RADIUS_M = 0.005  # the force model was pretrained on probes centred up to 5 mm off the head
 
@@ -43,10 +48,12 @@ MAX_RADIUS_M = 0.005  # the force model was pretrained on probes centred up to 5
 class ExploreConfig:
     """``probes``: standard probes per exploratory Mate (>= 2; 3 outvotes one outlier);
     ``radius_m``: distance of the extra probe centres from the current estimate (m, at most
-    5 mm: the pretraining range of probe centre errors)."""
+    5 mm: the pretraining range of probe centre errors); ``z_from_coarse``: probe at the
+    layout's head height rather than the estimate's (module docstring)."""
 
     probes: int = 3
     radius_m: float = 0.0015
+    z_from_coarse: bool = True
 
     def __post_init__(self) -> None:
         if isinstance(self.probes, bool) or not isinstance(self.probes, int) or self.probes < 2:
@@ -54,11 +61,21 @@ class ExploreConfig:
         r = self.radius_m
         if not (isinstance(r, int | float) and math.isfinite(r) and 0.0 <= r <= MAX_RADIUS_M):
             raise ValueError(f"ExploreConfig.radius_m must be in [0, {MAX_RADIUS_M}], got {r!r}")
+        if not isinstance(self.z_from_coarse, bool):
+            raise ValueError(
+                f"ExploreConfig.z_from_coarse must be a bool, got {self.z_from_coarse!r}"
+            )
 
 
-def inserts_run(ctx: TaskContext) -> int:
-    """How many Inserts the current task has run so far."""
-    return int(ctx.logs.get(INSERT_COUNT_LOG, 0))
+def failed_alignments(ctx: TaskContext) -> int:
+    """Alignments of the current task that failed: the Mates it has run so far (call before
+    ``count_alignment`` for the Mate about to run)."""
+    return int(ctx.logs.get(MATE_COUNT_LOG, 0))
+
+
+def count_alignment(ctx: TaskContext) -> None:
+    """Record that a Mate (an alignment) starts in the current task."""
+    ctx.logs[MATE_COUNT_LOG] = failed_alignments(ctx) + 1
 
 
 @dataclass(frozen=True)
@@ -110,6 +127,8 @@ def explore_force(
     """
     estimates: list[PoseEstimate] = []
     probes: list[ForceProbe] = []
+    if cfg.z_from_coarse:
+        center = (center[0], center[1], ctx.task.coarse_pose[2], center[3])
     for k, c in enumerate(probe_centres(center, cfg, ctx.rng)):
         res = go_hover(c)
         if not res.ok:

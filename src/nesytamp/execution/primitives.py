@@ -11,9 +11,9 @@ Heights are relative to the screw pose the tool is aligned to (``ctx.pose_estima
 of the head): *hover* = the socket tip ``hover_m`` above it, where the wrist camera sees the
 head and where Move and the Mate primitives leave the tool (the state ``above_screw``).
 
-Option (off by default, the paper's behaviour): ``explore_after_failed_inserts = k`` makes
+Option (off by default, the paper's behaviour): ``explore_after_failed_alignments = k`` makes
 ``Mate_force`` run the slower exploratory program of ``nesytamp.execution.exploration`` (several
-probes, the medoid estimate) once the task has had k failed Inserts.
+probes, the medoid estimate) once k alignments of the task have failed (k Mates ran before it).
 """
 
 from __future__ import annotations
@@ -24,10 +24,10 @@ from dataclasses import dataclass, field
 
 from nesytamp.execution.backend import MotionResult, MotionStatus, TcpPose
 from nesytamp.execution.exploration import (
-    INSERT_COUNT_LOG,
     ExploreConfig,
+    count_alignment,
     explore_force,
-    inserts_run,
+    failed_alignments,
 )
 from nesytamp.execution.primitive import (
     OutcomeStatus,
@@ -53,8 +53,8 @@ class PrimitiveConfig:
     plus a margin). The contact programs' own parameters (the Mate_force touches, the Insert
     descent and turns) are the defaults of ``nesytamp.execution.probes``, tuned there, on which
     the force models were pretrained: a primitive must sense exactly as the pretraining did.
-    ``explore_after_failed_inserts``: 0 = never explore; k >= 1 = from the k-th failed Insert of
-    a task on, Mate_force runs ``explore`` (``nesytamp.execution.exploration``).
+    ``explore_after_failed_alignments``: 0 = never explore; k >= 1 = once k alignments of a task
+    have failed, Mate_force runs ``explore`` (``nesytamp.execution.exploration``).
     """
 
     hover_m: float = 0.03
@@ -64,14 +64,14 @@ class PrimitiveConfig:
     unscrew_speed_rad_s: float = 12.0
     unscrew_torque_limit_nm: float = 10.0
     retract_m: float = 0.03
-    explore_after_failed_inserts: int = 0
+    explore_after_failed_alignments: int = 0
     explore: ExploreConfig = field(default_factory=ExploreConfig)
 
     def __post_init__(self) -> None:
-        k = self.explore_after_failed_inserts
+        k = self.explore_after_failed_alignments
         if isinstance(k, bool) or not isinstance(k, int) or k < 0:
             raise ValueError(
-                f"PrimitiveConfig.explore_after_failed_inserts must be an int >= 0, got {k!r}"
+                f"PrimitiveConfig.explore_after_failed_alignments must be an int >= 0, got {k!r}"
             )
         for name in (
             "hover_m",
@@ -166,6 +166,7 @@ class MateVision:
 
     def execute(self, ctx: TaskContext) -> PrimitiveOutcome:
         t0 = ctx.backend.time_s()
+        count_alignment(ctx)  # for Mate_force's exploration option
         start = ctx.pose_estimate.pose if ctx.pose_estimate else ctx.task.coarse_pose
         res = _lift_then_move(ctx, hover_pose(start, self.config.hover_m), self.config)
         if (failed := _outcome(res, "Mate_vision hover", ctx, t0)) is not None:
@@ -195,8 +196,10 @@ class MateForce:
         res = _lift_then_move(ctx, hover_pose(center, self.config.hover_m), self.config)
         if (failed := _outcome(res, "Mate_force hover", ctx, t0)) is not None:
             return failed
-        k = self.config.explore_after_failed_inserts
-        if k and inserts_run(ctx) >= k:
+        k = self.config.explore_after_failed_alignments
+        failed = failed_alignments(ctx)
+        count_alignment(ctx)
+        if k and failed >= k:
             return self._explore(ctx, center, t0)
         try:
             probe = run_force_probe(ctx.backend, center, ctx.rng)
@@ -248,7 +251,6 @@ class Insert:
         t0 = ctx.backend.time_s()
         if ctx.pose_estimate is None:
             return PrimitiveOutcome(OutcomeStatus.FAILED, "Insert: no pose estimate to insert at")
-        ctx.logs[INSERT_COUNT_LOG] = inserts_run(ctx) + 1  # for Mate_force's exploration option
         try:
             record = run_insert(ctx.backend, ctx.pose_estimate.pose)
         except ProbeMotionError as exc:

@@ -9,7 +9,7 @@ mode           rules           gate   replay  exploratory Mate_force
 paper          paper           off    off     off (the paper's loop)
 geometric      geometric       off    off     off (ablation: one mechanism)
 probabilistic  probabilistic   off    off     off (ablation: one mechanism)
-improved       improved        on     on      after 2 failed Inserts of a task
+improved       improved        on     on      after 2 failed alignments of a task
 =============  ==============  =====  ======  ========================================
 
 What the harness passes in (``rule_options``): the run's ``SensorStore`` (the geometric rules
@@ -38,14 +38,14 @@ class LearningMode:
     """One row of the mode table. ``rules``: a registered rule set; ``gate``: promote a
     candidate only if it is not worse on held-out buffer samples; ``replay``: mix earlier
     samples (a reservoir of ``replay_capacity`` consumed samples + ``replay_pretrain``
-    pretraining samples per model) into each update; ``explore_after_failed_inserts``: k >= 1
-    switches Mate_force to the exploratory program after k failed Inserts (0 = off)."""
+    pretraining samples per model) into each update; ``explore_after_failed_alignments``: k >= 1
+    switches Mate_force to the exploratory program after k failed alignments (0 = off)."""
 
     name: str
     rules: str
     gate: bool
     replay: bool
-    explore_after_failed_inserts: int
+    explore_after_failed_alignments: int
     doc: str
     replay_capacity: int = 75
     replay_pretrain: int = 75
@@ -136,7 +136,7 @@ def make_replay(
 def primitive_config(mode: LearningMode, base: PrimitiveConfig | None = None) -> PrimitiveConfig:
     """``base`` (default ``PrimitiveConfig()``) with the mode's exploratory fallback."""
     base = base or PrimitiveConfig()
-    return replace(base, explore_after_failed_inserts=mode.explore_after_failed_inserts)
+    return replace(base, explore_after_failed_alignments=mode.explore_after_failed_alignments)
 
 
 __all__ = [

@@ -3,8 +3,11 @@ the paper's named limitations, each where it applies.
 
 For every finished trace, in this order:
 
-1. **Admission** — labels come only from a task that succeeded after n > 0 replans (as in the
-   paper); every trace, failed ones included, still feeds the probabilistic model's statistics.
+1. **Admission** — labels come from a task that succeeded after n > 0 replans (as in the
+   paper), and, from a task that failed (n = n_th), only the force-consensus labels of
+   ``nesytamp.learning.provisional`` (``provisional``, on by default: a disturbance that breaks
+   a vision classifier outright otherwise deadlocks the loop, every task failing and none
+   labelled); every trace, failed ones included, feeds the probabilistic model's statistics.
 2. **Trust** (``improved.trust``, ``nesytamp.learning.disagreement``) — the verified pose is the
    ground truth of everything below, so it must be trustworthy: when the task's force estimates
    contradict each other, or the final pose's own modality does, or both modalities disagree
@@ -38,7 +41,8 @@ recorded (store meta or the trace). The statistics persist in the rule set's ``m
 Options: ``capture_tolerance_m`` (required), ``store`` (the run's ``SensorStore``), the geometry
 options of ``"geometric"`` (``engaged_uncertainty_m``, ``height_uncertainty_m``,
 ``wear_bound_m``, ``steps``), ``trust`` (default on; False, or a mapping of ``TrustConfig``
-fields), and the blame options of ``"probabilistic"`` (``threshold``, ``prior_strength``,
+fields), ``provisional`` (default on; False, or a mapping of ``ProvisionalConfig`` fields), and
+the blame options of ``"probabilistic"`` (``threshold``, ``prior_strength``,
 ``primitive_prior``, ``bins``, ``effects``, ``label_failed_tasks``, ``state``).
 """
 
@@ -57,6 +61,7 @@ from nesytamp.learning.backward import (
     register_rule_set,
 )
 from nesytamp.learning.disagreement import TrustConfig, assess, is_final, mate_estimates, planar
+from nesytamp.learning.provisional import ProvisionalConfig, provisional_labels
 from nesytamp.learning.rules_geometric import (
     PREDICATE_RULE,
     GeometryConfig,
@@ -161,6 +166,7 @@ class ImprovedRules:
     store: MetaStore | None = None
     trust: TrustConfig | None = field(default_factory=TrustConfig)
     steps: str = "failed"
+    provisional: ProvisionalConfig | None = field(default_factory=ProvisionalConfig)
     name: str = field(default="improved", init=False)
 
     def __post_init__(self) -> None:
@@ -178,6 +184,17 @@ class ImprovedRules:
         axis = None
         if refusal is not None:
             decisions += [RuleDecision(r, Verdict.NOT_APPLICABLE, refusal) for r in rules]
+            if self.provisional is not None and trace.status is TaskStatus.FAILED:
+                d_prov, s_prov = provisional_labels(
+                    trace, self.domain, self.store, self.geometry, self.provisional
+                )
+                decisions += d_prov
+                samples += s_prov
+                known = {
+                    (s.model, s.input_ref): bool(s.meta["truth"] != s.meta["predicted"])
+                    for s in s_prov
+                    if s.model in ("target_aim", "above_screw")
+                }
         else:
             agreement = assess(trace, self.trust, self.store) if self.trust is not None else None
             if agreement is not None and not agreement.trusted:
@@ -231,10 +248,24 @@ def _improved(domain: Domain, **options: Any) -> RuleSet:
     store = opts.pop("store", None)
     steps = opts.pop("steps", "failed")
     trust = trust_from_option(opts.pop("trust", True))
+    provisional = provisional_from_option(opts.pop("provisional", True))
     model = blame_model_from_options(domain, opts)
     if opts:
         raise TypeError(f"rule set 'improved': unknown options {sorted(opts)}")
-    return ImprovedRules(domain, geometry, model, store, trust, steps)
+    return ImprovedRules(domain, geometry, model, store, trust, steps, provisional)
+
+
+def provisional_from_option(value: Any) -> ProvisionalConfig | None:
+    """``provisional``: False/None (off), True (defaults), a mapping of fields, or a config."""
+    if value is None or value is False:
+        return None
+    if value is True:
+        return ProvisionalConfig()
+    if isinstance(value, ProvisionalConfig):
+        return value
+    if isinstance(value, dict):
+        return ProvisionalConfig(**value)
+    raise TypeError(f"provisional must be a bool, a ProvisionalConfig or a dict, got {value!r}")
 
 
 __all__ = ["POSE_RULE", "TRUST_RULE", "ImprovedRules", "explained_pose_labels"]

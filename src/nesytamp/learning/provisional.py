@@ -1,0 +1,161 @@
+"""Labels from a *failed* task: the screw axis by force consensus instead of a verified Insert.
+
+Why: when a disturbance breaks a vision classifier outright (on the twin, a displaced wrist
+camera makes ``above_screw`` read false at every hover), no Insert is ever attempted, every task
+fails with n = n_th, and the paper's rules (successful tasks only) never get a sample to learn
+from: the loop is deadlocked. The force modality is still working in such a task: every
+``Mate_force`` re-estimates the screw pose from fresh contacts, each probe centred on the
+previous estimate. When they agree, the axis is known without any Insert.
+
+**Force consensus** (``provisional_axis``): a task's force estimates (at least
+``min_estimates``, default 2) whose largest planar distance between two is at most
+``spread_tol_m`` (0.5 mm; the pretrained force model's error is about 0.1 mm median) give the
+axis as their mean (x, y, z), with lateral uncertainty ``uncertainty_m`` (1 mm, the socket's
+capture tolerance: the estimates were never confirmed by an engagement). Under tool wear the
+force estimates are in the believed-TCP frame (the touches are made with the worn socket), like
+the verified axis of ``rules_geometric``. Inconsistent force (e.g. under raised F/T noise) gives
+no axis and no label.
+
+Rules (only for a task that FAILED, i.e. reached n_th; a successful task has its verified axis):
+
+- ``geometric.provisional_predicate`` — the vision preconditions of the failed steps, judged by
+  ``rules_geometric.judge`` against the consensus axis (decided only where the 1 mm uncertainty
+  leaves no doubt: e.g. ``above_screw`` at a hover over the axis is true; ``target_aim`` can
+  only be shown false, more than 2 mm off);
+- ``geometric.provisional_pose`` — every vision pose estimate of the task, labelled with the
+  consensus (x, y, z; θ of the last force estimate, i.e. of the probe centre it kept). Force
+  estimates are the source of the truth here and are not labelled.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from nesytamp.domain import Domain
+from nesytamp.learning.backward import RuleDecision, Verdict
+from nesytamp.learning.disagreement import mate_estimates
+from nesytamp.learning.rules_geometric import (
+    GeometryConfig,
+    MetaStore,
+    VerifiedAxis,
+    judge_trace,
+    pose_sample,
+    predicate_labels,
+)
+from nesytamp.learning.samples import Sample
+from nesytamp.trace import TaskStatus, Trace
+from nesytamp.values import Modality
+
+PROVISIONAL_PREDICATE_RULE = "geometric.provisional_predicate"
+PROVISIONAL_POSE_RULE = "geometric.provisional_pose"
+
+
+@dataclass(frozen=True)
+class ProvisionalConfig:
+    """Force-consensus thresholds (metres; module docstring)."""
+
+    min_estimates: int = 2
+    spread_tol_m: float = 0.0005
+    uncertainty_m: float = 0.001
+
+    def __post_init__(self) -> None:
+        if isinstance(self.min_estimates, bool) or not (
+            isinstance(self.min_estimates, int) and self.min_estimates >= 2
+        ):
+            raise ValueError(
+                f"provisional: min_estimates must be an int >= 2, got {self.min_estimates!r}"
+            )
+        for name in ("spread_tol_m", "uncertainty_m"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not (
+                isinstance(v, int | float) and math.isfinite(v) and v > 0
+            ):
+                raise ValueError(f"provisional: {name} must be a number > 0, got {v!r}")
+
+
+def provisional_axis(
+    trace: Trace, cfg: ProvisionalConfig
+) -> tuple[VerifiedAxis | None, dict[str, Any]]:
+    """The force-consensus axis (None if the force estimates are too few or disagree) and the
+    figures behind the decision."""
+    force = [e for _, e in mate_estimates(trace) if e.modality is Modality.FORCE]
+    details: dict[str, Any] = {"n_force": len(force)}
+    if len(force) < cfg.min_estimates:
+        return None, details
+    xyz = np.array([e.pose[:3] for e in force])
+    spread = max(
+        math.hypot(*(xyz[i, :2] - xyz[j, :2]))
+        for i in range(len(force))
+        for j in range(i + 1, len(force))
+    )
+    details["force_spread_mm"] = round(spread * 1e3, 4)
+    if spread > cfg.spread_tol_m:
+        return None, details
+    x, y, z = (float(v) for v in xyz.mean(axis=0))
+    return VerifiedAxis(x, y, z, None, cfg.uncertainty_m, "force_consensus"), details
+
+
+def provisional_labels(
+    trace: Trace,
+    domain: Domain,
+    store: MetaStore | None,
+    geometry: GeometryConfig,
+    cfg: ProvisionalConfig,
+) -> tuple[list[RuleDecision], list[Sample]]:
+    """Decisions and samples of the provisional rules for ``trace`` (module docstring)."""
+    rules = (PROVISIONAL_PREDICATE_RULE, PROVISIONAL_POSE_RULE)
+    if trace.status is not TaskStatus.FAILED:
+        reason = f"task ended {trace.status}: provisional labels come from failed tasks only"
+        return [RuleDecision(r, Verdict.NOT_APPLICABLE, reason) for r in rules], []
+    axis, figures = provisional_axis(trace, cfg)
+    if axis is None:
+        reason = (
+            f"no force consensus ({figures.get('n_force', 0)} force estimates, spread "
+            f"{figures.get('force_spread_mm', '-')} mm; need >= {cfg.min_estimates} within "
+            f"{cfg.spread_tol_m * 1e3:.2f} mm)"
+        )
+        verdict = Verdict.WITHHELD if figures.get("n_force", 0) >= 2 else Verdict.NOT_APPLICABLE
+        return [RuleDecision(r, verdict, reason, details=figures) for r in rules], []
+    judgements = judge_trace(trace, domain, axis, store, geometry, "failed")
+    decisions, samples = predicate_labels(trace, judgements, axis, PROVISIONAL_PREDICATE_RULE)
+    if not judgements:
+        decisions.append(
+            RuleDecision(
+                PROVISIONAL_PREDICATE_RULE, Verdict.NOT_APPLICABLE, "no perceived vision value"
+            )
+        )
+    force = [e for _, e in mate_estimates(trace) if e.modality is Modality.FORCE]
+    label = (axis.x, axis.y, axis.z, force[-1].pose[3])
+    poses = [
+        pose_sample(trace, step, est, label, PROVISIONAL_POSE_RULE, axis)
+        for step, est in mate_estimates(trace)
+        if est.modality is Modality.VISION and est.input_ref is not None
+    ]
+    if poses:
+        reason = (
+            f"force consensus ({figures['force_spread_mm']} mm) labels {len(poses)} vision pose(s)"
+        )
+        first = int(poses[0].meta["step_index"])  # type: ignore[call-overload]
+        decisions.append(
+            RuleDecision(
+                PROVISIONAL_POSE_RULE, Verdict.LABELLED, reason, first, len(poses), figures
+            )
+        )
+    else:
+        decisions.append(
+            RuleDecision(PROVISIONAL_POSE_RULE, Verdict.NOT_APPLICABLE, "no vision pose estimate")
+        )
+    return decisions, [*samples, *poses]
+
+
+__all__ = [
+    "PROVISIONAL_POSE_RULE",
+    "PROVISIONAL_PREDICATE_RULE",
+    "ProvisionalConfig",
+    "provisional_axis",
+    "provisional_labels",
+]
