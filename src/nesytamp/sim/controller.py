@@ -244,7 +244,6 @@ class CellController:
         self._warn_number = d.warning.number
         self._warn_bytes = self._warn_number.tobytes()
         self._qpos_ok = np.ones(len(d.qpos), dtype=bool).tobytes()
-        self._wrench_ok = np.ones(6, dtype=bool).tobytes()
         self._inv_speed_list = self._inv_speed_limit.tolist()
         self._inv_step_list = self._inv_step_limit.tolist()
         self._lam_eye = config.ik_damping**2 * np.eye(6)
@@ -330,8 +329,8 @@ class CellController:
         ft = self.ft
         ft.update(self.dt)
         self._wrench = w = ft.read()
-        self._wrench_list = w.tolist()
-        if np.isfinite(w).tobytes() != self._wrench_ok:
+        self._wrench_list = wl = w.tolist()
+        if not all(map(math.isfinite, wl)):
             return Stop.FAULT
         return None
 

@@ -70,6 +70,7 @@ class ForceTorqueSensor:
         # the last dt.
         self._static = np.empty((2, 3))
         self._static[0] = self._weight
+        self._static_row1 = self._static[1]
         self._static_sensor = np.empty((2, 3))
         self._static_sensor_flat = self._static_sensor.reshape(6)
         self._exact = np.empty(6)
@@ -109,12 +110,12 @@ class ForceTorqueSensor:
         ax, ay, az = cx - px, cy - py, cz - pz
         # Holding the payload still, the flange supplies -weight and -(arm × weight); both
         # rotated into the sensor frame at once (row vectors times R = (Rᵀ v)ᵀ).
-        static = self._static
-        static[1, 0] = ay * wz - az * wy
-        static[1, 1] = az * wx - ax * wz
-        static[1, 2] = ax * wy - ay * wx
+        arm_x_weight = self._static_row1
+        arm_x_weight[0] = ay * wz - az * wy
+        arm_x_weight[1] = az * wx - ax * wz
+        arm_x_weight[2] = ax * wy - ay * wx
         out = self._exact
-        static.dot(self._r, out=self._static_sensor)  # = static @ r, less call overhead
+        self._static.dot(self._r, out=self._static_sensor)  # = static @ r, less call overhead
         np.negative(self._static_sensor_flat, out=out)
         return np.subtract(out, self._reading, out=out)
 
