@@ -168,6 +168,34 @@ def evaluate_perception(
     return results
 
 
+OVERVIEW = """\
+Six models, one per neural predicate or pose estimator (`nesytamp.perception.specs`), each also
+the name of its continual-learning buffer. Which predicates are neural and their modality come
+from the domain metadata (`domain/disassembly.json`), checked at start-up.
+
+| model | modality | input record (store kind) | features | network | output |
+|---|---|---|---|---|---|
+| vision_pose | vision | wrist RGB-D frame + TCP pose (`rgbd`) | 5×64×64 crop: RGB/255, depth \
+relief (m − median)/1 cm, median depth/10 cm | 4-stage strided CNN | screw relative to the TCP: \
+dx, dy, dz mm (tool frame), cos 6Δθ, sin 6Δθ |
+| above_screw | vision | `rgbd` | same crop | same CNN | [p0, p1] |
+| target_aim | vision | `rgbd` | same crop | same CNN | [p0, p1] |
+| force_pose | force | `ForceProbe`: top touch + 3 pairs of side touches (`force_probe`) | \
+8×18 touch table (start, direction, stop relative to the probe centre, wrench) | MLP | head \
+top minus probe centre, mm (θ kept from the centre) |
+| socketed | force | `InsertRecord`: touch, find-angle turn, seat, lateral push test \
+(`insert`) | 76 (push reactions, depths, turn stall, resampled F/T trace) | MLP | [p0, p1] |
+| disassembled | force | `UnscrewRecord`: per-step angle, torque, axial travel (`unscrew`) | \
+40 (totals, tail torque/travel, resampled traces) | MLP | [p0, p1] |
+
+Inputs are stored (SQLite WAL, `.npy` blobs, content-addressed refs: `perception.store`) before
+any model reads them, so learning can relabel exactly what was seen; checkpoints are safetensors
+and a JSON card in an immutable version directory, swapped in atomically by the registry
+(`perception.checkpoint`, `perception.registry`). `nesytamp pretrain` generates oracle-labelled
+data on the twin under nominal sensing and trains all six (`perception.pretrain`: on-disk
+format in its docstring; label meanings in `perception.datagen`)."""
+
+
 def _fmt(v: float | None, digits: int = 2) -> str:
     return "—" if v is None else f"{v:.{digits}f}"
 
@@ -177,7 +205,11 @@ def markdown_report(results: Mapping[str, Any], figure: str | None, seed: int) -
     names = [s.name for s in SCENARIOS if s.name in results]
     versions = results.get("_versions", {})
     lines = [
-        "# Perception accuracy",
+        "# Perception",
+        "",
+        *OVERVIEW.splitlines(),
+        "",
+        "## Accuracy",
         "",
         "Written by `nesytamp eval-perception` (seed "
         f"{seed}): the served models on fresh oracle-labelled twin data per scenario "
@@ -185,7 +217,7 @@ def markdown_report(results: Mapping[str, Any], figure: str | None, seed: int) -
         + ", ".join(f"{n} {v['version']}" for n, v in sorted(versions.items()))
         + ".",
         "",
-        "## Pose estimators",
+        "### Pose estimators",
         "",
         "Lateral error of the estimated screw position, and aim error (where the true socket "
         "lands if the tool is sent to the estimate: adds tool wear), in mm. Targets on nominal "
@@ -204,7 +236,7 @@ def markdown_report(results: Mapping[str, Any], figure: str | None, seed: int) -
             )
     lines += [
         "",
-        "## Neural predicate classifiers",
+        "### Neural predicate classifiers",
         "",
         "Accuracy (target on nominal data ≥ 98 %) and expected calibration error (ECE, 10 bins).",
         "",

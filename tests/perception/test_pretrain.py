@@ -1,0 +1,49 @@
+"""``pretrain`` end to end at a tiny scale: data on disk in the documented format, every model
+registered and served, and the same seed gives the same data and the same weights."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+import torch
+
+from nesytamp.perception.pretrain import PretrainConfig, PretrainError, pretrain
+from nesytamp.perception.registry import ModelRegistry
+from nesytamp.perception.specs import MODEL_SPECS
+from nesytamp.perception.training import TrainConfig
+
+TINY = PretrainConfig(
+    n_vision=16,
+    n_probe=2,
+    n_insert=2,
+    n_unscrew=1,
+    chunk={"vision": 8, "probe": 1, "insert": 1, "unscrew": 1},
+    test_every=2,
+    workers=1,
+    train={n: TrainConfig(epochs=2, batch_size=8) for n in MODEL_SPECS},
+)
+
+
+@pytest.mark.slow
+def test_tiny_pretrain_is_complete_and_deterministic(tmp_path):
+    a = pretrain(tmp_path / "a", TINY, seed=3)
+    pretrain(tmp_path / "b", TINY, seed=3)
+    rows = [
+        json.loads(line) for line in (tmp_path / "a/data/labels.jsonl").read_text().splitlines()
+    ]
+    assert {r["kind"] for r in rows} == {"rgbd", "force_probe", "insert", "unscrew"}
+    assert {r["split"] for r in rows} == {"train", "test"}
+    assert all(set(r) >= {"ref", "kind", "job", "split", "labels", "truth"} for r in rows)
+    rows_b = (tmp_path / "b/data/labels.jsonl").read_text()
+    assert rows_b == (tmp_path / "a/data/labels.jsonl").read_text()  # same data, same refs
+    manifest = json.loads((tmp_path / "a/data/manifest.json").read_text())
+    assert manifest["seed"] == 3 and manifest["counts"]["rgbd"]["train"] == 8
+    reg_a, reg_b = ModelRegistry(tmp_path / "a/models"), ModelRegistry(tmp_path / "b/models")
+    for name in MODEL_SPECS:
+        assert a.versions[name] == "v0001"
+        sa = reg_a.current(name).module.state_dict()
+        sb = reg_b.current(name).module.state_dict()
+        assert all(torch.equal(v, sb[k]) for k, v in sa.items()), name
+    with pytest.raises(PretrainError, match="exists"):
+        pretrain(tmp_path / "a", TINY, seed=3)
