@@ -68,6 +68,18 @@ def test_consensus_axis_needs_agreeing_force_estimates(store) -> None:
         ProvisionalConfig(min_estimates=1)
 
 
+def test_an_outlier_probe_is_outvoted_but_two_camps_are_no_consensus(store) -> None:
+    # A first probe made at a wrong height lands 3 mm off; the next two agree.
+    trace, _ = deadlock(store, ((0.1030, 0.2000), (0.1001, 0.2000), (0.0999, 0.2002)))
+    axis, figures = provisional_axis(trace, ProvisionalConfig())
+    assert axis is not None and figures["consensus"] == 2
+    assert (axis.x, axis.y) == pytest.approx((0.1000, 0.2001))
+    camps = ((0.1000, 0.2000), (0.1001, 0.2000), (0.1030, 0.2000), (0.1031, 0.2000))
+    trace, _ = deadlock(store, camps)
+    axis, figures = provisional_axis(trace, ProvisionalConfig())
+    assert axis is None and figures == {"n_force": 4, "consensus": 2, "force_spread_mm": 0.1}
+
+
 def test_improved_labels_a_deadlocked_failed_task(store) -> None:
     trace, refs = deadlock(store)
     assert BackwardFlow(DOMAIN, "paper").process(trace).samples == ()  # the paper: nothing

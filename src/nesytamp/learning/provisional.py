@@ -7,14 +7,16 @@ from: the loop is deadlocked. The force modality is still working in such a task
 ``Mate_force`` re-estimates the screw pose from fresh contacts, each probe centred on the
 previous estimate. When they agree, the axis is known without any Insert.
 
-**Force consensus** (``provisional_axis``): a task's force estimates (at least
-``min_estimates``, default 2) whose largest planar distance between two is at most
-``spread_tol_m`` (0.5 mm; the pretrained force model's error is about 0.1 mm median) give the
-axis as their mean (x, y, z), with lateral uncertainty ``uncertainty_m`` (1 mm, the socket's
-capture tolerance: the estimates were never confirmed by an engagement). Under tool wear the
-force estimates are in the believed-TCP frame (the touches are made with the worn socket), like
-the verified axis of ``rules_geometric``. Inconsistent force (e.g. under raised F/T noise) gives
-no axis and no label.
+**Force consensus** (``provisional_axis``): the largest group of the task's force estimates
+that agree pairwise within ``spread_tol_m`` (0.5 mm, in x, y and z; the pretrained force
+model's error is about 0.1 mm median) is the consensus if it holds at least ``min_estimates``
+(default 2) and more than half of the force estimates (a probe that touched nothing, e.g. one
+made at a vision height that was 15 mm off, is outvoted, but two camps of equal size are no
+consensus). The axis is the group's mean (x, y, z), with lateral uncertainty ``uncertainty_m``
+(1 mm, the socket's capture tolerance: the estimates were never confirmed by an engagement).
+Under tool wear the force estimates are in the believed-TCP frame (the touches are made with the
+worn socket), like the verified axis of ``rules_geometric``. Inconsistent force (e.g. under
+raised F/T noise) gives no axis and no label.
 
 Rules (only for a task that FAILED, i.e. reached n_th; a successful task has its verified axis):
 
@@ -87,16 +89,34 @@ def provisional_axis(
     if len(force) < cfg.min_estimates:
         return None, details
     xyz = np.array([e.pose[:3] for e in force])
-    spread = max(
-        math.hypot(*(xyz[i, :2] - xyz[j, :2]))
-        for i in range(len(force))
-        for j in range(i + 1, len(force))
-    )
-    details["force_spread_mm"] = round(spread * 1e3, 4)
-    if spread > cfg.spread_tol_m:
+    group = consensus_group(xyz, cfg.spread_tol_m)
+    details["consensus"] = len(group)
+    details["force_spread_mm"] = round(_spread(xyz[group]) * 1e3, 4)
+    if len(group) < cfg.min_estimates or 2 * len(group) <= len(force):
         return None, details
-    x, y, z = (float(v) for v in xyz.mean(axis=0))
+    x, y, z = (float(v) for v in xyz[group].mean(axis=0))
     return VerifiedAxis(x, y, z, None, cfg.uncertainty_m, "force_consensus"), details
+
+
+def _spread(xyz: np.ndarray) -> float:
+    if len(xyz) < 2:
+        return 0.0
+    return float(np.linalg.norm(xyz[:, None, :] - xyz[None, :, :], axis=2).max())
+
+
+def consensus_group(xyz: np.ndarray, tol_m: float) -> list[int]:
+    """Indices of a largest group of points agreeing pairwise within ``tol_m`` (3-D): the
+    point with most neighbours, then its neighbours nearest first while they agree with every
+    member (greedy; ties go to the earlier point)."""
+    d = np.linalg.norm(xyz[:, None, :] - xyz[None, :, :], axis=2)
+    near = d <= tol_m
+    seed = int(np.argmax(near.sum(axis=1)))
+    group = [seed]
+    for j in np.argsort(d[seed], kind="stable"):
+        j = int(j)
+        if j != seed and all(near[j, k] for k in group):
+            group.append(j)
+    return sorted(group)
 
 
 def provisional_labels(
@@ -114,9 +134,9 @@ def provisional_labels(
     axis, figures = provisional_axis(trace, cfg)
     if axis is None:
         reason = (
-            f"no force consensus ({figures.get('n_force', 0)} force estimates, spread "
-            f"{figures.get('force_spread_mm', '-')} mm; need >= {cfg.min_estimates} within "
-            f"{cfg.spread_tol_m * 1e3:.2f} mm)"
+            f"no force consensus: {figures.get('consensus', 0)} of {figures.get('n_force', 0)} "
+            f"force estimates agree within {cfg.spread_tol_m * 1e3:.2f} mm (need >= "
+            f"{cfg.min_estimates} and a majority)"
         )
         verdict = Verdict.WITHHELD if figures.get("n_force", 0) >= 2 else Verdict.NOT_APPLICABLE
         return [RuleDecision(r, verdict, reason, details=figures) for r in rules], []
