@@ -136,3 +136,15 @@ def test_options_are_checked(store) -> None:
         flow(store, gate=True)
     assert flow(store, trust=False).rule_set.trust is None
     assert flow(store, trust={"spread_tol_m": 0.003}).rule_set.trust.spread_tol_m == 0.003
+
+
+def test_same_traces_give_the_same_corrections(store) -> None:
+    traces = [
+        worked_case(DOMAIN, store, task_id="a")[0],
+        worked_case(DOMAIN, store, vision_xy=(0.1004, 0.2000), task_id="b")[0],
+        worked_case(DOMAIN, store, aim_p=0.6, above_p=0.9, task_id="c")[0],
+    ]
+    one, two = flow(store), flow(store)
+    first = [one.process(t) for t in traces]
+    assert [two.process(t) for t in traces] == first
+    assert one.rule_set.model.to_dict() == two.rule_set.model.to_dict()
