@@ -248,6 +248,8 @@ def report_command(
     """Write report.md and a self-contained report.html from finished runs (nothing is rerun;
     the episode film re-simulates one task from the run's seed and models)."""
     dirs = expand_run_dirs(run_dirs)
+    if out is None and len(run_dirs) == 1 and dirs != [run_dirs[0]]:
+        out = run_dirs[0]  # a directory of runs: its report goes there
     files = report_runs(dirs, out, episode, refilm)
     typer.echo(f"report of {len(dirs)} run(s): {files.markdown} and {files.html}")
 

@@ -121,8 +121,8 @@ def film_episode(
     run_dir: Path | str,
     out: Path | str,
     task_index: int | None = None,
-    size: tuple[int, int] = (180, 240),
-    max_frames: int = 120,
+    size: tuple[int, int] = (225, 300),
+    max_frames: int = 100,
     play_fps: float = 8.0,
 ) -> EpisodeFilm:
     """Re-simulate task ``task_index`` (default ``pick_episode``) of the run in ``run_dir``

@@ -377,7 +377,7 @@ def episode_section(r: RunResults, out: Path, prefix: str, refilm: bool) -> list
 
 
 def comparison_section(runs: Sequence[RunResults]) -> list[Block]:
-    """One row per run (module docstring)."""
+    """One column per run, one row per figure (module docstring)."""
     rules = sorted({k for r in runs for k in r.metrics.get("label_precision", {})})
     preds = sorted({k for r in runs for k in r.metrics.get("online_accuracy", {})})
     header = (
@@ -434,7 +434,11 @@ def comparison_section(runs: Sequence[RunResults]) -> list[Block]:
         if len(same) == 1
         else "The runs differ in (seed, scenario): " + ", ".join(map(str, sorted(same, key=str)))
     )
-    return [Heading("Comparison"), Para(note), Table(header, tuple(rows))]
+    # Transposed: one column per run, one row per figure (runs are few, figures many).
+    columns = tuple(zip(*rows, strict=True))
+    pairs = zip(header[1:], columns[1:], strict=True)
+    table = Table(("", *columns[0]), tuple((h, *c) for h, c in pairs))
+    return [Heading("Comparison"), Para(note), table]
 
 
 @dataclass
