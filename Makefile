@@ -10,7 +10,7 @@ export PYOPENGL_PLATFORM ?= egl
 # Ray: no usage stats, no dashboard, nothing leaves loopback.
 export RAY_USAGE_STATS_ENABLED := 0
 
-.PHONY: run test lint format bench reliability venv clean
+.PHONY: run test lint format bench reliability venv clean chromium
 
 $(STAMP): pyproject.toml constraints.txt
 	test -d $(VENV) || $(PY) -m venv $(VENV)
@@ -26,7 +26,16 @@ run: $(STAMP)
 	$(BIN)/nesytamp plan
 	$(BIN)/nesytamp plan --state "pattern,near_screw,have_coarse_pose"
 
-test: $(STAMP)
+# Headless Chromium (Debian's package) checks the HTML report in tests/experiments; installed
+# once, only when missing (needs root and the Debian mirrors, as in CI).
+CHROMIUM := /usr/bin/chromium
+$(CHROMIUM):
+	DEBIAN_FRONTEND=noninteractive apt-get update -qq
+	DEBIAN_FRONTEND=noninteractive apt-get install -y -qq chromium
+
+chromium: $(CHROMIUM)
+
+test: $(STAMP) $(CHROMIUM)
 	$(BIN)/ruff check src tests benchmarks
 	$(BIN)/ruff format --check src tests benchmarks
 	$(BIN)/pytest -q
