@@ -147,7 +147,7 @@ class ForwardFlow:
                     return finish(TaskStatus.SUCCESS, f"goal reached with n={replans}")
                 # The plan ran out without the goal (cannot happen with verified goal atoms,
                 # but a domain without them could): treat it as a mismatch.
-                observed = {}
+                observed, suspects = {}, ()
                 mismatch_reason = f"plan ended with goal atoms unmet: {unmet}"
             else:
                 name = plan.steps[cursor]
@@ -170,6 +170,7 @@ class ForwardFlow:
                     )
                     self._record(steps, record, ctx)
                     observed = {n: v for n, v in pre.values.items() if domain.is_neural(n)}
+                    suspects = ()
                     mismatch_reason = f"{name}: preconditions {list(pre.failed)} do not hold"
                 else:
                     outcome = self.primitives[name].execute(ctx)
@@ -202,6 +203,8 @@ class ForwardFlow:
                         continue
                     belief = expected if outcome.status is OutcomeStatus.DONE else belief
                     observed = dict(check.observed)
+                    action = domain.actions[name]
+                    suspects = tuple(a for a in sorted(action.pre_true) if domain.is_neural(a))
                     mismatch_reason = (
                         f"{name}: expected {check.expected}, observed "
                         f"{ {n: v.value for n, v in check.observed.items()} }"
@@ -215,7 +218,7 @@ class ForwardFlow:
                 return finish(
                     TaskStatus.FAILED, f"n_th={n_th} replans reached; last: {mismatch_reason}"
                 )
-            recovery = recover(domain, self.planner, belief, observed, executed)
+            recovery = recover(domain, self.planner, belief, observed, executed, suspects)
             if recovery.state is None:
                 return finish(
                     TaskStatus.FAILED,

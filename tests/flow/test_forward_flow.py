@@ -128,8 +128,9 @@ def test_failed_motion_is_a_mismatch(domain, planner):
     assert trace.status is TaskStatus.FAILED and trace.replans == 3
 
 
-def test_disassemble_failure_retries_the_unscrew(domain, planner):
-    """Force says the screw is not free yet; socketed still holds, so S0' plans Disassemble."""
+def test_disassemble_failure_realigns_with_the_other_modality(domain, planner):
+    """Force says the screw is not free: socketed (what Disassemble relied on) is retracted,
+    then the alignment behind it; the tool re-aligns by force and inserts again."""
 
     def unscrew(k, ctx):  # the first unscrew does not free the screw, the second does
         runs = ctx.logs.get("executed", []).count("Disassemble")
@@ -138,7 +139,7 @@ def test_disassemble_failure_retries_the_unscrew(domain, planner):
     perception = ScriptedPerception({"disassembled": unscrew})
     trace, _, _ = run(domain, planner, perception)
     assert trace.status is TaskStatus.SUCCESS and trace.replans == 1
-    assert trace.plans[1] == ("Disassemble",)
+    assert trace.plans[1] == FORCE_PATH
 
 
 def test_non_neural_preconditions_come_from_the_belief(domain, planner):

@@ -3,7 +3,10 @@
 When a perceived precondition does not hold, or a verified effect did not happen, the flow's
 belief is wrong somewhere. The handler builds S0' by the smallest retraction that leaves a plan:
 
-1. the belief with the observed values written in (what was just perceived wins);
+1. the belief with the observed values written in (what was just perceived wins) and, after a
+   primitive whose expected effect did not happen, its positive neural preconditions retracted:
+   the paper's backward reading of a failure ("the system backtracks through its preconditions
+   to identify and correct unreliable neural predicates") — they were what the action relied on;
 2. if no plan reaches the goal from there, walk back through the executed steps, most recent
    first, and retract each step's positive neural effects (set them false: "that outcome is no
    longer trusted"), observed values still winning; stop at the first state with a plan;
@@ -13,11 +16,13 @@ belief is wrong somewhere. The handler builds S0' by the smallest retraction tha
    repeat the suspect observation); the next primitive moves and re-senses;
 4. if still none, there is no S0' and the task fails.
 
-For the paper's worked case this gives exactly its S0': after Insert, force observes
-¬socketed; belief (pattern ∧ near_screw ∧ target_aim ∧ ¬above_screw ∧ ¬socketed) has no plan
-(Mate_force needs ¬target_aim); retracting Insert's and then Mate_vision's neural effects gives
+For the paper's worked case this gives exactly its S0' at step 1: after Insert, force observes
+¬socketed; Insert relied on target_aim and above_screw, which are retracted, leaving
 pattern ∧ near_screw ∧ ¬above_screw ∧ ¬target_aim, from which the plan is
-[Mate_force, Insert, Disassemble].
+[Mate_force, Insert, Disassemble]. After a Disassemble that did not free the screw, socketed is
+retracted; the alignment behind it then has no plan either, so step 2 retracts it too and the
+tool re-aligns with the other modality (rather than turning a socket that may not hold the head
+again and again).
 """
 
 from __future__ import annotations
@@ -47,12 +52,15 @@ def recover(
     belief: SymbolicState,
     observed: Mapping[str, PredicateValue],
     executed: Sequence[str],
+    suspects: Sequence[str] = (),
 ) -> Recovery:
     """Build S0' from ``belief`` and the mismatching ``observed`` values.
 
-    ``executed`` are the primitives run so far in this task, in order.
+    ``executed`` are the primitives run so far in this task, in order; ``suspects`` the atoms
+    to retract at step 1 (the failed primitive's positive neural preconditions).
     """
-    start = belief.with_values(dict(observed))
+    start = belief.with_values({a: False for a in suspects if a not in observed})
+    start = start.with_values(dict(observed))
     result = planner.plan(start, domain.goal)
     if result.solved:
         return Recovery(start, result, ())
