@@ -296,9 +296,14 @@ class ProbeConfig:
     """Parameters of ``run_force_probe`` (SI units), chosen on the twin's M6 pack.
 
     ``standoff_m`` must exceed the socket's outer radius plus the head's corner radius plus the
-    estimate's error (8 + 5.8 + up to 8 mm for the M6 tool); ``side_depth_m`` puts the socket's wall
-    below the head top but above the cover (head height 4 mm); ``clearance_m`` is the travel
-    height above the head top. ``passes`` side-touch pairs alternate x, y, x, ... (3: the second
+    estimate's error (8 + 5.8 + up to 8 mm for the M6 tool); ``side_depth_m`` puts the
+    socket's wall below the head top but above the cover (head height 4 mm); ``clearance_m`` is
+    the travel height above the head top. ``yaw_offset_rad``: the tool yaw of every touch
+    relative to the estimate's θ: -15°, the yaw Insert will use (θ minus its 15° lead), so a
+    lateral offset of the real socket from the nominal TCP (tool wear, which turns with the
+    tool) is measured in the orientation Insert has and cancels out of the estimate; 15° off the
+    hex is also far outside the socket's ±3° angular window, so the top touch lands on the head
+    instead of dropping over it. ``passes`` side-touch pairs alternate x, y, x, ... (3: the second
     x pair runs through the y-corrected centre, removing the bias the hex corners give a line
     that misses the axis). ``axis_jitter_rad``: the probing axes are the world's x/y turned by
     a random angle within ±this (from the caller's rng), so repeated probes of a screw sample
@@ -312,7 +317,7 @@ class ProbeConfig:
     force_threshold_n: float = 4.0
     touch_speed_m_s: float = 0.01
     travel_speed_m_s: float = 0.25
-    yaw_offset_rad: float = math.pi / 6
+    yaw_offset_rad: float = -math.radians(15.0)
     passes: int = 3
     axis_jitter_rad: float = math.pi / 12
     window: int = 16
@@ -337,7 +342,7 @@ def run_force_probe(
     touching it, and record every touch.
 
     Program (the touch order the force model relies on):
-    1. top touch: from ``clearance_m`` above the centre, a guarded descent (yaw θ + 30°, so the
+    1. top touch: from ``clearance_m`` above the centre, a guarded descent (yaw θ - 15°, so the
        hex socket cannot drop over the head and its rim lands on it) gives the head-top height
        ``z_top`` (the estimate's z if nothing was touched);
     2. ``passes`` side-touch pairs along axis a (x, y, x: the probing axes, see ``ProbeConfig``):

@@ -129,4 +129,4 @@ def eval_command(
     text = markdown_report(results, str(figure.relative_to(report.parent)), seed)
     report.parent.mkdir(parents=True, exist_ok=True)
     report.write_text(text)
-    console.print(text)
+    typer.echo(text)

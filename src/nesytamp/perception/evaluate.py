@@ -13,9 +13,10 @@ at which the disturbance is in force:
   (1.5-2.5 mm of drift).
 
 Figures: pose models — lateral error of the estimate (median, p95, mm; vision on approach-height
-frames) and the *aim error*: how far the true socket would land from the screw axis if the tool
-were sent to the estimate (it adds the tool wear, which no estimate relative to the nominal TCP
-can see: force touches with the true socket and so compensates it, vision does not);
+frames) and the *aim error*: how far the true socket would land from the screw axis if Insert
+were run at the estimate (at yaw θ minus Insert's lead: the tool wear, an offset of the real
+socket from the nominal TCP, turns with the tool; force touches with the real socket and so
+compensates it, vision sees the head from the housing and does not);
 classifiers — accuracy and expected calibration error (10 bins of confidence max(p0, p1)).
 """
 
@@ -31,10 +32,13 @@ from typing import Any
 
 import numpy as np
 
+from nesytamp.execution.probes import InsertConfig
 from nesytamp.perception.pretrain import PretrainConfig, generate_data, model_rows
 from nesytamp.perception.registry import LoadedModel, ModelRegistry
 from nesytamp.perception.specs import MODEL_SPECS, TaskType
 from nesytamp.perception.store import SensorStore
+
+INSERT_LEAD_RAD = InsertConfig().lead_rad
 
 
 @dataclass(frozen=True)
@@ -115,7 +119,8 @@ def score_model(
         wear = np.array(
             [r["truth"].get("wear_tool_x_m", 0.0), r["truth"].get("wear_tool_y_m", 0.0)]
         )
-        tip = est[:2] + _rot(est[3]) @ wear
+        # Insert turns the tool to θ minus its lead before lowering: the wear turns with it.
+        tip = est[:2] + _rot(est[3] - INSERT_LEAD_RAD) @ wear
         aim.append(float(np.hypot(*(tip - true[:2]))))
     e, a = np.array(err) * 1e3, np.array(aim) * 1e3
     out |= {
