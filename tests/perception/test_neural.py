@@ -8,7 +8,7 @@ import torch
 
 from nesytamp.execution.primitive import TaskContext, TaskSpec
 from nesytamp.perception.neural import NeuralPerception, PerceptionInputError
-from nesytamp.perception.registry import ModelRegistry
+from nesytamp.perception.registry import ModelRegistry, NoModelError
 from nesytamp.perception.specs import MODEL_SPECS
 from nesytamp.perception.store import SensorStore
 from nesytamp.perception.training import ArrayDataset, TrainConfig, candidate_from_training
@@ -22,7 +22,7 @@ def _serve_fresh(reg: ModelRegistry, name: str, seed: int = 0) -> str:
     torch.manual_seed(seed)
     spec = MODEL_SPECS[name]
     module = spec.build()
-    data = ArrayDataset(np.zeros((1, *spec.input_shape), np.float32), np.zeros(1, np.int64))
+    data = ArrayDataset(np.zeros((1, *spec.input_shape), np.float32), np.zeros(1))
     v = reg.register(candidate_from_training(name, module, data, {}, TrainConfig(), seed))
     reg.promote(name, v)
     return v
@@ -31,7 +31,7 @@ def _serve_fresh(reg: ModelRegistry, name: str, seed: int = 0) -> str:
 @pytest.fixture
 def perception(tmp_path, domain):
     reg = ModelRegistry(tmp_path / "models")
-    for name in ("socketed", "disassembled", "force_pose"):
+    for name in sorted(MODEL_SPECS):
         _serve_fresh(reg, name)
     return NeuralPerception(reg, SensorStore(tmp_path / "sensors.sqlite"), domain)
 
@@ -82,3 +82,10 @@ def test_force_pose_estimate_is_in_the_world_frame(perception):
     assert est.theta == probe.center[3]
     with pytest.raises(PerceptionInputError, match="needs a ForceProbe"):
         perception.estimate_pose_force(synth.insert_record(np.random.default_rng(0)), _ctx())
+
+
+def test_a_missing_model_is_an_error_at_start_up(tmp_path, domain):
+    reg = ModelRegistry(tmp_path / "models")
+    _serve_fresh(reg, "socketed")
+    with pytest.raises(NoModelError, match="above_screw"):
+        NeuralPerception(reg, SensorStore(tmp_path / "s.sqlite"), domain)

@@ -48,7 +48,8 @@ class NeuralPerception:
     - ``estimate_pose_vision(frame, ctx)`` must be called with the tool still where ``frame``
       was captured (the TCP pose is read from the backend to place the estimate in the world);
     - ``estimate_pose_force(probe, ctx)`` reads a ``ForceProbe``.
-    Stored inputs get ``task_id`` and ``screw_id`` in their metadata.
+    Stored inputs get ``task_id`` and ``screw_id`` in their metadata. Construction loads every
+    served model (NoModelError / CheckpointError if one is missing or unsound).
     """
 
     def __init__(
@@ -62,6 +63,10 @@ class NeuralPerception:
         self.registry = registry
         self.store = store
         self.domain = domain
+        # Load every served model now: a missing or unsound one is an error at start-up
+        # (NoModelError / CheckpointError naming it), not in the middle of a task.
+        for name in sorted(registry.specs):
+            registry.current(name)
 
     def _meta(self, ctx: TaskContext) -> dict[str, Any]:
         return {"task_id": ctx.task.task_id, "screw_id": ctx.task.screw_id}
