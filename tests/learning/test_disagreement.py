@@ -115,7 +115,7 @@ def test_a_false_success_is_caught_by_the_layout_height_and_the_engagement_depth
         high = (0.1000, 0.2000, geo_cases.HEAD_Z + 0.005, 0.2)
         trace, _ = geo_cases.worked_case(DOMAIN, store, engaged_tcp=high, task_id="air")
         a = assess(trace, store=store)
-        assert not a.trusted and "did not reach the head" in a.reasons[0]
+        assert not a.trusted and "never verifiably reached the head" in a.reasons[0]
         assert a.engaged_depth_m == pytest.approx(-0.005)
         assert assess(trace).trusted  # without the store the record cannot be read
         assert assess(trace, TrustConfig(engage_depth_m=None), store).trusted

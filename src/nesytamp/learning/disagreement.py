@@ -33,11 +33,13 @@ when any of these holds, each giving a reason:
 5. the final pose is implausible: its head-top height differs from the pack layout's (the coarse
    pose Move aligned to, from CAD: coarse-pose errors are lateral, the pack's height is fixed by
    its fixture) by more than ``height_tol_m``;
-6. the verifying Insert did not reach the head: the TCP where it ended (its ``InsertRecord``'s
-   ``final_tcp``, read from the sensor store when one is given) is less than
-   ``engage_depth_m`` below the layout's head top. An engaged socket sits over the head (~3-4 mm
-   down for M6); one that stopped in the air or on top of the head cannot have engaged, whatever
-   the ``socketed`` classifier said.
+6. the socket never verifiably reached the head: neither where the verifying Insert ended (its
+   ``InsertRecord``'s ``final_tcp``) nor the lowest TCP of the confirmed Disassemble (its
+   ``UnscrewRecord``'s ``tcp_log``: the spindle's axial press can seat a socket the Insert left
+   on the chamfer), read from the sensor store when one is given, is ``engage_depth_m`` below the
+   layout's head top. An engaged socket sits over the head (~3-4 mm down for M6); one that
+   stayed in the air or on top of the head cannot have turned the screw, whatever the force
+   classifiers said.
 
 Checks 5 and 6 catch a false "success" (a ``socketed`` false positive) that the estimates alone
 cannot reveal: every estimate then agrees with the wrong final pose because the next Mate started
@@ -54,6 +56,8 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 from typing import Any, Protocol
+
+import numpy as np
 
 from nesytamp.trace import StepKind, StepRecord, Trace
 from nesytamp.values import Modality, PoseEstimate
@@ -150,22 +154,53 @@ def verifying_step(trace: Trace) -> StepRecord | None:
     return None
 
 
-def engaged_tcp(trace: Trace, store: RecordStore | None) -> tuple[float, ...] | None:
-    """``final_tcp`` [x, y, z, yaw] of the verifying Insert's record in ``store`` (None when
-    there is no store, no verifying Insert or no such record)."""
-    step = verifying_step(trace)
-    if store is None or step is None or step.effect_check is None:
+def _confirmed(trace: Trace, primitive: str) -> StepRecord | None:
+    for step in reversed(trace.steps):
+        check = step.effect_check
+        if (
+            step.primitive == primitive
+            and step.kind is StepKind.EXECUTED
+            and check is not None
+            and check.ok
+            and check.observed
+        ):
+            return step
+    return None
+
+
+def _stored_arrays(step: StepRecord | None, store: RecordStore, kind: str, name: str):
+    if step is None or step.effect_check is None:
         return None
     for pv in step.effect_check.observed.values():
         if pv.input_ref is None or pv.input_ref not in store:
             continue
         stored = store.get(pv.input_ref)
-        tcp = stored.arrays.get("final_tcp") if stored.kind == "insert" else None
-        if tcp is not None and len(tcp) == 4:
-            values = tuple(float(v) for v in tcp)
-            if all(math.isfinite(v) for v in values):
-                return values
+        if stored.kind == kind and name in stored.arrays:
+            return stored.arrays[name]
     return None
+
+
+def engaged_tcps(
+    trace: Trace, store: RecordStore | None
+) -> list[tuple[tuple[float, float, float, float], str]]:
+    """Where the socket was while verifiably on the screw, best first, from the records in
+    ``store``: ``"unscrew_tcp"`` — during the confirmed Disassemble the screw turned with the
+    socket, so the TCP was on the axis (x, y, yaw: medians of its ``tcp_log``; z: the lowest,
+    before the screw rose); ``"engaged_tcp"`` — where the verifying Insert ended
+    (``InsertRecord.final_tcp``). Empty without a store or records."""
+    if store is None:
+        return []
+    out: list[tuple[tuple[float, float, float, float], str]] = []
+    log = _stored_arrays(_confirmed(trace, "Disassemble"), store, "unscrew", "tcp_log")
+    if log is not None and len(log) and np.isfinite(log).all():
+        log = np.asarray(log, dtype=float).reshape(-1, 4)
+        x, y, yaw = (float(np.median(log[:, i])) for i in (0, 1, 3))
+        out.append(((x, y, float(log[:, 2].min()), yaw), "unscrew_tcp"))
+    tcp = _stored_arrays(verifying_step(trace), store, "insert", "final_tcp")
+    if tcp is not None and len(tcp) == 4 and np.isfinite(tcp).all():
+        t = tuple(float(v) for v in tcp)
+        out.append(((t[0], t[1], t[2], t[3]), "engaged_tcp"))
+    return out
 
 
 def _spread(ests: list[PoseEstimate]) -> float | None:
@@ -265,13 +300,13 @@ def assess(
                 f"final pose implausible: its head top is {dz * 1e3:+.2f} mm from the pack "
                 f"layout's (more than {h * 1e3:.2f} mm)"
             )
-        tcp = engaged_tcp(trace, store)
-        if tcp is not None:
-            depth = coarse.pose[2] - tcp[2]
+        tcps = engaged_tcps(trace, store)
+        if tcps:
+            depth = max(coarse.pose[2] - tcp[2] for tcp, _ in tcps)
             need = cfg.engage_depth_m
             if need is not None and depth < need:
                 reasons.append(
-                    f"the verifying Insert did not reach the head: it ended {depth * 1e3:.2f} mm "
+                    f"the socket never verifiably reached the head: at most {depth * 1e3:.2f} mm "
                     f"below the layout's head top (an engaged socket is >= {need * 1e3:.2f} mm)"
                 )
     return ModalityAgreement(

@@ -14,16 +14,17 @@ definitions the pretraining labels use (``nesytamp.perception.datagen``, constan
   ``ABOVE_MIN_M``..``ABOVE_MAX_M`` above the head top.
 
 **The verified axis.** The engaged socket centres itself on the head (the chamfer guides the
-laterally compliant tool onto it), so the TCP where the successful Insert ended
-(``InsertRecord.final_tcp``, read from the store through the ``socketed`` observation's input)
-is the screw axis to within the socket's play (``engaged_uncertainty_m``, 0.15 mm, the
-clearance per flat). Without that record the axis is the final pose itself, known only to within
-the capture tolerance (it engaged from there). The head-top height is the final pose's z, to
-within ``height_uncertainty_m`` (1 mm). A predicate is *decided* only where the geometry is
-unambiguous: an offset within the axis uncertainty of the tolerance boundary (or a height within
-the height uncertainty of the band's edges) is undecided, and so is a capture whose TCP is not
-known (no store entry with a ``tcp``, and no executed step before it whose ``tcp_after`` the
-trace kept).
+laterally compliant tool onto it), so the TCP while the confirmed Disassemble turned the screw
+(the median of ``UnscrewRecord.tcp_log``, read from the store through the ``disassembled``
+observation's input), or else where the successful Insert ended (``InsertRecord.final_tcp``,
+through the ``socketed`` observation's input), is the screw axis to within the socket's play
+(``engaged_uncertainty_m``, 0.15 mm, the clearance per flat). Without those records the axis
+is the final pose itself, known only to within the capture tolerance (it engaged from there).
+The head-top height is the final pose's z, to within ``height_uncertainty_m`` (1 mm). A
+predicate is *decided* only where the geometry is unambiguous: an offset within the axis
+uncertainty of the tolerance boundary (or a height within the height uncertainty of the band's
+edges) is undecided, and so is a capture whose TCP is not known (no store entry with a ``tcp``,
+and no executed step before it whose ``tcp_after`` the trace kept).
 
 **Tool wear.** A worn socket sits off the believed TCP by a lateral drift d fixed in the tool
 (housing) frame, unknown to the robot; every TCP above is the *believed* one. The successful
@@ -81,7 +82,7 @@ from nesytamp.learning.disagreement import (
     ModalityAgreement,
     TrustConfig,
     assess,
-    engaged_tcp,
+    engaged_tcps,
     is_final,
     mate_estimates,
     planar,
@@ -133,8 +134,9 @@ class GeometryConfig:
 class VerifiedAxis:
     """The screw axis the successful Insert verified, in the believed-TCP world frame: ``x``,
     ``y`` (axis), ``z`` (head top), ``yaw`` of the tool when it was measured (None: unknown),
-    its lateral uncertainty (m) and where it came from (``"engaged_tcp"``: the engaged
-    Insert's final TCP; ``"final_pose"``: the pose the Insert was aligned to)."""
+    its lateral uncertainty (m) and where it came from (``"unscrew_tcp"``: the TCP while the
+    confirmed Disassemble turned the screw; ``"engaged_tcp"``: the engaged Insert's final TCP;
+    ``"final_pose"``: the pose the Insert was aligned to)."""
 
     x: float
     y: float
@@ -152,10 +154,10 @@ def verified_axis(
     if final is None:
         return None
     x, y, z, _ = final.pose
-    tcp = engaged_tcp(trace, store)
-    if tcp is not None:
-        ex, ey, _, yaw = tcp
-        return VerifiedAxis(ex, ey, z, yaw, cfg.engaged_uncertainty_m, "engaged_tcp")
+    tcps = engaged_tcps(trace, store)
+    if tcps:
+        (ex, ey, _, yaw), source = tcps[0]
+        return VerifiedAxis(ex, ey, z, yaw, cfg.engaged_uncertainty_m, source)
     return VerifiedAxis(x, y, z, None, cfg.capture_tolerance_m, "final_pose")
 
 
