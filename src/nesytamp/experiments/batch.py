@@ -18,7 +18,8 @@ afresh in the same directory; ``worker.json`` records the worker's pid and attem
 
 Ray (``workers`` or ``ray_address`` given): a local Ray is started with ``num_cpus=workers``
 on loopback only, without dashboard or usage statistics, and stopped afterwards; or the batch
-joins the cluster at ``ray_address`` (at most ``workers`` runs in flight if given). Each run is
+joins the cluster at ``ray_address`` (at most ``workers`` runs in flight if given); a Ray
+session the caller already started is used as it is (and left running). Each run is
 one Ray task of one CPU; a task whose worker dies is retried up to ``max_retries`` times by Ray,
 then reported ``failed`` (as is a run that raises: errors are not retried, they would repeat).
 Without those flags the runs are executed here, in order, as plain function calls.
@@ -77,6 +78,7 @@ class RunOutcome:
     iterations: list[dict[str, Any]] = field(default_factory=list)
     removed_rate: dict[str, float] = field(default_factory=dict)
     wall_s: float = 0.0
+    cpu_s: float = 0.0  # CPU time of the run's process while it ran (all its threads)
 
 
 def config_dict(config: Any) -> dict[str, Any]:
@@ -138,7 +140,9 @@ def read_complete(out: Path) -> dict[str, Any] | None:
         raise BatchError(f"{out / COMPLETE_FILE}: unreadable ({exc}); remove it to rerun") from None
 
 
-def _from_disk(spec: RunSpec, status: str, attempt: int, wall_s: float) -> RunOutcome:
+def _from_disk(
+    spec: RunSpec, status: str, attempt: int, wall_s: float, cpu_s: float = 0.0
+) -> RunOutcome:
     metrics = json.loads((Path(spec.out) / "metrics.json").read_text())
     return RunOutcome(
         key=spec.key,
@@ -149,6 +153,7 @@ def _from_disk(spec: RunSpec, status: str, attempt: int, wall_s: float) -> RunOu
         iterations=list(metrics["iterations"]),
         removed_rate={str(k): float(v) for k, v in metrics["removed_rate"].items()},
         wall_s=wall_s,
+        cpu_s=cpu_s,
     )
 
 
@@ -178,12 +183,12 @@ def execute_run(spec: RunSpec, overwrite: bool = False) -> RunOutcome:
     attempt = 1
     with contextlib.suppress(OSError, ValueError, KeyError, TypeError):  # no earlier attempt
         attempt += int(json.loads((out / WORKER_FILE).read_text())["attempt"])
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     run = ClosedLoopRun(spec.config, out, overwrite=True)
     worker = {"pid": os.getpid(), "host": socket.gethostname(), "attempt": attempt}
     _write_atomic(out / WORKER_FILE, worker | {"started": time.time()})
     run.run()
-    wall = time.perf_counter() - t0
+    wall, cpu = time.perf_counter() - t0, time.process_time() - c0
     _write_atomic(
         out / COMPLETE_FILE,
         {
@@ -192,9 +197,10 @@ def execute_run(spec: RunSpec, overwrite: bool = False) -> RunOutcome:
             "attempt": attempt,
             "finished": time.time(),
             "wall_s": wall,
+            "cpu_s": cpu,
         },
     )
-    return _from_disk(spec, "done", attempt, wall)
+    return _from_disk(spec, "done", attempt, wall, cpu)
 
 
 def _failed(spec: RunSpec, exc: BaseException) -> RunOutcome:
@@ -254,7 +260,9 @@ def _run_on_ray(
     import ray
     from ray.exceptions import RayError
 
-    start_ray(workers, address)
+    own = not ray.is_initialized()  # a caller's Ray session is used as it is, and kept
+    if own:
+        start_ray(workers, address)
     try:
         remote = ray.remote(num_cpus=1, max_retries=max_retries, retry_exceptions=False)(
             execute_run
@@ -280,7 +288,8 @@ def _run_on_ray(
                     progress(outcome)
         return results
     finally:
-        ray.shutdown()
+        if own:
+            ray.shutdown()
 
 
 def run_batch(
