@@ -75,7 +75,9 @@ def test_move_mate_insert_disassemble_removes_the_screw(twin):
 
 def test_biased_vision_insert_does_not_engage_and_unscrew_removes_nothing(twin):
     prims = make_primitives(PrimitiveConfig(unscrew_turns=1.0))
-    ctx = _ctx(twin, 1, bias=(0.0025, 0.0))
+    # 4 mm: beyond the socket's capture tolerance (1 mm) plus the tool's lateral give (1 mm)
+    # and the Insert program's angle search, so nothing can guide it onto the head.
+    ctx = _ctx(twin, 1, bias=(0.004, 0.0))
     sid = ctx.task.screw_id
     for name in ("Move", "Mate_vision", "Insert"):
         assert prims[name].execute(ctx).status is OutcomeStatus.DONE

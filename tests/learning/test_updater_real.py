@@ -86,7 +86,8 @@ def test_task_loop_is_not_blocked_and_the_swap_is_atomic(world: World) -> None:
     up = perception_updater(
         world.buffer, world.registry, world.store, cfg=FinetuneConfig(epochs=60), seed=3
     )
-    stream = world.samples(400)
+    # At most 75 + 74 samples: however slow the machine, a second update can never trigger.
+    stream = world.samples(149)
     probe = SPEC.featurise(*synth.insert_record(world.rng, True).to_arrays())
 
     seen: list[str] = []  # versions an inference thread saw, in order
