@@ -21,10 +21,13 @@ $(STAMP): pyproject.toml constraints.txt
 
 venv: $(STAMP)
 
+# The main job: pretrain perception on the twin if runs/pretrain has no models, then the paper's
+# closed-loop experiment on the default scenario. Bounded to 60 tasks until the default scenario
+# is calibrated (issue 6): its camera displacement starts at task 60 and, uncalibrated, stalls
+# the loop; `nesytamp experiment --help` runs the full protocol.
 run: $(STAMP)
-	# Until the closed loop on the twin lands, the main job prints the paper's plans for S0 and S0'.
 	$(BIN)/nesytamp plan
-	$(BIN)/nesytamp plan --state "pattern,near_screw,have_coarse_pose"
+	$(BIN)/nesytamp experiment --max-tasks 60
 
 # Headless Chromium (Debian's package) checks the HTML report in tests/experiments; installed
 # once, only when missing (needs root and the Debian mirrors, as in CI).
