@@ -63,9 +63,6 @@ def _records(run_dir: str) -> list[dict]:
 
 def run() -> str:
     os.environ.setdefault("MUJOCO_GL", "egl")
-    os.environ["RAY_USAGE_STATS_ENABLED"] = "0"
-    import ray
-
     from nesytamp.experiments.batch import RunSpec, run_batch, start_ray
     from nesytamp.experiments.closed_loop import RunConfig
 
@@ -86,6 +83,8 @@ def run() -> str:
         for workers in (1, 2):
             t0 = time.perf_counter()
             start_ray(workers, None)
+            import ray  # after start_ray: it sets Ray's environment (loopback, no statistics)
+
             try:
                 remote = ray.remote(num_cpus=1)(_warm)
                 ray.get([remote.remote() for _ in range(4 * workers)])  # start and import

@@ -20,6 +20,7 @@ from nesytamp.experiments.batch import (
     RunSpec,
     plan_runs,
     run_batch,
+    start_ray,
 )
 from nesytamp.experiments.closed_loop import RunConfig
 from nesytamp.experiments.scenarios import load_scenario
@@ -65,6 +66,50 @@ def test_plain_batch_runs_each_directory_once(tiny_pretrained: Path, tmp_path: P
         run_batch([spec, spec])
 
 
+def _descendants(pid: int) -> set[int]:
+    children: dict[int, list[int]] = {}
+    for stat in Path("/proc").glob("[0-9]*/stat"):
+        try:
+            fields = stat.read_text().rsplit(")", 1)[1].split()
+        except OSError:
+            continue
+        children.setdefault(int(fields[1]), []).append(int(stat.parent.name))
+    out, todo = set(), [pid]
+    while todo:
+        for c in children.get(todo.pop(), []):
+            if c not in out:
+                out.add(c)
+                todo.append(c)
+    return out
+
+
+def _listening_addresses(pids: set[int]) -> set[str]:
+    """Local addresses (hex, from /proc/net/tcp*) of the TCP sockets ``pids`` listen on."""
+    inodes: set[str] = set()
+    for pid in pids:
+        try:
+            for fd in Path(f"/proc/{pid}/fd").iterdir():
+                link = os.readlink(fd)
+                if link.startswith("socket:["):
+                    inodes.add(link[8:-1])
+        except OSError:
+            continue
+    out = set()
+    for table in ("/proc/net/tcp", "/proc/net/tcp6"):
+        for line in Path(table).read_text().splitlines()[1:]:
+            cols = line.split()
+            if cols[3] == "0A" and cols[9] in inodes:  # 0A: LISTEN
+                out.add(cols[1].split(":")[0])
+    return out
+
+
+LOOPBACK = {
+    "0100007F",  # 127.0.0.1
+    "0000000000000000FFFF00000100007F",  # ::ffff:127.0.0.1
+    "00000000000000000000000001000000",  # ::1
+}
+
+
 class _Killer(threading.Thread):
     """SIGKILLs the Ray worker running a run: for each run directory, at the listed attempts,
     once the attempt has written ``after_tasks`` task records (0 = as soon as it started)."""
@@ -97,7 +142,16 @@ def test_ray_runs_reproduce_across_worker_counts_and_survive_killed_workers(
     tiny_pretrained: Path, tmp_path: Path
 ):
     two = [_spec(tiny_pretrained, tmp_path / "w2" / f"s{s}", s, max_tasks=2) for s in (0, 1)]
-    outcomes = run_batch(two, workers=2)
+    start_ray(2, None)  # a session of the caller's: run_batch uses it and leaves it running
+    import ray
+
+    try:
+        listening = _listening_addresses(_descendants(os.getpid()))
+        assert listening and listening <= LOOPBACK, listening  # Ray listens on loopback only
+        outcomes = run_batch(two, workers=2)
+        assert ray.is_initialized()
+    finally:
+        ray.shutdown()
     assert [o.status for o in outcomes] == ["done", "done"]
 
     one = [_spec(tiny_pretrained, tmp_path / "w1" / f"s{s}", s, max_tasks=2) for s in (0, 1)]

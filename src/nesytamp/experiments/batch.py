@@ -226,8 +226,17 @@ def ray_env() -> dict[str, str]:
 
 
 def start_ray(workers: int | None, address: str | None) -> Any:
-    """Start a local Ray (``num_cpus=workers``, loopback, no dashboard) or join ``address``."""
+    """Start a local Ray (``num_cpus=workers``, loopback, no dashboard) or join ``address``.
+
+    Loopback only: ``ray.init`` turns ``_node_ip_address="127.0.0.1"`` back into the machine's
+    address (``services.resolve_ip_for_localhost``), and Ray's servers then listen on every
+    interface. With ``RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER=0`` (Ray's single-machine mode, read
+    when ``ray`` is imported) the node's address is the loopback one and every server of the
+    local instance listens on 127.0.0.1 only; the node's address is checked after start-up
+    and a non-loopback one is a ``BatchError``."""
     os.environ["RAY_USAGE_STATS_ENABLED"] = "0"
+    if address is None:
+        os.environ["RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER"] = "0"
     import ray
 
     runtime_env = {"env_vars": ray_env()}
@@ -239,7 +248,7 @@ def start_ray(workers: int | None, address: str | None) -> Any:
     if workers is None or workers < 1:
         raise BatchError(f"workers must be >= 1 to start a local Ray, got {workers!r}")
     os.environ.pop("RAY_ADDRESS", None)  # "local": a new instance, never someone else's
-    return ray.init(
+    context = ray.init(
         address="local",
         num_cpus=workers,
         include_dashboard=False,
@@ -247,6 +256,14 @@ def start_ray(workers: int | None, address: str | None) -> Any:
         runtime_env=runtime_env,
         log_to_driver=False,
     )
+    node_ip = ray.util.get_node_ip_address()
+    if node_ip not in ("127.0.0.1", "::1"):
+        ray.shutdown()
+        raise BatchError(
+            f"the local Ray came up on {node_ip}, not loopback (ray was imported before "
+            "start_ray set RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER=0)"
+        )
+    return context
 
 
 def _run_on_ray(
