@@ -74,7 +74,7 @@ def _default_train() -> dict[str, TrainConfig]:
     return {
         "vision_pose": TrainConfig(epochs=60, batch_size=64, lr=2e-3),
         "above_screw": TrainConfig(epochs=20, batch_size=64, lr=2e-3),
-        "target_aim": TrainConfig(epochs=30, batch_size=64, lr=2e-3),
+        "target_aim": TrainConfig(epochs=40, batch_size=64, lr=2e-3),
         "force_pose": TrainConfig(epochs=400, batch_size=16, lr=2e-3, weight_decay=1e-4),
         "socketed": TrainConfig(epochs=150, batch_size=32, lr=2e-3),
         "disassembled": TrainConfig(epochs=150, batch_size=32, lr=2e-3),
