@@ -112,16 +112,19 @@ LOOPBACK = {
 
 class _Killer(threading.Thread):
     """SIGKILLs the Ray worker running a run: for each run directory, at the listed attempts,
-    once the attempt has written ``after_tasks`` task records (0 = as soon as it started)."""
+    once the attempt has written ``after_tasks`` task records (0 = as soon as it started).
+    Meanwhile it collects the addresses the Ray processes (our descendants) listen on."""
 
     def __init__(self, plan: dict[Path, tuple[set[int], int]]) -> None:
         super().__init__(daemon=True)
         self.plan = plan
         self.killed: list[tuple[str, int]] = []
+        self.listening: set[str] = set()  # what the Ray processes listen on, seen meanwhile
         self.stop = threading.Event()
 
     def run(self) -> None:
         while not self.stop.is_set():
+            self.listening |= _listening_addresses(_descendants(os.getpid()))
             for d, (attempts, after) in self.plan.items():
                 try:
                     info = json.loads((d / WORKER_FILE).read_text())
@@ -141,19 +144,7 @@ class _Killer(threading.Thread):
 def test_ray_runs_reproduce_across_worker_counts_and_survive_killed_workers(
     tiny_pretrained: Path, tmp_path: Path
 ):
-    two = [_spec(tiny_pretrained, tmp_path / "w2" / f"s{s}", s, max_tasks=2) for s in (0, 1)]
-    start_ray(2, None)  # a session of the caller's: run_batch uses it and leaves it running
-    import ray
-
-    try:
-        listening = _listening_addresses(_descendants(os.getpid()))
-        assert listening and listening <= LOOPBACK, listening  # Ray listens on loopback only
-        outcomes = run_batch(two, workers=2)
-        assert ray.is_initialized()
-    finally:
-        ray.shutdown()
-    assert [o.status for o in outcomes] == ["done", "done"]
-
+    # 1 worker, Ray started by run_batch itself; workers killed mid-run.
     one = [_spec(tiny_pretrained, tmp_path / "w1" / f"s{s}", s, max_tasks=2) for s in (0, 1)]
     doomed = _spec(tiny_pretrained, tmp_path / "w1" / "s2", 2, max_tasks=1)
     killer = _Killer(
@@ -168,6 +159,7 @@ def test_ray_runs_reproduce_across_worker_counts_and_survive_killed_workers(
     finally:
         killer.stop.set()
         killer.join()
+    assert killer.listening and killer.listening <= LOOPBACK, killer.listening  # loopback only
     by_key = {o.key: o for o in outcomes}
     assert len(by_key) == 3  # each run reported once
     retried, plain, failed = outcomes
@@ -176,6 +168,18 @@ def test_ray_runs_reproduce_across_worker_counts_and_survive_killed_workers(
     assert failed.status == "failed" and failed.error
     assert {("s2", 1), ("s2", 2)} <= set(killer.killed)
     assert not (Path(doomed.out) / COMPLETE_FILE).exists()
+
+    # 2 workers, in a Ray session of the caller's: run_batch uses it and leaves it running.
+    two = [_spec(tiny_pretrained, tmp_path / "w2" / f"s{s}", s, max_tasks=2) for s in (0, 1)]
+    start_ray(2, None)
+    import ray
+
+    try:
+        outcomes = run_batch(two, workers=2)
+        assert ray.is_initialized()
+    finally:
+        ray.shutdown()
+    assert [o.status for o in outcomes] == ["done", "done"]
 
     # Same records whatever the worker count, the killed-and-retried run included; the retry
     # started afresh (no task recorded twice).

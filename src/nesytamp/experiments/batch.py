@@ -225,6 +225,13 @@ def ray_env() -> dict[str, str]:
     return env
 
 
+def _ray_environment(address: str | None) -> None:
+    """What must be in the environment before ``ray`` is first imported (``start_ray``)."""
+    os.environ["RAY_USAGE_STATS_ENABLED"] = "0"
+    if address is None:
+        os.environ["RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER"] = "0"
+
+
 def start_ray(workers: int | None, address: str | None) -> Any:
     """Start a local Ray (``num_cpus=workers``, loopback, no dashboard) or join ``address``.
 
@@ -234,9 +241,7 @@ def start_ray(workers: int | None, address: str | None) -> Any:
     when ``ray`` is imported) the node's address is the loopback one and every server of the
     local instance listens on 127.0.0.1 only; the node's address is checked after start-up
     and a non-loopback one is a ``BatchError``."""
-    os.environ["RAY_USAGE_STATS_ENABLED"] = "0"
-    if address is None:
-        os.environ["RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER"] = "0"
+    _ray_environment(address)
     import ray
 
     runtime_env = {"env_vars": ray_env()}
@@ -274,6 +279,7 @@ def _run_on_ray(
     overwrite: bool,
     progress: Callable[[RunOutcome], None] | None,
 ) -> dict[str, RunOutcome]:
+    _ray_environment(address)
     import ray
     from ray.exceptions import RayError
 
