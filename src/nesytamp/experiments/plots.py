@@ -14,6 +14,7 @@ from typing import Any
 import numpy as np
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
+from matplotlib.ticker import MaxNLocator
 
 from nesytamp.experiments.metrics import PAPER_TABLE_IV
 
@@ -49,7 +50,7 @@ def sus_and_replans(rows: Sequence[Mapping[str, Any]], label: str = "this run") 
     ax_n.set(xlabel="iteration (model updates applied)", ylabel="n̄ (mean replans)")
     ax_n.set_ylim(bottom=0)
     for ax in (ax_sus, ax_n):
-        ax.xaxis.get_major_locator().set_params(integer=True)
+        ax.xaxis.set_major_locator(MaxNLocator(integer=True))
         ax.grid(alpha=0.3)
         ax.legend(fontsize=8)
     ax_sus.set_title("task success rate")
@@ -77,6 +78,7 @@ def replans_histogram(tasks: Sequence[Mapping[str, Any]], n_th: int) -> bytes:
         bottom += counts
     ax.set_xticks(bins, [str(b) if b < n_th else f"{n_th}\n(failed)" for b in bins])
     ax.set(xlabel="replans n", ylabel="tasks", title="replans per task")
+    ax.yaxis.set_major_locator(MaxNLocator(integer=True))
     ax.legend(fontsize=8)
     ax.grid(axis="y", alpha=0.3)
     return _png(fig)
@@ -106,6 +108,7 @@ def pose_errors(errors: Sequence[Mapping[str, Any]]) -> bytes:
             med = np.array([np.median(y[max(0, i - w + 1) : i + 1]) for i in range(len(y))])
             ax.plot(x, med, color=colour, linewidth=1.5)
     ax.set(xlabel="task", ylabel="pose error (mm)", title="pose estimates vs the oracle")
+    ax.xaxis.set_major_locator(MaxNLocator(integer=True))
     ax.set_ylim(bottom=0)
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8)

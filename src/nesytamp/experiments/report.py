@@ -206,7 +206,7 @@ def _config_table(r: RunResults) -> Table:
         ),
         ("code version", str(r.code_version)),
     ]
-    return Table(("", ""), tuple(rows))
+    return Table(("run", "setting"), tuple(rows))
 
 
 def _update_table(updates: Sequence[dict[str, Any]]) -> Table:
