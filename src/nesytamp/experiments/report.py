@@ -206,7 +206,7 @@ def _config_table(r: RunResults) -> Table:
         ),
         ("code version", str(r.code_version)),
     ]
-    return Table(("run", "setting"), tuple(rows))
+    return Table(("setting", "value"), tuple(rows))
 
 
 def _update_table(updates: Sequence[dict[str, Any]]) -> Table:
