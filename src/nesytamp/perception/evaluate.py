@@ -224,8 +224,9 @@ def markdown_report(results: Mapping[str, Any], figure: str | None, seed: int) -
         "",
         "### Pose estimators",
         "",
-        "Lateral error of the estimated screw position, and aim error (where the true socket "
-        "lands if the tool is sent to the estimate: adds tool wear), in mm. Targets on nominal "
+        "Lateral error of the estimated screw position, and aim error (how far from the screw "
+        "axis the real socket comes down if Insert runs at the estimate: adds the tool wear, "
+        "which force probing compensates and vision cannot see), in mm. Targets on nominal "
         "data: vision median ≤ 1 mm; under disturbances vision degrades, force stays ≤ 1.5 mm.",
         "",
         "| scenario | model | n | error median | error p95 | aim median | aim p95 | z median |",
