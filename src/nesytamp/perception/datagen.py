@@ -123,8 +123,8 @@ def vision_sample(twin: Twin, rng: np.random.Generator, task_index: int) -> Labe
     20 % as after a missed Insert (uniform over a 1.5-5 mm annulus). Height of the socket tip
     above the head top: 10-50 mm (62 %, the approach height Mate_vision looks from), 0.5-8 mm
     (18 %), 50-90 mm (12 %), or resting on the head after a guarded descent (8 %). Tool yaw
-    uniform in [-45°, 75°] (Move's 0, Mate's hex angle in ±30°, the probe's +30°, Insert's lead
-    and spin).
+    uniform in [-45°, 75°] (Move's 0, Mate's hex angle in ±30°, the probe's and Insert's
+    θ - 15°, with margin).
     """
     task = twin.new_task(task_index)
     sid = task.screw_id
