@@ -26,6 +26,7 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
 RUNS = 4
+ROUNDS = 2
 WALL_FIELDS = ("wall_s", "wall_perception_s")
 
 
@@ -61,9 +62,45 @@ def _records(run_dir: str) -> list[dict]:
     return [{k: v for k, v in r.items() if k not in WALL_FIELDS} for r in rows]
 
 
+def _batch(workers: int, config, tmp: str, tag: str) -> dict:
+    """One timed batch of ``RUNS`` identical runs on a fresh local Ray of ``workers``."""
+    from nesytamp.experiments.batch import RunSpec, run_batch, start_ray
+
+    t0 = time.perf_counter()
+    start_ray(workers, None)
+    import ray  # after start_ray: it sets Ray's environment (loopback, no statistics)
+
+    try:
+        remote = ray.remote(num_cpus=1)(_warm)
+        ray.get([remote.remote() for _ in range(4 * workers)])  # workers started, imports done
+        startup = time.perf_counter() - t0
+        specs = [
+            RunSpec(f"bench/{i}", config, f"{tmp}/{tag}/r{i}", "coarse", None, 0)
+            for i in range(RUNS)
+        ]
+        load = os.getloadavg()[0]
+        t1 = time.perf_counter()
+        outcomes = run_batch(specs, workers=workers)
+        wall = time.perf_counter() - t1
+    finally:
+        ray.shutdown()
+    failed = [o for o in outcomes if o.status != "done"]
+    if failed:
+        raise RuntimeError(f"benchmark runs failed: {[o.error for o in failed]}")
+    return {
+        "workers": workers,
+        "wall": wall,
+        "rate": RUNS * 3600.0 / wall,
+        "tasks": sum(o.tasks for o in outcomes),
+        "cpu": sum(o.cpu_s for o in outcomes),
+        "startup": startup,
+        "load": load,
+        "records": [_records(s.out) for s in specs],
+    }
+
+
 def run() -> str:
     os.environ.setdefault("MUJOCO_GL", "egl")
-    from nesytamp.experiments.batch import RunSpec, run_batch, start_ray
     from nesytamp.experiments.closed_loop import RunConfig
 
     with tempfile.TemporaryDirectory(prefix="bench-ray-") as tmp:
@@ -78,64 +115,47 @@ def run() -> str:
         config = RunConfig(
             seed=0, scenario="coarse", max_tasks=3, n_th=3, pretrained=str(pretrained)
         )
-        rows, records = {}, {}
-        c_before = control_ratio()
-        for workers in (1, 2):
-            t0 = time.perf_counter()
-            start_ray(workers, None)
-            import ray  # after start_ray: it sets Ray's environment (loopback, no statistics)
-
-            try:
-                remote = ray.remote(num_cpus=1)(_warm)
-                ray.get([remote.remote() for _ in range(4 * workers)])  # start and import
-                startup = time.perf_counter() - t0
-                specs = [
-                    RunSpec(f"bench/{i}", config, f"{tmp}/w{workers}/r{i}", "coarse", None, 0)
-                    for i in range(RUNS)
-                ]
-                load0 = os.getloadavg()[0]
-                t1 = time.perf_counter()
-                outcomes = run_batch(specs, workers=workers)
-                wall = time.perf_counter() - t1
-                load1 = os.getloadavg()[0]
-            finally:
-                ray.shutdown()
-            failed = [o for o in outcomes if o.status != "done"]
-            if failed:
-                raise RuntimeError(f"benchmark runs failed: {[o.error for o in failed]}")
-            tasks = sum(o.tasks for o in outcomes)
-            cpu = sum(o.cpu_s for o in outcomes)
-            rows[workers] = (wall, RUNS * 3600.0 / wall, tasks, startup, cpu, load0, load1)
-            records[workers] = [_records(s.out) for s in specs]
-        c_after = control_ratio()
-    same = records[1] == records[2] and all(r == records[1][0] for r in records[1])
-    speedup = rows[2][1] / rows[1][1]
+        rounds = []
+        for r in range(ROUNDS):  # interleaved, so both counts see the same machine
+            control = control_ratio()
+            one = _batch(1, config, tmp, f"r{r}w1")
+            two = _batch(2, config, tmp, f"r{r}w2")
+            rounds.append((control, one, two))
+    records = [b["records"] for _, one, two in rounds for b in (one, two)]
+    same = all(rec == records[0] for rec in records) and all(r == records[0][0] for r in records[0])
+    speedups = [two["rate"] / one["rate"] for _, one, two in rounds]
+    best = max(two["rate"] for *_, two in rounds) / max(one["rate"] for _, one, _ in rounds)
+    cores2 = max(two["cpu"] / two["wall"] for *_, two in rounds)
     lines = [
         "## Parallel runs on Ray: runs per hour",
         "",
         f"{RUNS} identical small runs (seed 0, coarse-pose noise, 3 tasks each, n_th = 3; models "
-        f"from {source}) per worker count, on a local Ray (loopback, no dashboard), workers "
-        "warmed before timing. `python -m benchmarks.run ray`.",
+        f"from {source}) per batch, on a fresh local Ray (loopback, no dashboard) whose workers "
+        f"are warmed before timing; {ROUNDS} rounds, each a control measurement then a batch "
+        "with 1 worker then with 2. `python -m benchmarks.run ray`.",
         "",
-        "| workers | wall (s) | runs / hour | tasks | CPU s per run | cores obtained "
-        "(CPU s / wall s) | Ray start + warm-up (s) | load avg before → after |",
-        "|---|---|---|---|---|---|---|---|",
+        "| round | workers | wall (s) | runs / hour | CPU s per run | cores obtained (CPU s / "
+        "wall s) | Ray start + warm-up (s) | load avg | control: 2-process throughput |",
+        "|---|---|---|---|---|---|---|---|---|",
     ]
-    for w, (wall, rate, tasks, startup, cpu, l0, l1) in rows.items():
-        lines.append(
-            f"| {w} | {wall:.1f} | {rate:.0f} | {tasks} | {cpu / RUNS:.2f} | {cpu / wall:.2f} "
-            f"| {startup:.1f} | {l0:.1f} → {l1:.1f} |"
-        )
+    for r, (control, one, two) in enumerate(rounds):
+        for b in (one, two):
+            lines.append(
+                f"| {r} | {b['workers']} | {b['wall']:.1f} | {b['rate']:.0f} "
+                f"| {b['cpu'] / RUNS:.2f} | {b['cpu'] / b['wall']:.2f} | {b['startup']:.1f} "
+                f"| {b['load']:.1f} | {control[2]:.2f}× |"
+            )
     lines += [
         "",
-        f"Speed-up with 2 workers: **{speedup:.2f}×** (goal ≥ 1.8×). Records identical across "
-        f"worker counts and runs: {'yes' if same else 'NO'}.",
+        f"Speed-up with 2 workers: **{best:.2f}×** (best 2-worker rate over best 1-worker "
+        f"rate; per round {', '.join(f'{x:.2f}×' for x in speedups)}; goal ≥ 1.8×). The "
+        f"2-worker batches never obtained more than {cores2:.2f} cores of CPU time. Records "
+        f"identical across worker counts, rounds and runs: {'yes' if same else 'NO'}.",
         "",
-        "Control (the machine's parallel capacity at the time; a pure-Python loop in 1 process, "
-        f"then 2 at once): throughput ratio {c_before[2]:.2f}× before the batches "
-        f"({c_before[0]:.2f} s → {c_before[1]:.2f} s), {c_after[2]:.2f}× after "
-        f"({c_after[0]:.2f} s → {c_after[1]:.2f} s). On an idle 2-core machine it is ~2×; "
-        "below that, other jobs hold the cores and the Ray speed-up cannot exceed it.",
+        "The control is the machine's parallel capacity at the time: a pure-Python loop in 1 "
+        "process, then in 2 at once, as a throughput ratio (~2× on an idle 2-core machine). On "
+        "this machine, shared with other jobs, it bounds what a second worker can add; "
+        '"cores obtained" is the CPU time our runs actually got per second of wall time.',
     ]
     return "\n".join(lines) + "\n"
 
