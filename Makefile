@@ -27,7 +27,8 @@ venv: $(STAMP)
 # the loop; `nesytamp experiment --help` runs the full protocol.
 run: $(STAMP)
 	$(BIN)/nesytamp plan
-	$(BIN)/nesytamp experiment --max-tasks 60
+	$(BIN)/nesytamp experiment --max-tasks 60 --out runs/experiment
+	$(BIN)/nesytamp report runs/experiment
 
 # Headless Chromium (Debian's package) checks the HTML report in tests/experiments; installed
 # once, only when missing (needs root and the Debian mirrors, as in CI).
