@@ -9,7 +9,13 @@ import math
 import numpy as np
 import pytest
 
-from nesytamp.sim.controller import _outside, _peak_ratio
+from nesytamp.sim.controller import (
+    _outside_test,
+    _over_test,
+    _peak_ratio,
+    _ratio_bound,
+    _within_test,
+)
 from nesytamp.sim.kinematics import rotation_error, tool_down_rotation
 
 
@@ -76,16 +82,27 @@ def test_rotation_error_with_cached_tool_down_matches(twin, yaw):
 
 def test_step_limit_helpers_match_numpy():
     rng = np.random.default_rng(2)
-    inv = (1.0 / rng.uniform(1.0, 4.0, 6)).tolist()
-    lo, hi = [-1.0] * 6, [1.0] * 6
-    for _ in range(200):
-        v = rng.normal(0.0, 1.0, 6)
-        if rng.uniform() < 0.2:
+    inv = (1.0 / (rng.uniform(1.0, 4.0, 6) * 0.002)).tolist()
+    bounds = [_ratio_bound(k) for k in inv]
+    over = _over_test(bounds)
+    lo, hi = rng.uniform(-4.0, -1.0, 6), rng.uniform(1.0, 4.0, 6)
+    outside = _outside_test(lo.tolist(), hi.tolist())
+    within = _within_test(0.5)
+    for k in range(2000):
+        v = rng.normal(0.0, 1.0 / np.array(inv) if k % 2 else 1.0, 6)
+        if k % 5 == 0:  # right at a bound: the rounded product decides
+            i = rng.integers(6)
+            v[i] = math.nextafter(bounds[i], rng.choice([0.0, math.inf]))
+        if k % 7 == 0:
             v[rng.integers(6)] = rng.choice([np.nan, np.inf, -np.inf])
-        ref = float(np.max(np.abs(v) * np.array(inv)))
+        ratios = np.abs(v) * np.array(inv)
+        ref = float(np.max(ratios))
         got = _peak_ratio(v, inv)
         assert (math.isnan(ref) and math.isnan(got)) or got == ref
-        assert _outside(v, lo, hi) == bool((v < lo).any() or (v > hi).any())
+        # over: some rounded product > 1 (NaNs aside) — what decides the scaling.
+        assert over(v.tolist()) == bool((ratios > 1.0).any())
+        assert outside(v.tolist()) == bool((v < lo).any() or (v > hi).any())
+        assert within(v.tolist()) == bool(np.abs(v).max() <= 0.5)
 
 
 def test_lapack_inverse_is_numpys_inverse():

@@ -241,11 +241,14 @@ class CellController:
         self._qpos = d.qpos
         self._arm_ctrl = _run_view(d.ctrl, ix.arm_act)
         self._arm_qvel = _run_view(d.qvel, ix.arm_dof)
+        self._arm_qpos = _run_view(d.qpos, ix.arm_qpos)
         self._warn_number = d.warning.number
         self._warn_bytes = self._warn_number.tobytes()
         self._qpos_ok = np.ones(len(d.qpos), dtype=bool).tobytes()
         self._inv_speed_list = self._inv_speed_limit.tolist()
         self._inv_step_list = self._inv_step_limit.tolist()
+        self._over_speed = _over_test([_ratio_bound(k) for k in self._inv_speed_list])
+        self._over_step = _over_test([_ratio_bound(k) for k in self._inv_step_list])
         self._lam_eye = config.ik_damping**2 * np.eye(6)
         self._want = np.zeros(2)
         self._jinv_views: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
@@ -254,8 +257,8 @@ class CellController:
         self._rot_rel_flat = self._rot_rel.reshape(9)
         self._quat = np.empty(4)
         self._tool_down: tuple[float, np.ndarray] | None = None
-        self._lower_list = self.kin.lower.tolist()
-        self._upper_list = self.kin.upper.tolist()
+        self._outside = _outside_test(self.kin.lower.tolist(), self.kin.upper.tolist())
+        self._slow = _within_test(config.settle_joint_speed)
 
     # --- state -----------------------------------------------------------------------------
     @property
@@ -290,7 +293,8 @@ class CellController:
 
     def measured_tcp(self) -> tuple[float, float, float, float]:
         """Nominal TCP from the measured joint angles (what the robot believes)."""
-        return self.kin.tcp_pose(self.joint_positions())
+        q = self._arm_qpos  # a view when the arm's joints are consecutive (tcp_pose copies it)
+        return self.kin.tcp_pose(self.joint_positions() if q is None else q)
 
     def reference_tcp(self) -> tuple[float, float, float, float]:
         return self.kin.tcp_pose(self.q_ref)
@@ -301,8 +305,8 @@ class CellController:
         ctrl = self._arm_ctrl
         if ctrl is None:
             d.ctrl[ix.arm_act] = self.q_ref + self._ff * qd_ref
-        elif qd_ref is self._zeros6:  # ff · (+0) = +0: the same sum in one operation
-            np.add(self.q_ref, 0.0, out=ctrl)
+        elif qd_ref is self._zeros6:  # ff · (+0) = +0 (ff >= 0): the same sum, one operation
+            np.add(self.q_ref, qd_ref, out=ctrl)
         else:  # the same sum, written in place
             np.add(self.q_ref, np.multiply(self._ff, qd_ref, out=ctrl), out=ctrl)
         d.ctrl[ix.spindle_act] = self.spindle_ref + self._spin_ff * spin_rate
@@ -368,6 +372,7 @@ class CellController:
             e[0], e[1], e[2] = px - x, py - y, pz - z
             self._rotation_error_into(e[3:], yaw_des, r)
             dq = jinv.dot(e)
+            dq_list = dq.tolist()
         else:
             # In between: map only the change of the desired pose (quasi-Newton); whatever
             # this leaves is removed at the next full step.
@@ -377,21 +382,27 @@ class CellController:
             lx, ly, lz, lyaw = self._ik_last
             dq = views[1].dot(np.array((px - lx, py - ly, pz - lz)))
             dyaw = yaw_des - lyaw
+            dq_list = dq.tolist()
             # With dyaw = 0 the yaw column adds signed zeros, which change nothing unless an
             # element is itself zero: skip it then only.
-            if dyaw != 0.0 or 0.0 in dq.tolist():
+            if dyaw != 0.0 or 0.0 in dq_list:
                 dq = dq + views[2] * dyaw
+                dq_list = dq.tolist()
         self._ik_last = (px, py, pz, yaw_des)
-        scale = _peak_ratio(dq, self._inv_step_list)
-        if scale > 1.0:
-            dq /= scale
+        # Scale the step into the joint speed limits (the exact ratio only when one is over).
+        if self._over_step(dq_list):
+            scale = _peak_ratio(dq, self._inv_step_list)
+            if scale > 1.0:
+                dq /= scale
         q = self.q_ref + dq
-        if full and _outside(q, self._lower_list, self._upper_list):
+        if full and self._outside(q.tolist()):
             q = np.clip(q, self.kin.lower, self.kin.upper)
         self.q_ref = q
         if v_ff is None:
             return self._zeros6, jinv
         qd = jinv.dot(v_ff)
+        if not self._over_speed(qd.tolist()):
+            return qd, jinv
         scale = _peak_ratio(qd, self._inv_speed_list)
         return (qd / scale if scale > 1.0 else qd), jinv
 
@@ -453,9 +464,8 @@ class CellController:
         qvel = self._arm_qvel
         if qvel is None:
             qvel = self.scene.data.qvel[self._ix.arm_dof]
-        limit = self.config.settle_joint_speed
-        # Every |qd| <= limit (False for a NaN, as numpy's max would make it).
-        return all(abs(v) <= limit for v in qvel.tolist())
+        # Every |qd| <= the settle speed (False for a NaN, as numpy's max would make it).
+        return self._slow(qvel.tolist())
 
     def _settled(self, p_goal: np.ndarray, yaw_goal: float) -> bool:
         cfg = self.config
@@ -738,6 +748,39 @@ def _run_view(array: np.ndarray, index: np.ndarray) -> np.ndarray | None:
     return None
 
 
+def _ratio_bound(k: float) -> float:
+    """The largest x >= 0 with fl(x · k) <= 1 (k > 0 finite): as the rounded product grows
+    with x, fl(|v| · k) > 1 exactly when |v| > this bound."""
+    x = 1.0 / k
+    while x * k > 1.0:
+        x = math.nextafter(x, 0.0)
+    while math.nextafter(x, math.inf) * k <= 1.0:
+        x = math.nextafter(x, math.inf)
+    return x
+
+
+def _over_test(bounds: list[float]) -> Callable[[list[float]], bool]:
+    """``over(values)``: whether some |v_i| · k_i (rounded) exceeds 1, given ``bounds`` =
+    ``[_ratio_bound(k_i)]`` for the arm's six joints: the test ``_peak_ratio(values, k) > 1``
+    without the products (a NaN never counts, and ``_peak_ratio`` then returns NaN, so a step
+    with a NaN is never scaled either way). Written out for six values: a Python loop costs
+    more than the products it saves."""
+    b0, b1, b2, b3, b4, b5 = bounds
+
+    def over(values: list[float]) -> bool:
+        v0, v1, v2, v3, v4, v5 = values
+        return (
+            abs(v0) > b0
+            or abs(v1) > b1
+            or abs(v2) > b2
+            or abs(v3) > b3
+            or abs(v4) > b4
+            or abs(v5) > b5
+        )
+
+    return over
+
+
 def _peak_ratio(values: np.ndarray, inv_limits: list[float]) -> float:
     """``float(np.max(np.abs(values) * inv_limits))`` in plain floats (the same products and
     maximum; NaN if any value is NaN, as numpy's max)."""
@@ -746,6 +789,44 @@ def _peak_ratio(values: np.ndarray, inv_limits: list[float]) -> float:
     return max(ratios) if total == total else math.nan
 
 
-def _outside(q: np.ndarray, lower: list[float], upper: list[float]) -> bool:
-    """``(q < lower).any() or (q > upper).any()`` in plain floats."""
-    return any(v < lo or v > hi for v, lo, hi in zip(q.tolist(), lower, upper, strict=True))
+def _outside_test(lower: list[float], upper: list[float]) -> Callable[[list[float]], bool]:
+    """``outside(q)``: ``(q < lower).any() or (q > upper).any()`` for the six joints, in plain
+    floats (written out, see ``_over_test``)."""
+    l0, l1, l2, l3, l4, l5 = lower
+    u0, u1, u2, u3, u4, u5 = upper
+
+    def outside(q: list[float]) -> bool:
+        q0, q1, q2, q3, q4, q5 = q
+        return (  # a NaN compares False both ways: inside, as numpy's comparisons make it
+            q0 < l0
+            or q0 > u0
+            or q1 < l1
+            or q1 > u1
+            or q2 < l2
+            or q2 > u2
+            or q3 < l3
+            or q3 > u3
+            or q4 < l4
+            or q4 > u4
+            or q5 < l5
+            or q5 > u5
+        )
+
+    return outside
+
+
+def _within_test(limit: float) -> Callable[[list[float]], bool]:
+    """``within(v)``: every |v_i| <= ``limit`` for six values (False for a NaN)."""
+
+    def within(v: list[float]) -> bool:
+        v0, v1, v2, v3, v4, v5 = v
+        return (
+            abs(v0) <= limit
+            and abs(v1) <= limit
+            and abs(v2) <= limit
+            and abs(v3) <= limit
+            and abs(v4) <= limit
+            and abs(v5) <= limit
+        )
+
+    return within

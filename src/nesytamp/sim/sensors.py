@@ -75,7 +75,7 @@ class ForceTorqueSensor:
         self._static_sensor_flat = self._static_sensor.reshape(6)
         self._exact = np.empty(6)
         self._step = np.empty(6)
-        self._gain: tuple[float, float] | None = None
+        self._gain: tuple[float, np.ndarray] | None = None
         self._bound: object = None
 
     def set_noise_scale(self, scale: float) -> None:
@@ -124,7 +124,10 @@ class ForceTorqueSensor:
         wrench (the controller calls this once per control tick)."""
         gain = self._gain
         if gain is None or gain[0] != dt:
-            gain = self._gain = (dt, 1.0 - math.exp(-dt / self._tau) if self._tau > 0.0 else 1.0)
+            # The gain as an array: the same products as with the scalar, without numpy
+            # converting a Python float at every call.
+            alpha = 1.0 - math.exp(-dt / self._tau) if self._tau > 0.0 else 1.0
+            gain = self._gain = (dt, np.full(6, alpha))
         step = np.subtract(self._exact_into(), self._filtered, out=self._step)
         np.multiply(step, gain[1], out=step)
         np.add(self._filtered, step, out=self._filtered)
