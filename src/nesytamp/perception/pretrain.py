@@ -90,8 +90,8 @@ class PretrainConfig:
     """
 
     n_vision: int = 3000
-    n_probe: int = 100
-    n_insert: int = 150
+    n_probe: int = 60  # f_F learns a near-linear map (the stops' midpoints): few probes suffice
+    n_insert: int = 100
     n_unscrew: int = 25
     chunk: Mapping[str, int] = field(
         default_factory=lambda: {"vision": 150, "probe": 10, "insert": 15, "unscrew": 5}
