@@ -72,6 +72,7 @@ def _lapack_inverse() -> Callable[[np.ndarray], np.ndarray]:
 
 
 _inv = _lapack_inverse()
+_add, _multiply = np.add, np.multiply
 
 
 class Stop(enum.StrEnum):
@@ -239,7 +240,10 @@ class CellController:
         d = scene.data
         self._period = config.control_period_steps
         self._qpos = d.qpos
+        self._ctrl = d.ctrl
         self._arm_ctrl = _run_view(d.ctrl, ix.arm_act)
+        self._spindle_act = ix.spindle_act
+        self._actuator_force = d.actuator_force
         self._arm_qvel = _run_view(d.qvel, ix.arm_dof)
         self._arm_qpos = _run_view(d.qpos, ix.arm_qpos)
         self._warn_number = d.warning.number
@@ -301,15 +305,14 @@ class CellController:
 
     # --- low level -------------------------------------------------------------------------
     def _command(self, qd_ref: np.ndarray, spin_rate: float) -> None:
-        d, ix = self.scene.data, self._ix
         ctrl = self._arm_ctrl
         if ctrl is None:
-            d.ctrl[ix.arm_act] = self.q_ref + self._ff * qd_ref
+            self._ctrl[self._ix.arm_act] = self.q_ref + self._ff * qd_ref
         elif qd_ref is self._zeros6:  # ff · (+0) = +0 (ff >= 0): the same sum, one operation
-            np.add(self.q_ref, qd_ref, out=ctrl)
+            _add(self.q_ref, qd_ref, ctrl)
         else:  # the same sum, written in place
-            np.add(self.q_ref, np.multiply(self._ff, qd_ref, out=ctrl), out=ctrl)
-        d.ctrl[ix.spindle_act] = self.spindle_ref + self._spin_ff * spin_rate
+            _add(self.q_ref, _multiply(self._ff, qd_ref, ctrl), ctrl)
+        self._ctrl[self._spindle_act] = self.spindle_ref + self._spin_ff * spin_rate
 
     def _set_spindle_torque_limit(self, limit: float) -> None:
         lim = min(float(limit), self._spin_max_torque)
@@ -334,7 +337,9 @@ class CellController:
         ft.update(self.dt)
         self._wrench = w = ft.read()
         self._wrench_list = wl = w.tolist()
-        if not all(map(math.isfinite, wl)):
+        w0, w1, w2, w3, w4, w5 = wl
+        # x - x is 0 for every finite x and NaN for inf or NaN: the sum is 0 iff all are finite.
+        if (w0 - w0) + (w1 - w1) + (w2 - w2) + (w3 - w3) + (w4 - w4) + (w5 - w5) != 0.0:
             return Stop.FAULT
         return None
 
@@ -519,7 +524,7 @@ class CellController:
         stall_ticks = max(1, round(cfg.stall_time_s / self.dt))
         saturated = 0
         act = self._ix.spindle_act
-        data = self.scene.data
+        actuator_force = self._actuator_force
         offset = [0.0, 0.0]
         # Horizontal part of the path's unit direction (zero for a vertical move, unit for a
         # horizontal one): the admittance does not yield along it.
@@ -568,7 +573,7 @@ class CellController:
                 log.message = f"contact: {f:.1f} N > threshold {force_threshold} N"
                 break
             if spinning:
-                torque = abs(float(data.actuator_force[act]))
+                torque = abs(float(actuator_force[act]))
                 log.max_torque = max(log.max_torque, torque)
                 saturated = saturated + 1 if torque >= 0.98 * spin_limit else 0
                 if saturated >= stall_ticks:
@@ -620,7 +625,7 @@ class CellController:
         hold_z = z0
         offset = [0.0, 0.0]
         log = MotionLog.empty()
-        d, act = self.scene.data, self._ix.spindle_act
+        actuator_force, act = self._actuator_force, self._ix.spindle_act
         stall_ticks = max(1, round(cfg.stall_time_s / self.dt))
         saturated = 0
         t, tick = 0.0, 0
@@ -672,7 +677,7 @@ class CellController:
             if fault is not None:
                 stop = fault
                 break
-            torque = abs(float(d.actuator_force[act]))
+            torque = abs(float(actuator_force[act]))
             if torque > log.max_torque:
                 log.max_torque = torque
             f = self._force_magnitude()
