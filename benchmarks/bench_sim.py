@@ -3,15 +3,25 @@
 Everything single-threaded (MuJoCo steps on one core; torch is not involved and is set to one
 thread anyway). Figures:
 
-- *physics*: ``mj_step`` alone and ``Scene.step`` (``mj_step`` + the pack's ``after_step`` hook)
-  on the full cell, at rest (no contact) and with the socket engaged on a turning screw (the
-  costliest phase: ~30 socket-head contacts);
+- *physics*: ``mj_step`` alone and ``Scene.step(2)`` as the controller calls it (``mj_step`` +
+  the pack's ``after_step`` hook every step, the sensors evaluated on the last) on the full
+  cell, at rest (no contact) and with the socket engaged on a turning screw (the costliest
+  phase: ~30 socket-head contacts);
 - *RGB-D*: one wrist frame (128 x 128, RGB + metric depth + sensor noise) = what
   ``capture_rgbd`` costs beyond its 1/30 s of held robot time;
 - *removal*: ``scripted_removal`` from the oracle pose (approach, touch, hex-angle search
   turn, seat, breakaway, 6.5 turns at 2 turns/s, lift), wall time and real-time factor =
   robot seconds / wall seconds, for every screw of the pack; and where the wall time goes
-  (physics + pack hook vs the Python controller).
+  (physics + pack hook vs the Python controller);
+- *task*: one task of the framework's primitives (``nesytamp.execution.primitives``: Move,
+  Mate_vision or Mate_force, Insert, Disassemble; wrist RGB-D captures and force probes
+  included) on the twin with coarse-pose noise, perception replaced by an oracle stand-in (the
+  true pose; a benchmark of the motions, as in tests/execution).
+
+The machine is shared, so every time is taken twice: wall clock, and the CPU time of this
+process (``time.process_time``: what one core spends on it, whatever else runs). The budget
+(a complete removal >= 20x faster than real time on one core) is judged on the CPU-time factor;
+the wall-clock factor equals it on an otherwise idle core.
 """
 
 from __future__ import annotations
@@ -25,11 +35,57 @@ import numpy as np
 import torch
 
 from nesytamp.execution.backend import TcpPose
+from nesytamp.execution.primitive import TaskContext
+from nesytamp.execution.primitives import make_primitives
+from nesytamp.sim.disturbances import preset
 from nesytamp.sim.rendering import add_noise
 from nesytamp.sim.scripted import RemovalPlan, scripted_removal
 from nesytamp.sim.twin import Twin
+from nesytamp.values import Modality, PoseEstimate
 
 RTF_BUDGET = 20.0
+TASKS = (
+    ("Move, Mate_vision, Insert, Disassemble", ("Move", "Mate_vision", "Insert", "Disassemble")),
+    ("Move, Mate_force, Insert, Disassemble", ("Move", "Mate_force", "Insert", "Disassemble")),
+)
+
+
+class _OraclePerception:
+    """Stand-in perception for timing the motions: the true screw pose, from the twin's oracle
+    (never part of the framework's task loop)."""
+
+    def __init__(self, oracle) -> None:
+        self.oracle = oracle
+
+    def evaluate(self, predicate, ctx):
+        return None
+
+    def estimate_pose_vision(self, frame, ctx) -> PoseEstimate:
+        return PoseEstimate(self.oracle.screw_pose(ctx.task.screw_id), Modality.VISION)
+
+    def estimate_pose_force(self, probe, ctx) -> PoseEstimate:
+        return PoseEstimate(self.oracle.screw_pose(ctx.task.screw_id), Modality.FORCE)
+
+
+def _tasks() -> list[tuple[str, str, bool, float, float, float]]:
+    """(primitives, outcomes, removed, robot s, wall s, CPU s) of one task per TASKS entry."""
+    twin = Twin.create(seed=0, disturbance=preset("coarse"))
+    prims = make_primitives()
+    rows = []
+    try:
+        for k, (label, names) in enumerate(TASKS):
+            task = twin.new_task(k)
+            ctx = TaskContext(
+                task, twin.backend, _OraclePerception(twin.oracle), np.random.default_rng(k)
+            )
+            t0, w0, c0 = twin.scene.time, time.perf_counter(), time.process_time()
+            outcomes = [prims[n].execute(ctx).status.value for n in names]
+            wall, cpu = time.perf_counter() - w0, time.process_time() - c0
+            removed = twin.oracle.is_removed(task.screw_id)
+            rows.append((label, "/".join(outcomes), removed, twin.scene.time - t0, wall, cpu))
+    finally:
+        twin.close()
+    return rows
 
 
 def _per_step(fn, n: int) -> float:
@@ -40,7 +96,8 @@ def _per_step(fn, n: int) -> float:
 
 
 def _physics(twin: Twin, n: int = 3000) -> tuple[float, float]:
-    """(µs per mj_step, µs per Scene.step) from the current state, restored afterwards."""
+    """(µs per mj_step, µs per step of Scene.step(2), as the controller steps: the pack hook
+    after each step, sensors on the last) from the current state, restored afterwards."""
     import mujoco  # after nesytamp.sim, which selects the headless GL backend first
 
     m, d = twin.scene.model, twin.scene.data
@@ -48,7 +105,7 @@ def _physics(twin: Twin, n: int = 3000) -> tuple[float, float]:
     mujoco.mj_copyData(saved, m, d)
     raw = _per_step(lambda: mujoco.mj_step(m, d), n)
     mujoco.mj_copyData(d, m, saved)
-    full = _per_step(lambda: twin.scene.step(1), n)
+    full = _per_step(lambda: twin.scene.step(2), n // 2) / 2
     mujoco.mj_copyData(d, m, saved)
     return raw * 1e6, full * 1e6
 
@@ -91,44 +148,52 @@ def run() -> str:
     # --- complete removals -------------------------------------------------------------------
     # Time spent inside Scene.step (physics + pack hook) during the removals, measured in the
     # loop itself: stepping interleaved with the controller runs slower than in isolation.
-    inner = {"s": 0.0}
+    inner = {"s": 0.0, "c": 0.0}
     plain_step = twin.scene.step
 
     def timed_step(n: int = 1) -> None:
-        t = time.perf_counter()
+        t, c = time.perf_counter(), time.process_time()
         plain_step(n)
         inner["s"] += time.perf_counter() - t
+        inner["c"] += time.process_time() - c
 
     twin.scene.step = timed_step
     rows = []
     for k, sid in enumerate(twin.layout.screw_ids):
         twin.new_task(k, sid)
         steps0 = round(twin.scene.time / twin.scene.timestep)
-        t = time.perf_counter()
+        t, c = time.perf_counter(), time.process_time()
         rep = scripted_removal(b, o.screw_pose(sid))
-        wall = time.perf_counter() - t
+        wall, cpu = time.perf_counter() - t, time.process_time() - c
         nsteps = round(twin.scene.time / twin.scene.timestep) - steps0
-        rows.append((sid, rep.ok and o.is_removed(sid), rep.sim_seconds, wall, nsteps))
+        rows.append((sid, rep.ok and o.is_removed(sid), rep.sim_seconds, wall, cpu, nsteps))
     twin.scene.step = plain_step
     twin.close()
+    task_rows = _tasks()
+    load_end = os.getloadavg()[0]
 
     sims = [r[2] for r in rows]
     walls = [r[3] for r in rows]
-    rtfs = [r[2] / r[3] for r in rows]
-    total_steps = sum(r[4] for r in rows)
+    cpus = [r[4] for r in rows]
+    total_steps = sum(r[5] for r in rows)
     us_per_step = sum(walls) / total_steps * 1e6
-    med = statistics.median(rtfs)
+    cpu_per_step = sum(cpus) / total_steps * 1e6
+    med = statistics.median(r[2] / r[3] for r in rows)
+    med_cpu = statistics.median(r[2] / r[4] for r in rows)
     cone = "elliptic" if model.opt.cone == 1 else "pyramidal"
     step_share = inner["s"] / sum(walls)
+    step_share_cpu = inner["c"] / sum(cpus)
     lines = [
         "## Digital twin: physics, RGB-D, complete removal",
         "",
         f"Full cell: {model.nbody} bodies, {model.nv} DoF, {model.ngeom} geoms, timestep "
         f"{model.opt.timestep * 1e3:.1f} ms, implicitfast, {cone} friction cones; controller at "
         f"{1.0 / (b.controller.dt):.0f} Hz; one core (1-min load average of the 2-core "
-        f"machine when this ran: {load:.1f}; figures scale with it).",
+        f"machine when this ran: {load:.1f} at the start, {load_end:.1f} at the end; wall-clock "
+        "figures scale with it, CPU-time ones much less).",
         "",
-        "| physics | µs/step (mj_step) | µs/step (+ pack hook) | steps/s (+ hook) |",
+        "| physics | µs/step (mj_step) | µs/step (`Scene.step`: + pack hook) | steps/s "
+        "(`Scene.step`) |",
         "|---|---:|---:|---:|",
         f"| at rest, no contact | {rest_raw:.1f} | {rest_full:.1f} | {1e6 / rest_full:,.0f} |",
         f"| socket engaged, screw turning ({ncon} contacts) | {turn_raw:.1f} | "
@@ -143,23 +208,40 @@ def run() -> str:
         f"{plan.unscrew_turns} turns at {plan.unscrew_speed_rad_s / (2 * math.pi):.0f} turns/s, "
         f"lift), every screw of the default pack:",
         "",
-        "| screw | removed | robot time (s) | wall (s) | real-time factor |",
-        "|---|---|---:|---:|---:|",
+        "| screw | removed | robot time (s) | wall (s) | CPU (s) | real-time factor "
+        "(wall) | real-time factor (CPU) |",
+        "|---|---|---:|---:|---:|---:|---:|",
     ]
-    for sid, ok, sim, wall, _ in rows:
+    for sid, ok, sim, wall, cpu, _ in rows:
         lines.append(
-            f"| {sid} | {'yes' if ok else 'NO'} | {sim:.2f} | {wall:.3f} | {sim / wall:.1f} |"
+            f"| {sid} | {'yes' if ok else 'NO'} | {sim:.2f} | {wall:.3f} | {cpu:.3f} | "
+            f"{sim / wall:.1f} | {sim / cpu:.1f} |"
         )
     lines += [
         "",
-        f"Median real-time factor {med:.1f}x (budget ≥ {RTF_BUDGET:.0f}x: "
-        f"{'within' if med >= RTF_BUDGET else 'NOT within'}); mean robot time per removal "
-        f"{statistics.mean(sims):.2f} s, mean wall {statistics.mean(walls):.3f} s. Per 1 ms "
-        f"physics step {us_per_step:.0f} µs of wall time: {us_per_step * step_share:.0f} µs "
-        f"inside `Scene.step` (mj_step + the pack's `after_step` hook, measured in the loop), "
-        f"{us_per_step * (1 - step_share):.0f} µs in the Python controller (IK, F/T model, "
-        "safety checks, logging; 500 Hz, i.e. every second step).",
+        f"Median real-time factor {med_cpu:.1f}x on one core's CPU time (budget ≥ "
+        f"{RTF_BUDGET:.0f}x: {'within' if med_cpu >= RTF_BUDGET else 'NOT within'}), "
+        f"{med:.1f}x by the wall clock; mean robot time per removal "
+        f"{statistics.mean(sims):.2f} s, mean wall {statistics.mean(walls):.3f} s, mean CPU "
+        f"{statistics.mean(cpus):.3f} s. Per 1 ms physics step {cpu_per_step:.0f} µs of CPU "
+        f"time ({us_per_step:.0f} µs wall): {cpu_per_step * step_share_cpu:.0f} µs "
+        f"({us_per_step * step_share:.0f} µs wall) inside `Scene.step` (mj_step + the pack's "
+        f"`after_step` hook, measured in the loop), {cpu_per_step * (1 - step_share_cpu):.0f} "
+        f"µs ({us_per_step * (1 - step_share):.0f} µs wall) in the Python controller (IK, F/T "
+        "model, safety checks, logging; 500 Hz, i.e. every second step).",
+        "",
+        "One task of the framework's primitives (coarse-pose noise, perception replaced by the "
+        "oracle pose; wrist RGB-D captures rendered, force probes run):",
+        "",
+        "| primitives | outcomes | removed | robot time (s) | wall (s) | CPU (s) | real-time "
+        "factor (wall) | real-time factor (CPU) |",
+        "|---|---|---|---:|---:|---:|---:|---:|",
     ]
+    for label, outcomes, removed, sim, wall, cpu in task_rows:
+        lines.append(
+            f"| {label} | {outcomes} | {'yes' if removed else 'NO'} | {sim:.2f} | {wall:.3f} | "
+            f"{cpu:.3f} | {sim / wall:.1f} | {sim / cpu:.1f} |"
+        )
     return "\n".join(lines) + "\n"
 
 
