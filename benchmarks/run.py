@@ -47,7 +47,9 @@ def main(only: list[str] | None = None) -> None:
             if start >= 0:
                 end = existing.find("\n## ", start + len(title))
                 end = len(existing) if end < 0 else end + 1
-                existing = existing[:start] + section + existing[end:]
+                # Keep the blank line that separates it from the next section.
+                gap = "\n" if end < len(existing) else ""
+                existing = existing[:start] + section + gap + existing[end:]
             else:
                 existing += "\n" + section
         out.write_text(existing)
