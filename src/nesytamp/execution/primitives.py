@@ -60,7 +60,10 @@ class PrimitiveConfig:
     hover_m: float = 0.03
     travel_speed_m_s: float = 0.15
     approach_speed_m_s: float = 0.05
-    unscrew_turns: float = 6.25
+    # 7 turns, as the disassembled classifier was pretrained on (nesytamp.perception.datagen):
+    # 6 free an M6's thread, the seventh is margin. At 6.25 the record sits on the boundary
+    # between the pretraining's 6.0-turn (not yet free) and 6.5-turn (free) prefixes.
+    unscrew_turns: float = 7.0
     unscrew_speed_rad_s: float = 12.0
     unscrew_torque_limit_nm: float = 10.0
     retract_m: float = 0.03

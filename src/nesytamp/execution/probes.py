@@ -298,7 +298,8 @@ class ProbeConfig:
     ``standoff_m`` must exceed the socket's outer radius plus the head's corner radius plus the
     estimate's error (8 + 5.8 + up to 8 mm for the M6 tool); ``side_depth_m`` puts the
     socket's wall below the head top but above the cover (head height 4 mm); ``clearance_m`` is
-    the travel height above the head top. ``yaw_offset_rad``: the tool yaw of every touch
+    the travel height above the head top (``search_m`` / ``top_depth_m``: see below).
+    ``yaw_offset_rad``: the tool yaw of every touch
     relative to the estimate's θ: -15°, the yaw Insert will use (θ minus its 15° lead), so a
     lateral offset of the real socket from the nominal TCP (tool wear, which turns with the
     tool) is measured in the orientation Insert has and cancels out of the estimate; 15° off the
@@ -313,7 +314,11 @@ class ProbeConfig:
     standoff_m: float = 0.022
     side_depth_m: float = 0.002
     clearance_m: float = 0.003
-    top_depth_m: float = 0.004
+    # The top touch searches the head top from ``search_m`` above to ``top_depth_m`` below the
+    # estimate's height: a vision estimate under camera displacement can be 10 mm off in z, and
+    # the side touches are placed relative to the height found, never to the estimate's.
+    search_m: float = 0.015
+    top_depth_m: float = 0.012
     force_threshold_n: float = 4.0
     touch_speed_m_s: float = 0.01
     travel_speed_m_s: float = 0.25
@@ -323,7 +328,7 @@ class ProbeConfig:
     window: int = 16
 
     def __post_init__(self) -> None:
-        for name in ("standoff_m", "side_depth_m", "clearance_m", "top_depth_m",
+        for name in ("standoff_m", "side_depth_m", "clearance_m", "search_m", "top_depth_m",
                      "force_threshold_n", "touch_speed_m_s", "travel_speed_m_s"):  # fmt: skip
             v = getattr(self, name)
             if not (math.isfinite(v) and v > 0):
@@ -342,9 +347,9 @@ def run_force_probe(
     touching it, and record every touch.
 
     Program (the touch order the force model relies on):
-    1. top touch: from ``clearance_m`` above the centre, a guarded descent (yaw θ - 15°, so the
-       hex socket cannot drop over the head and its rim lands on it) gives the head-top height
-       ``z_top`` (the estimate's z if nothing was touched);
+    1. top touch: from ``search_m`` above the centre, a guarded descent to ``top_depth_m``
+       below it (yaw θ - 15°, so the hex socket cannot drop over the head and its rim lands on
+       it) gives the head-top height ``z_top`` (the estimate's z if nothing was touched);
     2. ``passes`` side-touch pairs along axis a (x, y, x: the probing axes, see ``ProbeConfig``):
        for each side s = +1, -1, travel above ``c + s·standoff·a`` at ``z_top + clearance``, lower
        to ``z_top - side_depth`` (guarded), then a guarded horizontal touch towards the current
@@ -368,7 +373,7 @@ def run_force_probe(
         return res
 
     x, y, z = c0[0], c0[1], c0[2]
-    above = TcpPose(x, y, z + cfg.clearance_m, yaw)
+    above = TcpPose(x, y, z + cfg.search_m, yaw)
     _require("top approach", backend.move_tcp(above, cfg.travel_speed_m_s))
     top = touch(TOUCH_TOP, "top touch", above, TcpPose(x, y, z - cfg.top_depth_m, yaw))
     z_top = top.tcp.z if top.status is MotionStatus.CONTACT else z
@@ -658,7 +663,9 @@ class InsertConfig:
     5. the lateral push test (if ``push``).
     """
 
-    clearance_m: float = 0.002
+    # 8 mm: a vision estimate up to that much too high still ends in a touch (the descent is
+    # guarded, so the extra height costs time, 1.6 s at 5 mm/s, not force).
+    clearance_m: float = 0.008
     depth_m: float = 0.0045
     lead_rad: float = math.radians(15.0)
     touch_speed_m_s: float = 0.005

@@ -37,6 +37,7 @@ import mujoco
 import numpy as np
 
 from nesytamp.execution.backend import MotionStatus, TcpPose
+from nesytamp.execution.primitives import PrimitiveConfig
 from nesytamp.execution.probes import (
     ProbeMotionError,
     UnscrewRecord,
@@ -53,9 +54,10 @@ APPROACH_MAX_M = 0.050
 ABOVE_RADIUS_M = 0.005
 ABOVE_MIN_M = 0.008
 ABOVE_MAX_M = 0.060
-UNSCREW_TURNS = 7.0  # M6: 6 turns free the thread, one more for margin
+# Disassemble's turns and speed: the disassembled records must look like the loop's.
+UNSCREW_TURNS = PrimitiveConfig().unscrew_turns
 UNSCREW_STEP_RAD = math.pi / 2  # run_unscrew's default step, as Disassemble uses it
-UNSCREW_SPEED_RAD_S = 12.0  # Disassemble's speed (PrimitiveConfig.unscrew_speed_rad_s)
+UNSCREW_SPEED_RAD_S = PrimitiveConfig().unscrew_speed_rad_s
 
 
 class PlacementError(RuntimeError):
@@ -171,16 +173,17 @@ def vision_sample(twin: Twin, rng: np.random.Generator, task_index: int) -> Labe
 
 
 def probe_sample(twin: Twin, rng: np.random.Generator, task_index: int) -> LabelledRecord:
-    """A force probe around an estimate off the true screw by up to 5 mm laterally (uniform
-    over the disc), ±1 mm in height and ±0.3 rad in angle: the errors Mate_force starts from."""
+    """A force probe around an estimate off the true screw by up to 7 mm laterally (uniform
+    over the disc), ±8 mm in height and ±0.3 rad in angle: the errors Mate_force starts from
+    (a vision estimate under camera displacement is several mm off, in z too)."""
     task = twin.new_task(task_index)
     sid = task.screw_id
     sp = twin.oracle.screw_pose(sid)
-    d = _disc(rng, 0.005)
+    d = _disc(rng, 0.007)
     center = (
         sp[0] + d[0],
         sp[1] + d[1],
-        sp[2] + rng.uniform(-0.001, 0.001),
+        sp[2] + rng.uniform(-0.008, 0.008),
         sp[3] + rng.uniform(-0.3, 0.3),
     )
     place_tool(twin, TcpPose(center[0], center[1], center[2] + 0.03, center[3]))
@@ -191,13 +194,14 @@ def probe_sample(twin: Twin, rng: np.random.Generator, task_index: int) -> Label
 
 def _insert_pose(rng: np.random.Generator, sp, near: float) -> tuple[float, ...]:
     """An Insert target off the true pose: within 0.8 mm with probability ``near`` (mostly
-    engages), else 0.8-3 mm (mostly fails); ±0.5 rad in angle, ±0.5 mm in height."""
+    engages), else 0.8-3 mm (mostly fails); ±0.5 rad in angle, ±3 mm in height (Insert's
+    guarded descent finds the head top from an estimate that far off)."""
     r = 0.0008 * math.sqrt(rng.uniform()) if rng.uniform() < near else rng.uniform(0.0008, 0.003)
     phi = rng.uniform(0, 2 * math.pi)
     return (
         sp[0] + r * math.cos(phi),
         sp[1] + r * math.sin(phi),
-        sp[2] + rng.uniform(-0.0005, 0.0005),
+        sp[2] + rng.uniform(-0.003, 0.003),
         sp[3] + rng.uniform(-0.5, 0.5),
     )
 

@@ -317,17 +317,20 @@ def insert_features(arrays: Mapping[str, np.ndarray], meta: Mapping[str, Any]) -
 # unscrew (disassembled)
 
 UNSCREW_TRACE_POINTS = 16
-UNSCREW_FEATURES = 8 + 2 * UNSCREW_TRACE_POINTS
+UNSCREW_FEATURES = 10 + 2 * UNSCREW_TRACE_POINTS
 _TRAVEL_MM = 10.0  # travel unit: 10 mm (a screw's thread length is of that order)
 
 
 def unscrew_features(arrays: Mapping[str, np.ndarray], meta: Mapping[str, Any]) -> np.ndarray:
-    """``(40,)`` float32 from an ``unscrew`` record.
+    """``(42,)`` float32 from an ``unscrew`` record.
 
     [total angle / (10 turns); final travel / 10 mm; travel per turn (mm/turn, 0 if < 1 turn
     yet); peak torque (N·m); mean torque of the last quarter of the steps (N·m); travel over the
-    last quarter / 10 mm; ended on the torque limit (0/1); steps / 100 (8)] + [torque (N·m) and
-    travel / 10 mm, each resampled to 16 points over the steps (32)].
+    last quarter / 10 mm; ended on the torque limit (0/1); steps / 100; peak travel / 10 mm;
+    last-quarter torque over the median torque (10)] + [torque (N·m) and travel / 10 mm, each
+    resampled to 16 points over the steps (32)]. The peak travel and the torque ratio are there
+    because a screw freed from its thread may sink back as the socket keeps pressing (the final
+    travel drops) while it spins free (the torque falls to the free-spin friction).
     """
     kind = "unscrew"
     angle = _get(arrays, "angle", kind).astype(float)
@@ -349,6 +352,8 @@ def unscrew_features(arrays: Mapping[str, np.ndarray], meta: Mapping[str, Any]) 
         tail_travel * 1e3 / _TRAVEL_MM,
         1.0 if statuses[-1] == "torque_limit" else 0.0,
         n / 100.0,
+        travel.max() * 1e3 / _TRAVEL_MM,
+        torque[-q:].mean() / (float(np.median(torque)) + 0.05),
     ]
     out = np.concatenate(
         [

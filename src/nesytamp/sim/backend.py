@@ -66,10 +66,11 @@ class WorkspaceLimits:
 
     @classmethod
     def around(
-        cls, layout: PackLayout, margin_xy: float = 0.08, below: float = 0.01, above: float = 0.4
+        cls, layout: PackLayout, margin_xy: float = 0.08, below: float = 0.02, above: float = 0.4
     ) -> WorkspaceLimits:
         """The box over the pack's cover: its footprint grown by ``margin_xy``, from ``below``
-        under the cover top (guarded moves aim a little below a surface) to ``above`` it."""
+        under the cover top (guarded moves aim below a surface: the force probe's top touch
+        searches down to 12 mm under an estimate that may itself be low) to ``above`` it."""
         sx, sy = layout.cover_size
         return cls(
             x=(layout.centre_x - 0.5 * sx - margin_xy, layout.centre_x + 0.5 * sx + margin_xy),
