@@ -54,9 +54,15 @@ def test_presets():
     assert preset("nominal") == DisturbanceConfig()
     with pytest.raises(KeyError, match="tool_wear"):
         preset("fog")
+    cam, wear = preset("camera"), preset("tool_wear")
+    assert 2.0 <= cam.camera_shift_mm <= 5.0 and 1.0 <= cam.camera_rotation_deg <= 3.0
+    assert 1.5 <= wear.tool_wear_max_mm <= 3.0
+    # "all" (the calibrated default) has every disturbance on, each milder than its own preset.
     allc = preset("all")
-    assert 2.0 <= allc.camera_shift_mm <= 5.0 and 1.0 <= allc.camera_rotation_deg <= 3.0
-    assert 1.5 <= allc.tool_wear_max_mm <= 3.0
+    assert 0.0 < allc.camera_shift_mm < cam.camera_shift_mm
+    assert 0.0 < allc.camera_rotation_deg < cam.camera_rotation_deg
+    assert 0.0 < allc.tool_wear_max_mm < wear.tool_wear_max_mm
+    assert allc.light_switch_prob > 0.0 and allc.light_intensity_jitter > 0.0
     assert 2.0 <= allc.coarse_sigma_mm <= 4.0
 
 

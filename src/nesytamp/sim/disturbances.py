@@ -158,7 +158,24 @@ PRESETS["coarse"] = DisturbanceConfig(**_COARSE)
 PRESETS["lighting"] = DisturbanceConfig(**_COARSE, **_LIGHTING)
 PRESETS["camera"] = DisturbanceConfig(**_COARSE, **_CAMERA)
 PRESETS["tool_wear"] = DisturbanceConfig(**_COARSE, **_TOOL_WEAR)
-PRESETS["all"] = DisturbanceConfig(**_COARSE, **_LIGHTING, **_CAMERA, **_TOOL_WEAR)
+# The default scenario of `nesytamp experiment`, calibrated once (docs/experiments.md,
+# "Calibration") so that iteration 0 on the pretrained models lands near the paper's: every
+# disturbance at once, each milder than its own preset. The camera's 3 mm / 2° made vision's
+# target_aim reject every correct alignment (almost every task ran to n_th, nothing to learn
+# from); 1 mm / 0.5° from task 30 biases it without blinding it. Lighting regimes stay within
+# 0.7-1.4x. Tool wear stops at 0.8 mm (near the socket's 1 mm capture tolerance): a drift
+# without bound outruns any learner that needs 75 samples per update.
+_ALL = dict(
+    _LIGHTING,
+    light_switch_intensity=(0.7, 1.4),
+    light_switch_off_prob=0.1,
+    camera_shift_mm=1.0,
+    camera_rotation_deg=0.5,
+    camera_onset_task=30,
+    tool_wear_mm_per_task=0.01,
+    tool_wear_max_mm=0.8,
+)
+PRESETS["all"] = DisturbanceConfig(**_COARSE, **_ALL)
 # Both modalities disturbed at once (issue 7): vision by lighting and the camera displacement,
 # force by 3x the nominal F/T noise (0.6 N per axis: a touch then stops a little early or late,
 # and now and then on noise alone), switched on with the camera displacement.
