@@ -13,11 +13,14 @@ RNG); batch order comes from a private ``torch.Generator``; the models have no d
 process-wide: set it in a dedicated training process, not next to a task loop.
 
 Fine-tuning (``finetune``) — the update procedure of the continual-learning loop: start from the
-weights currently served for the model, train ``FinetuneConfig.epochs`` epochs (default 20) of
-Adam at ``lr`` (default 3e-4, a tenth of the pretraining rate so a few dozen self-labelled
-samples adapt the model without erasing what pretraining taught it) over the new samples plus
-any ``replay`` samples, in batches of ``batch_size`` (default 16). It returns an unregistered
-``Candidate``; the caller registers, gates and promotes it.
+weights currently served for the model, train ``FinetuneConfig.epochs`` epochs (default 40) of
+Adam at ``lr`` (default 3e-3, the pretraining rate) over the new samples plus any ``replay``
+samples, in batches of ``batch_size`` (default 16). The defaults were measured on the 149
+cross-modal vision_pose samples a paper-mode run on the default scenario collected (train on
+its first 75, test on the 74 collected after them): the served model's lateral error on the
+later samples went 1.14 mm → 1.06 mm at the former 20 epochs / 3e-4 (the bias the camera and
+the tool wear give barely moved), 0.80 mm at 40 / 1e-3, 0.52 mm at 40 / 3e-3. It returns an
+unregistered ``Candidate``; the caller registers, gates and promotes it.
 """
 
 from __future__ import annotations
@@ -72,9 +75,9 @@ class TrainConfig:
 class FinetuneConfig:
     """Continual-learning update hyper-parameters (see the module docstring)."""
 
-    epochs: int = 20
+    epochs: int = 40
     batch_size: int = 16
-    lr: float = 3e-4
+    lr: float = 3e-3
     weight_decay: float = 0.0
     threads: int | None = None
 

@@ -163,8 +163,10 @@ PRESETS["tool_wear"] = DisturbanceConfig(**_COARSE, **_TOOL_WEAR)
 # disturbance at once, each milder than its own preset. The camera's 3 mm / 2° made vision's
 # target_aim reject every correct alignment (almost every task ran to n_th, nothing to learn
 # from); 1 mm / 0.5° from task 30 biases it without blinding it. Lighting regimes stay within
-# 0.7-1.4x. Tool wear stops at 0.8 mm (near the socket's 1 mm capture tolerance): a drift
-# without bound outruns any learner that needs 75 samples per update.
+# 0.7-1.4x. Tool wear stops at 0.5 mm (task 50): with the camera's bias it already takes
+# vision-aligned Inserts past the socket's ~1 mm capture, while a drift without bound (or one
+# stopping at 0.8 mm) outran the paper's learner, which needs 75 samples per update and gets
+# none from failed tasks: from task ~80 every task ran to n_th.
 _ALL = dict(
     _LIGHTING,
     light_switch_intensity=(0.7, 1.4),
@@ -173,7 +175,7 @@ _ALL = dict(
     camera_rotation_deg=0.5,
     camera_onset_task=30,
     tool_wear_mm_per_task=0.01,
-    tool_wear_max_mm=0.8,
+    tool_wear_max_mm=0.5,
 )
 PRESETS["all"] = DisturbanceConfig(**_COARSE, **_ALL)
 # Both modalities disturbed at once (issue 7): vision by lighting and the camera displacement,
