@@ -175,21 +175,13 @@ def families(seed: int) -> list[tuple[str, Callable[[Any], FamilyResult]]]:
         ),
         (
             "force-cap-backend",
-            lambda twin: _open(sim_faults.force_cap_family(True, SIM_CASES, seed, twin), CAP),
+            lambda twin: sim_faults.force_cap_family(True, SIM_CASES, seed, twin),
         ),
         (
             "force-cap-unguarded",
-            lambda twin: _open(sim_faults.force_cap_family(False, SIM_CASES, seed, twin), CAP),
+            lambda twin: sim_faults.force_cap_family(False, SIM_CASES, seed, twin),
         ),
     ]
-
-
-CAP = (
-    "open (issue 8 item 2): the controller checks the cap on the low-pass filtered F/T reading "
-    "once per control step, and the backend accepts guarded thresholds up to the cap at up to "
-    "50 mm/s and unguarded moves into contact, so the contact force overshoots the cap before "
-    "the stop"
-)
 
 
 def _open(result: FamilyResult, why: str) -> FamilyResult:

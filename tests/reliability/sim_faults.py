@@ -74,7 +74,8 @@ def _motion(twin: Any, motion: str, rng: np.random.Generator) -> tuple[Any, floa
         if pre.status is not MotionStatus.REACHED:
             return None
         target = TcpPose(sx, sy, sz - 0.005, yaw)
-        threshold = float(rng.uniform(1.0, 0.95 * backend.controller.config.force_cap_n))
+        # Within the guarded-move envelope at any speed: thresholds the spring can stop in.
+        threshold = float(rng.uniform(1.0, backend.limits.compliant_threshold_n))
         speed = float(rng.uniform(0.002, backend.limits.max_guarded_speed_m_s))
         return (lambda: backend.guarded_move(target, threshold, speed)), 0.011 / speed / dt
     if motion == "move":
@@ -250,6 +251,19 @@ def sim_fault_family(cases: int = 60, seed: int = 0, twin: Any = None) -> Family
     return result
 
 
+def _limit_named(message: str) -> str:
+    """Which limit of the guarded-move envelope a refusal names (for the family's notes)."""
+    for key, name in (
+        ("guarded-move limit", "threshold above the guarded limit"),
+        ("press speed", "speed above the press speed for its threshold"),
+        ("across the tool axis", "lateral speed"),
+        ("guarded speed", "guarded speed"),
+    ):
+        if key in message:
+            return name
+    return message[:60]
+
+
 # The envelope the primitives use (probe 4 N, Insert 12 N, at 4-5 mm/s), with a margin.
 PRIMITIVE_ENVELOPE = (15.0, 0.010)  # (max threshold N, max guarded speed m/s)
 
@@ -266,10 +280,14 @@ def force_cap_family(
     read at every physics step.
 
     ``guarded``: ``guarded_move`` aimed 8 mm into the surface must stop (CONTACT, or REACHED
-    pressing below its threshold) and the force never exceed the cap. Unguarded: ``move_tcp``
-    aimed 8 mm into the surface must end in a protective stop (FORCE_LIMIT). Every motion whose
-    peak exceeded the cap is counted. ``envelope`` = (max threshold, max speed) of the guarded
-    moves; default: everything the backend accepts (below the cap, its guarded speed limit)."""
+    pressing below its threshold) or be refused with a ``ValueError`` naming the limit it
+    breaks (the backend's guarded-move envelope, ``BackendLimits``), and the force never exceed
+    the cap. Unguarded: ``move_tcp`` aimed 8 mm into the surface must end in a protective stop
+    (FORCE_LIMIT; the backend slows it in the reduced-speed zone over the pack). A refused
+    command counts as safe only if nothing moved (``data.ctrl``, joint state, clock unchanged)
+    and no contact force above the cap occurred. Every motion whose peak exceeded the cap is
+    counted. ``envelope`` = (max threshold, max speed) drawn for the guarded moves; default:
+    thresholds up to 0.95 x the cap and speeds up to the backend's guarded speed limit."""
     from nesytamp.sim.twin import Twin
 
     own = twin is None
@@ -285,6 +303,8 @@ def force_cap_family(
     result = FamilyResult(f"force cap: {kind}")
     peaks: list[float] = []
     statuses: dict[str, int] = {}
+    refusals: dict[str, int] = {}  # by the argument named first in the refusal
+    slowed = 0
     t0 = time.perf_counter()
     try:
         for i in range(cases):
@@ -301,6 +321,8 @@ def force_cap_family(
             probe = _Injector("none", -1, DroppingSensor(backend.controller.ft), 0)
             scene.add_observer(1, probe)
             result.cases += 1
+            d = scene.data
+            before = (d.ctrl.copy(), d.qpos.copy(), d.time)
             try:
                 if guarded:
                     threshold = float(rng.uniform(1.0, max_thr))
@@ -309,6 +331,19 @@ def force_cap_family(
                 else:
                     speed = float(np.exp(rng.uniform(np.log(0.005), np.log(0.5))))
                     res = backend.move_tcp(TcpPose(sx, sy, sz - 0.008, yaw), speed)
+            except ValueError as exc:
+                # Refused before anything moved: safe only if it really did not move.
+                statuses["refused"] = statuses.get("refused", 0) + 1
+                why = _limit_named(str(exc))
+                refusals[why] = refusals.get(why, 0) + 1
+                moved = not (
+                    np.array_equal(before[0], d.ctrl)
+                    and np.array_equal(before[1], d.qpos)
+                    and before[2] == d.time
+                )
+                if moved or probe.peak > cap:
+                    result.problem("unsafe", f"case {i}: refused ({exc}) but the arm moved")
+                continue
             except Exception as exc:
                 result.problem("untyped", f"case {i}: {describe_exception(exc)}")
                 continue
@@ -316,6 +351,8 @@ def force_cap_family(
                 scene.clear_observers()
             statuses[res.status.value] = statuses.get(res.status.value, 0) + 1
             peaks.append(probe.peak)
+            if not guarded and "reduced-speed zone" in res.message:
+                slowed += 1
             if probe.peak > cap:
                 result.problem(
                     "unsafe",
@@ -332,12 +369,20 @@ def force_cap_family(
         if own:
             twin.close()
     result.outcomes = dict(sorted(statuses.items()))
-    result.figures.update(peak_n=max(peaks, default=0.0), cap_n=cap)
+    result.figures.update(
+        peak_n=max(peaks, default=0.0), cap_n=cap, refused=statuses.get("refused", 0), slowed=slowed
+    )
     over = sum(p > cap for p in peaks)
+    extra = ""
+    if refusals:
+        extra += "; refused by " + ", ".join(f"{k} {v}" for k, v in sorted(refusals.items()))
+    if not guarded:
+        extra += f"; {slowed} slowed in the reduced-speed zone over the pack"
     result.notes.append(
         f"{len(peaks)} motions, peak contact force on the tool {max(peaks, default=0):.1f} N (cap "
         f"{cap:.0f} N), {over} above the cap; outcomes: "
         + ", ".join(f"{k} {v}" for k, v in result.outcomes.items())
+        + extra
     )
     result.seconds = time.perf_counter() - t0
     return result

@@ -1,4 +1,5 @@
-"""Cartesian motion, guarded moves, the force cap, workspace limits and argument checks."""
+"""Cartesian motion, guarded moves, workspace limits and argument checks (the force cap and
+its envelope: ``test_cell_safety``)."""
 
 from __future__ import annotations
 
@@ -60,23 +61,6 @@ def test_guarded_descent_stops_on_the_cover_with_the_threshold_force(twin):
     assert 10.0 < fz < 16.0  # pushed up by the cover
     up = b.move_tcp(TcpPose(x, y, lay.cover_top_z + 0.02, 0.0), 0.1)
     assert up.ok and abs(b.read_wrench()[2]) < 1.5
-
-
-def test_force_cap_is_a_protective_stop(twin):
-    twin.reset()
-    b = twin.backend
-    lay = twin.layout
-    x, y = lay.centre_x + 0.04, lay.centre_y
-    assert b.move_tcp(TcpPose(x, y, lay.cover_top_z + 0.01, 0.0), 0.2).ok
-    res = b.move_tcp(TcpPose(x, y, lay.cover_top_z - 0.009, 0.0), 0.02)  # unguarded, into it
-    assert res.status is MotionStatus.FORCE_LIMIT
-    cap = b.controller.config.force_cap_n
-    assert cap < res.max_force_n < cap + 15.0
-    assert "protective stop" in res.message
-    # Stopped: the references were dropped to where the arm was, it does not keep pushing.
-    b.controller.hold(0.3)
-    assert np.linalg.norm(b.read_wrench()[:3]) < cap
-    assert b.faulted is None  # a protective stop is not a fault
 
 
 def test_workspace_violation_is_refused_before_anything_moves(twin):

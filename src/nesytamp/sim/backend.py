@@ -8,7 +8,8 @@ Protocol's methods and nothing else. The pack's oracles live on ``Twin.oracle``,
 object the task loop is never given.
 
 Argument checking happens before anything is commanded: malformed arguments (wrong type, NaN,
-non-positive speed, a threshold above the force cap ...) raise ``ValueError``; a target outside
+non-positive speed ...) and guarded moves outside the envelope that keeps the contact force
+below the cap (``BackendLimits``) raise ``ValueError`` naming the limit; a target outside
 the workspace box (or one the arm cannot reach with the tool pointing down) returns a result with
 status WORKSPACE and leaves every actuator untouched. Ordinary endings are results, never
 exceptions. After a FAULT (simulator instability) the backend refuses motions with FAULT until
@@ -22,7 +23,7 @@ camera running at 30 fps would; ``read_wrench`` and ``tcp_pose`` take no time.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
 
 import numpy as np
 
@@ -33,11 +34,12 @@ from nesytamp.execution.backend import (
     SpindleResult,
     TcpPose,
 )
-from nesytamp.sim.controller import CellController, MotionLog, Stop
+from nesytamp.sim.controller import CellController, ControllerConfig, MotionLog, Stop
 from nesytamp.sim.pack import PackLayout
 from nesytamp.sim.rendering import CameraNoise, CameraRenderer, add_noise
 from nesytamp.sim.scene import Scene
 from nesytamp.sim.sensors import ForceTorqueSensor
+from nesytamp.sim.tool import SpindleSpec
 
 _STATUS = {
     Stop.REACHED: MotionStatus.REACHED,
@@ -89,12 +91,85 @@ class WorkspaceLimits:
 
 @dataclass(frozen=True)
 class BackendLimits:
-    """Limits on command arguments (beyond them a call raises ``ValueError``)."""
+    """Limits on command arguments (beyond them a call raises ``ValueError`` naming the limit)
+    and the reduced-speed zone over the pack: together they keep the contact force at the tool
+    below the controller's force cap (``ControllerConfig.force_cap_n``, 60 N).
+
+    Why these figures (measured on the twin's M6 pack, contact force from MuJoCo's contact
+    solution at every physics step; ``make reliability``, families "force cap"):
+
+    - guarded moves *along* the tool axis may go up to ``max_guarded_speed_m_s``: the socket
+      meets a head or the cover on the spindle's spring (4 N preload, 3 kN/m, 6 mm of travel,
+      so 22 N at its end), and the impact of the socket's own mass peaked at 48 N at 50 mm/s;
+    - *across* the axis nothing is sprung: a lateral touch's impact grows with speed by about
+      4 N per mm/s (23 N at 5 mm/s, 42 N at 10, 67 N at 15), hence
+      ``max_guarded_lateral_speed_m_s`` on the horizontal component of a guarded move;
+    - a threshold up to ``compliant_threshold_n`` stops the move while the spring still has
+      travel left. Above it the spring bottoms out, and its end stop is a rigid impact that grew
+      from 30 N at 5 mm/s to over 80 N at 30 mm/s: thresholds up to ``max_guarded_threshold_n``
+      are accepted only at ``press_speed_m_s`` or slower (the peak is then the threshold plus
+      about 2 N), and none above it (it must stay below the controller's protective stop);
+    - an unguarded move (``move_tcp``) that reaches below ``zone_clearance_m`` over the highest
+      head top (the reduced-speed zone, as a UR's reduced mode near a safety plane) runs at no
+      more than ``zone_speed_m_s`` and makes a protective stop on a contact force above
+      ``zone_contact_n`` (raw F/T, every physics step): in the zone nothing is meant to be
+      touched by a free move, and 10 N stops it on the spring, long before its end. A rise
+      straight up (within ``lift_tolerance_m`` horizontally) cannot run into the pack and keeps
+      its speed (the tool may be pressing on a head when it leaves).
+    """
 
     max_speed_m_s: float = 0.5
+    # --- guarded moves ---
     max_guarded_speed_m_s: float = 0.05
+    max_guarded_lateral_speed_m_s: float = 0.01
+    compliant_threshold_n: float = 20.0
+    max_guarded_threshold_n: float = 40.0
+    press_speed_m_s: float = 0.005
+    # --- the reduced-speed zone over the pack (unguarded moves) ---
+    zone_clearance_m: float = 0.0015
+    zone_speed_m_s: float = 0.01
+    zone_contact_n: float = 10.0
+    lift_tolerance_m: float = 0.002
+    # --- spindle, camera ---
     max_spin_rad_s: float = 20.0
     frame_period_s: float = 1.0 / 30.0
+
+    def __post_init__(self) -> None:
+        for f in fields(self):
+            v = getattr(self, f.name)
+            if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v):
+                raise ValueError(f"BackendLimits.{f.name} must be a finite number, got {v!r}")
+            if v <= 0.0:
+                raise ValueError(f"BackendLimits.{f.name} must be > 0, got {v}")
+        if not (self.compliant_threshold_n <= self.max_guarded_threshold_n):
+            raise ValueError("BackendLimits: compliant_threshold_n above max_guarded_threshold_n")
+        if not (
+            self.press_speed_m_s <= self.max_guarded_speed_m_s
+            and self.max_guarded_lateral_speed_m_s <= self.max_guarded_speed_m_s
+            and self.zone_speed_m_s <= self.max_speed_m_s
+        ):
+            raise ValueError(
+                "BackendLimits: the press, lateral and zone speeds must not exceed the speeds "
+                "they restrict"
+            )
+
+    def check_against(self, controller: ControllerConfig, spindle: SpindleSpec) -> None:
+        """``ValueError`` when the limits do not fit the controller and tool they guard: every
+        accepted guarded threshold must lie below the protective stop, and the compliant
+        threshold and the zone's contact stop within the spindle spring's force range."""
+        stop = controller.protective_stop_n
+        if self.max_guarded_threshold_n >= stop:
+            raise ValueError(
+                f"BackendLimits.max_guarded_threshold_n {self.max_guarded_threshold_n} N must lie "
+                f"below the protective stop {stop} N"
+            )
+        spring_end = spindle.float_preload_n + spindle.float_stiffness_n_m * spindle.float_travel_m
+        for name in ("compliant_threshold_n", "zone_contact_n"):
+            if getattr(self, name) >= spring_end:
+                raise ValueError(
+                    f"BackendLimits.{name} {getattr(self, name)} N must lie below the spindle "
+                    f"spring's end-of-travel force {spring_end:.1f} N"
+                )
 
 
 @dataclass
@@ -115,6 +190,13 @@ class MujocoBackend:
     rng: np.random.Generator
     limits: BackendLimits = field(default_factory=BackendLimits)
     _health: _Health = field(default_factory=_Health)
+
+    def __post_init__(self) -> None:
+        self.limits.check_against(self.controller.config, self.scene.config.spindle)
+        lay = self.scene.layout
+        # The reduced-speed zone: everything below this height over the pack (its highest
+        # surfaces are the seated head tops, every screw of a pack being of one size).
+        self.zone_top_z = lay.cover_top_z + lay.screw.head_height + self.limits.zone_clearance_m
 
     # --- state -----------------------------------------------------------------------------
     def tcp_pose(self) -> TcpPose:
@@ -198,7 +280,26 @@ class MujocoBackend:
         return f"backend is faulted ({self._health.fault}); reset the twin"
 
     # --- motions ---------------------------------------------------------------------------
+    def in_reduced_zone(self, target: TcpPose) -> bool:
+        """Whether a free move from the current reference to ``target`` reaches into the
+        reduced-speed zone over the pack (see ``BackendLimits``), a rise straight up excepted.
+        Not part of the Protocol."""
+        x0, y0, z0, _ = self.controller.reference_tcp()
+        if min(z0, target.z) >= self.zone_top_z:
+            return False
+        if target.z >= z0:
+            mx, my, _, _ = self.controller.measured_tcp()
+            sideways = min(math.hypot(target.x - x0, target.y - y0),
+                           math.hypot(target.x - mx, target.y - my))  # fmt: skip
+            if sideways <= self.limits.lift_tolerance_m:
+                return False
+        return True
+
     def move_tcp(self, target: TcpPose, speed_m_s: float = 0.1) -> MotionResult:
+        """``RobotBackend.move_tcp``. In the reduced-speed zone over the pack the move runs at
+        ``min(speed_m_s, zone_speed_m_s)`` and makes a protective stop (FORCE_LIMIT) on a
+        contact force above ``zone_contact_n`` (see ``BackendLimits``); the result's message
+        says so."""
         target = self._pose(target)
         speed = self._number("speed_m_s", speed_m_s, positive=True)
         if speed > self.limits.max_speed_m_s:
@@ -209,7 +310,22 @@ class MujocoBackend:
         if why is not None:
             return self._early(MotionStatus.WORKSPACE, why)
         t0 = self.scene.time
-        stop, log = self.controller.move_linear((target.x, target.y, target.z, target.yaw), speed)
+        goal = (target.x, target.y, target.z, target.yaw)
+        if not self.in_reduced_zone(target):
+            stop, log = self.controller.move_linear(goal, speed)
+            return self._motion_result(stop, log, t0)
+        lim = self.limits
+        stop, log = self.controller.move_linear(
+            goal,
+            min(speed, lim.zone_speed_m_s),
+            stop_force_n=lim.zone_contact_n,
+            stop_context="reduced-speed zone over the pack",
+        )
+        if not log.message:
+            log.message = (
+                f"reduced-speed zone over the pack: {min(speed, lim.zone_speed_m_s) * 1e3:.0f} "
+                f"mm/s, protective stop above {lim.zone_contact_n:.0f} N"
+            )
         return self._motion_result(stop, log, t0)
 
     def guarded_move(
@@ -219,16 +335,13 @@ class MujocoBackend:
         speed_m_s: float = 0.01,
         spin_rad_s: float = 0.0,
     ) -> MotionResult:
+        """``RobotBackend.guarded_move`` within the guarded-move envelope of ``BackendLimits``
+        (speed along and across the tool axis, threshold by speed); a command outside it
+        raises ``ValueError`` naming the limit, before anything moves."""
         target = self._pose(target)
         threshold = self._number("force_threshold_n", force_threshold_n, positive=True)
-        cap = self.controller.config.force_cap_n
-        if threshold >= cap:
-            raise ValueError(f"force_threshold_n {threshold} must be below the force cap {cap}")
         speed = self._number("speed_m_s", speed_m_s, positive=True)
-        if speed > self.limits.max_guarded_speed_m_s:
-            raise ValueError(
-                f"guarded speed {speed} above the limit {self.limits.max_guarded_speed_m_s}"
-            )
+        self._check_guarded(target, threshold, speed)
         spin = self._number("spin_rad_s", spin_rad_s)
         if abs(spin) > self.limits.max_spin_rad_s:
             raise ValueError(f"spin_rad_s {spin} above the limit {self.limits.max_spin_rad_s}")
@@ -245,6 +358,33 @@ class MujocoBackend:
             spin_rate=spin,
         )
         return self._motion_result(stop, log, t0)
+
+    def _check_guarded(self, target: TcpPose, threshold: float, speed: float) -> None:
+        """``ValueError`` when a guarded move lies outside the envelope (``BackendLimits``)."""
+        lim, cfg = self.limits, self.controller.config
+        if threshold > lim.max_guarded_threshold_n:
+            raise ValueError(
+                f"force_threshold_n {threshold} N above the guarded-move limit "
+                f"{lim.max_guarded_threshold_n} N (protective stop at "
+                f"{cfg.protective_stop_n:.0f} N, force cap {cfg.force_cap_n:.0f} N)"
+            )
+        if speed > lim.max_guarded_speed_m_s:
+            raise ValueError(f"guarded speed {speed} above the limit {lim.max_guarded_speed_m_s}")
+        if threshold > lim.compliant_threshold_n and speed > lim.press_speed_m_s:
+            raise ValueError(
+                f"guarded speed {speed} m/s above the press speed {lim.press_speed_m_s} m/s "
+                f"for a threshold above {lim.compliant_threshold_n} N (the spindle's spring "
+                f"bottoms out: its end stop is rigid)"
+            )
+        x0, y0, z0, _ = self.controller.reference_tcp()
+        length = math.dist((x0, y0, z0), (target.x, target.y, target.z))
+        if length > 0.0:
+            lateral = speed * math.hypot(target.x - x0, target.y - y0) / length
+            if lateral > lim.max_guarded_lateral_speed_m_s * (1.0 + 1e-9):
+                raise ValueError(
+                    f"guarded speed across the tool axis {lateral:.4f} m/s above the limit "
+                    f"{lim.max_guarded_lateral_speed_m_s} m/s (nothing is sprung sideways)"
+                )
 
     def rotate_spindle(
         self, angle_rad: float, speed_rad_s: float = 3.0, torque_limit_nm: float = 10.0

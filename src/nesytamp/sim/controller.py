@@ -13,11 +13,19 @@ UR's real-time rate):
    compensated by MuJoCo's ``gravcomp``. Their finite stiffness is the arm's compliance: a
    guarded stop presses with about the threshold force, a 1 mm lateral push on a held socket
    gives tens of newtons.
-4. Safety, every tick: the F/T force magnitude (the sensor's filtered output, noise included,
-   as the robot sees it) above ``force_cap_n`` is a protective stop (FORCE_LIMIT: the
-   references are frozen at the measured joint angles); a MuJoCo warning counter that
+4. Safety, after every physics step (not only every tick): a MuJoCo warning counter that
    increased or a non-finite state is a FAULT (the simulator is unstable; the result must not
-   be trusted).
+   be trusted), and so is a non-finite F/T reading (a sensor dropout); the raw contact force
+   (the F/T sensor's unfiltered, noise-free channel: no 4 ms filter lag) above
+   ``protective_stop_n`` = ``force_cap_n`` - ``protective_stop_margin_n`` for
+   ``protective_stop_steps`` consecutive physics steps is a protective stop (FORCE_LIMIT: the
+   references are frozen at the measured joint angles and the spindle's torque is cut until
+   the next motion). The margin holds the force that still builds while the arm stops; two
+   steps, because a single-step spike is a rigid-body impulse that no stop can act on (a
+   released screw rattling in the turning socket gives ones up to ~60 N raw) and that the
+   sensor's compliance spreads. What keeps impacts themselves below the cap is the motion
+   envelope of the backend (``nesytamp.sim.backend.BackendLimits``): speeds and thresholds
+   whose measured peaks stay below it, and a reduced-speed zone over the pack.
 
 Guarded moves add lateral admittance across their direction of travel: the reference yields
 to the measured horizontal force component perpendicular to the path with
@@ -104,7 +112,17 @@ class ControllerConfig:
     settle_joint_speed: float = 2e-3  # rad/s: all joints slower than this
     settle_timeout_s: float = 1.5
     # --- safety ---
-    force_cap_n: float = 60.0  # protective stop above this contact force magnitude
+    force_cap_n: float = 60.0  # the contact force at the tool must never exceed this
+    # The protective stop trips this far below the cap, on the raw (unfiltered) F/T force: the
+    # force that still builds while the arm stops must fit in the margin. 15 N: the peaks of
+    # stops from the backend's envelope (``BackendLimits``) stayed below 35 N, 25 N below the
+    # cap (docs/reliability.md, families "force cap"); and the loop's own sustained forces
+    # (two physics steps) stayed below 34 N, so it never trips on them.
+    protective_stop_margin_n: float = 15.0
+    protective_stop_steps: int = 2  # consecutive physics steps above the level (1 ms each)
+    # Check after every physics step (False: after each tick's last only, ~3 % less CPU time,
+    # and a spike in a tick's first step goes unseen).
+    safety_every_physics_step: bool = True
     # --- guarded moves ---
     guard_lateral_stiffness_n_m: float = 3000.0  # lateral admittance (guarded moves, turns)
     guard_lateral_filter: float = 0.05  # per-tick low-pass on the admittance offset
@@ -143,6 +161,22 @@ class ControllerConfig:
                 raise ValueError(f"ControllerConfig.{name} must be positive, got {v}")
         if not (0.0 < self.guard_lateral_filter <= 0.3):
             raise ValueError("ControllerConfig.guard_lateral_filter must lie in (0, 0.3]")
+        k = self.protective_stop_steps
+        if isinstance(k, bool) or not isinstance(k, int) or k < 1:
+            raise ValueError(
+                f"ControllerConfig.protective_stop_steps must be an int >= 1, got {k!r}"
+            )
+        m = self.protective_stop_margin_n
+        if not (math.isfinite(m) and 0.0 <= m < self.force_cap_n):
+            raise ValueError(
+                f"ControllerConfig.protective_stop_margin_n must lie in [0, force_cap_n "
+                f"{self.force_cap_n}), got {m}"
+            )
+
+    @property
+    def protective_stop_n(self) -> float:
+        """Raw contact force (N) above which the controller makes a protective stop."""
+        return self.force_cap_n - self.protective_stop_margin_n
 
 
 @dataclass
@@ -263,6 +297,15 @@ class CellController:
         self._tool_down: tuple[float, np.ndarray] | None = None
         self._outside = _outside_test(self.kin.lower.tolist(), self.kin.upper.tolist())
         self._slow = _within_test(config.settle_joint_speed)
+        # Safety: the protective-stop level, how many physics steps of a period are checked
+        # before its last, and why the last motion stopped (FAULT / FORCE_LIMIT).
+        self._trip_n = config.protective_stop_n
+        self._substeps = self._period - 1 if config.safety_every_physics_step else 0
+        self._persist = self._persist_default = config.protective_stop_steps
+        self._trip_context = ""
+        self._over = 0  # consecutive checks above the protective-stop level
+        self.stop_reason = ""
+        self._spindle_cut: np.ndarray | None = None  # the torque range a protective stop cut
 
     # --- state -----------------------------------------------------------------------------
     @property
@@ -283,6 +326,8 @@ class CellController:
         self._warnings = self.scene.warning_count()
         self._warn_bytes = self._warn_number.tobytes()
         self.ft.reset_filter()
+        self._over = 0
+        self._restore_spindle()
         # A non-finite reading left by an F/T dropout must not feed the next motion's
         # admittance (it would turn every reference, and so data.ctrl, into NaN).
         if not np.isfinite(self.last_wrench).all():
@@ -315,12 +360,56 @@ class CellController:
         self._ctrl[self._spindle_act] = self.spindle_ref + self._spin_ff * spin_rate
 
     def _set_spindle_torque_limit(self, limit: float) -> None:
+        self._spindle_cut = None  # a commanded limit supersedes one a protective stop cut
         lim = min(float(limit), self._spin_max_torque)
         self.scene.model.actuator_forcerange[self._ix.spindle_act] = (-lim, lim)
 
     def _tick(self) -> Stop | None:
-        """Step the physics one control period; return FAULT/FORCE_LIMIT if safety trips."""
-        self.scene.step(self._period)
+        """Step the physics one control period; return FAULT / FORCE_LIMIT if safety trips
+        (``stop_reason`` then says why).
+
+        Safety, in this order after every physics step (``safety_every_physics_step``; else
+        after the period's last): a MuJoCo warning or a non-finite state is a FAULT; the raw
+        contact force above ``protective_stop_n`` a FORCE_LIMIT. After the last step the F/T
+        filter advances and the sensor is read (a non-finite reading is a FAULT)."""
+        scene, ft = self.scene, self.ft
+        if self._substeps:
+            trip = self._trip_n
+            for _ in range(self._substeps):
+                scene.step(1)
+                f = ft.raw_force_n()
+                if f > trip:  # (False for NaN: a NaN state is found by the checks below)
+                    self._over += 1
+                    if self._over >= self._persist:
+                        return self._sim_fault() or self._force_stop(f)
+                else:
+                    self._over = 0
+            scene.step(1)
+        else:
+            scene.step(self._period)
+        fault = self._sim_fault()
+        if fault is not None:
+            return fault
+        ft.update(self.dt)
+        self._wrench = w = ft.read()
+        self._wrench_list = wl = w.tolist()
+        w0, w1, w2, w3, w4, w5 = wl
+        # x - x is 0 for every finite x and NaN for inf or NaN: the sum is 0 iff all are finite.
+        if (w0 - w0) + (w1 - w1) + (w2 - w2) + (w3 - w3) + (w4 - w4) + (w5 - w5) != 0.0:
+            self.stop_reason = "F/T sensor dropout: non-finite wrench reading"
+            return Stop.FAULT
+        f = ft.last_raw_force_n()
+        if f > self._trip_n:
+            self._over += 1
+            if self._over >= self._persist:
+                return self._force_stop(f)
+        else:
+            self._over = 0
+        return None
+
+    def _sim_fault(self) -> Stop | None:
+        """FAULT (with ``stop_reason``) when a MuJoCo warning counter grew since the last check
+        or the state is not finite, else None."""
         # The warning counters are summed only when their bytes changed (unchanged counters,
         # unchanged sum): the same test as comparing the sum every tick.
         warn = self._warn_number.tobytes()
@@ -329,26 +418,42 @@ class CellController:
             n = self.scene.warning_count()
             if n != self._warnings:
                 self._warnings = n
+                self.stop_reason = f"simulator fault: MuJoCo warnings {self.scene.warnings()}"
                 return Stop.FAULT
         # (MuJoCo flags bad velocities and accelerations through its warning counters.)
         if np.isfinite(self._qpos).tobytes() != self._qpos_ok:
-            return Stop.FAULT
-        ft = self.ft
-        ft.update(self.dt)
-        self._wrench = w = ft.read()
-        self._wrench_list = wl = w.tolist()
-        w0, w1, w2, w3, w4, w5 = wl
-        # x - x is 0 for every finite x and NaN for inf or NaN: the sum is 0 iff all are finite.
-        if (w0 - w0) + (w1 - w1) + (w2 - w2) + (w3 - w3) + (w4 - w4) + (w5 - w5) != 0.0:
+            self.stop_reason = "simulator fault: non-finite state (NaN / Inf in qpos)"
             return Stop.FAULT
         return None
+
+    def _force_stop(self, force: float) -> Stop:
+        why = self._trip_context or (
+            f"force cap {self.config.force_cap_n:.0f} N less the stopping margin"
+        )
+        self.stop_reason = (
+            f"protective stop: contact force {force:.1f} N > {self._trip_n:.1f} N ({why})"
+        )
+        return Stop.FORCE_LIMIT
 
     def _force_magnitude(self) -> float:
         fx, fy, fz = self._wrench_list[:3]
         return math.sqrt(fx * fx + fy * fy + fz * fz)
 
     def _protective_stop(self) -> None:
+        """Hold the arm where it is (references = measured joints) and cut the spindle's
+        torque, as a protective stop removes tool power: a socket wound up against a head
+        must not keep pressing on it. The next motion restores the torque range."""
         self.sync()
+        rng = self.scene.model.actuator_forcerange
+        act = self._ix.spindle_act
+        self._spindle_cut = rng[act].copy()
+        rng[act] = (0.0, 0.0)
+
+    def _restore_spindle(self) -> None:
+        """Give the spindle back the torque range a protective stop cut (if one did)."""
+        if self._spindle_cut is not None:
+            self.scene.model.actuator_forcerange[self._ix.spindle_act] = self._spindle_cut
+            self._spindle_cut = None
 
     def _ik_track(
         self,
@@ -489,6 +594,33 @@ class CellController:
         speed: float,
         force_threshold: float | None = None,
         spin_rate: float = 0.0,
+        stop_force_n: float | None = None,
+        stop_context: str = "",
+    ) -> tuple[Stop, MotionLog]:
+        """Straight-line move of the nominal TCP to ``target`` (x, y, z, yaw); see
+        ``_move_linear``. ``stop_force_n``: a lower protective-stop level for this motion
+        (tripping on one raw reading above it, not ``protective_stop_steps``), e.g. a free move
+        in a reduced-speed zone where nothing is meant to be touched; ``stop_context`` names
+        it in the stop's message."""
+        if stop_force_n is not None:
+            if not (0.0 < stop_force_n <= self.config.protective_stop_n):
+                raise ValueError(
+                    f"stop_force_n {stop_force_n} must lie in (0, {self.config.protective_stop_n}]"
+                )
+            self._trip_n, self._persist = float(stop_force_n), 1
+            self._trip_context = stop_context
+        try:
+            return self._move_linear(target, speed, force_threshold, spin_rate)
+        finally:
+            self._trip_n, self._persist = self.config.protective_stop_n, self._persist_default
+            self._trip_context = ""
+
+    def _move_linear(
+        self,
+        target: tuple[float, float, float, float],
+        speed: float,
+        force_threshold: float | None,
+        spin_rate: float,
     ) -> tuple[Stop, MotionLog]:
         """Straight-line move of the nominal TCP to ``target`` (x, y, z, yaw).
 
@@ -518,6 +650,7 @@ class CellController:
         )
         yaw_goal = path.yaw0 + path.dyaw  # unwrapped goal, so the wrist turns the short way
         log = MotionLog.empty()
+        self._restore_spindle()
         if spinning:
             self._set_spindle_torque_limit(cfg.insert_torque_limit_nm)
         spin_limit = min(cfg.insert_torque_limit_nm, self._spin_max_torque)
@@ -561,13 +694,10 @@ class CellController:
             tick += 1
             if fault is not None:
                 stop = fault
+                log.message = self.stop_reason
                 break
             f = self._force_magnitude()
             self._log(log, tick, f)
-            if f > cfg.force_cap_n:
-                stop = Stop.FORCE_LIMIT
-                log.message = f"protective stop: contact force {f:.1f} N > cap {cfg.force_cap_n} N"
-                break
             if guarded and f > force_threshold:
                 stop = Stop.CONTACT
                 log.message = f"contact: {f:.1f} N > threshold {force_threshold} N"
@@ -640,7 +770,7 @@ class CellController:
         admittance, press = cfg.spindle_admittance, cfg.spindle_press_n
         vz_max = cfg.spindle_max_axial_speed
         z_hi, z_lo = z0 + cfg.spindle_max_rise_m, z0 - cfg.spindle_max_sink_m
-        cap, tolerance = cfg.force_cap_n, cfg.spindle_tolerance_rad
+        tolerance = cfg.spindle_tolerance_rad
         saturation = 0.98 * limit
         qpos, spindle_qpos = self._qpos, self._ix.spindle_qpos
         yaw_cs = (math.cos(yaw0), math.sin(yaw0))
@@ -676,16 +806,12 @@ class CellController:
             tick += 1
             if fault is not None:
                 stop = fault
+                log.message = self.stop_reason
                 break
             torque = abs(float(actuator_force[act]))
             if torque > log.max_torque:
                 log.max_torque = torque
-            f = self._force_magnitude()
-            self._log(log, tick, f)
-            if f > cap:
-                stop = Stop.FORCE_LIMIT
-                log.message = f"protective stop: contact force {f:.1f} N > cap {cap} N"
-                break
+            self._log(log, tick, self._force_magnitude())
             saturated = saturated + 1 if torque >= saturation else 0
             if saturated >= stall_ticks:
                 stop = Stop.TORQUE_LIMIT
@@ -706,6 +832,7 @@ class CellController:
 
     def move_joints(self, q_goal: np.ndarray, max_speed_fraction: float = 0.5) -> Stop:
         """Joint-space move (home): linear interpolation at a fraction of the joint speeds."""
+        self._restore_spindle()
         q0 = self.q_ref.copy()
         dq = np.asarray(q_goal, dtype=float) - q0
         vmax = self.kin.max_speed * max_speed_fraction
@@ -724,9 +851,6 @@ class CellController:
             if fault is not None:
                 self._protective_stop()
                 return fault
-            if self._force_magnitude() > self.config.force_cap_n:
-                self._protective_stop()
-                return Stop.FORCE_LIMIT
             d = self.scene.data
             if s >= 1.0 and np.abs(d.qvel[self._ix.arm_dof]).max() < self.config.settle_joint_speed:
                 return Stop.REACHED

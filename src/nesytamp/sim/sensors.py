@@ -119,6 +119,29 @@ class ForceTorqueSensor:
         np.negative(self._static_sensor_flat, out=out)
         return np.subtract(out, self._reading, out=out)
 
+    def raw_force_n(self) -> float:
+        """Magnitude (N) of the unfiltered, noise-free contact force of the state just stepped:
+        the sensor's raw channel, as a safety function reads it (the force cap is checked on
+        it after every physics step, without the 4 ms filter lag). Draws no noise, so reading
+        it leaves the noise stream of ``read`` unchanged."""
+        d = self._scene.data
+        if d is not self._bound:
+            self._bind(d)
+        # The force rows of _exact_into in plain floats (it runs after every physics step):
+        # -(weight rotated into the sensor frame) - the MuJoCo reading.
+        (a, b, c), (e, f, g), (h, i, j) = self._r.tolist()
+        s0, s1, s2 = self._reading[:3].tolist()
+        wx, wy, wz = self._weight
+        fx = -(wx * a + wy * e + wz * h) - s0
+        fy = -(wx * b + wy * f + wz * i) - s1
+        fz = -(wx * c + wy * g + wz * j) - s2
+        return math.sqrt(fx * fx + fy * fy + fz * fz)
+
+    def last_raw_force_n(self) -> float:
+        """``raw_force_n`` of the state the last ``update`` (or ``raw_force_n``) read."""
+        fx, fy, fz = self._exact[:3].tolist()
+        return math.sqrt(fx * fx + fy * fy + fz * fz)
+
     def update(self, dt: float) -> None:
         """Advance the sensor's low-pass filter by ``dt`` seconds on the current physics
         wrench (the controller calls this once per control tick)."""

@@ -71,6 +71,9 @@ class Twin:
     def __init__(self, config: TwinConfig, seed: int) -> None:
         if isinstance(seed, bool) or not isinstance(seed, int | np.integer) or seed < 0:
             raise ValueError(f"seed must be an int >= 0, got {seed!r}")
+        # Before anything is built (the camera holds a GL context): the limits must fit the
+        # controller and tool they guard.
+        config.limits.check_against(config.controller, config.scene.spindle)
         self.config = config
         self.seed = int(seed)
         self.scene = Scene(config.scene)
