@@ -73,7 +73,7 @@ from nesytamp.learning.updater import UpdateStatus, perception_updater
 from nesytamp.perception.checkpoint import code_version
 from nesytamp.perception.registry import ModelRegistry
 from nesytamp.perception.store import SensorStore
-from nesytamp.perception.training import FinetuneConfig
+from nesytamp.perception.training import FinetunePolicy
 
 ROOT = Path(__file__).resolve().parent.parent
 PRETRAINED = ROOT / "runs" / "pretrain"
@@ -576,11 +576,13 @@ def _updates_section(
     inst: Instrumented, rows75: list[tuple[str, int, int, float, float]]
 ) -> list[str]:
     ups = inst.updates
-    cfg = FinetuneConfig()
+    pol = FinetunePolicy()
     lines = [
         "",
         f"Background updates during the loop ({len(ups)}, threshold {THRESHOLD}; default "
-        f"`FinetuneConfig`: epochs {cfg.epochs}, batch {cfg.batch_size}, lr {cfg.lr:g}). "
+        f"`FinetunePolicy`: pose models {pol.pose.epochs} epochs at lr {pol.pose.lr:g}, "
+        f"classifiers {pol.classifier.epochs} at {pol.classifier.lr:g}, batch "
+        f"{pol.pose.batch_size}). "
         "*update* = the updater's whole update (snapshot, featurise, fine-tune, register, "
         "promote, lineage), wall; *CPU* = the update thread's CPU time plus that of the threads "
         "born while it ran (its torch/OpenMP team, from /proc; 10 ms resolution); *tasks "

@@ -58,7 +58,12 @@ from typing import Any, Protocol
 
 from nesytamp.learning.buffer import SampleBuffer, StoredSample, UpdateRecord
 from nesytamp.learning.samples import Sample
-from nesytamp.perception.training import FinetuneConfig, HeldOutEvaluator, finetune
+from nesytamp.perception.training import (
+    FinetuneConfig,
+    FinetunePolicy,
+    HeldOutEvaluator,
+    finetune,
+)
 
 
 class Trainer(Protocol):
@@ -463,13 +468,14 @@ def perception_updater(
     store: Any,
     threshold: int = 75,
     gate: bool = False,
-    cfg: FinetuneConfig | None = None,
+    cfg: FinetuneConfig | FinetunePolicy | None = None,
     seed: int = 0,
     **options: Any,
 ) -> ContinualUpdater:
-    """The shipped wiring: ``perception.training.finetune`` as the trainer, ``FinetuneConfig``
-    (its defaults unless ``cfg``) and, for the gate, ``HeldOutEvaluator`` on the same registry
-    and sensor store. ``options`` go to ``ContinualUpdater`` (replay, models, ...)."""
+    """The shipped wiring: ``perception.training.finetune`` as the trainer, ``FinetunePolicy``
+    (per model kind; or ``cfg`` for every model) and, for the gate, ``HeldOutEvaluator`` on the
+    same registry and sensor store. ``options`` go to ``ContinualUpdater`` (replay, models,
+    ...)."""
     return ContinualUpdater(
         buffer,
         registry,
@@ -477,7 +483,7 @@ def perception_updater(
         store,
         threshold,
         gate,
-        cfg=cfg if cfg is not None else FinetuneConfig(),
+        cfg=cfg if cfg is not None else FinetunePolicy(),
         seed=seed,
         evaluator=HeldOutEvaluator(registry, store) if gate else None,
         **options,

@@ -276,8 +276,11 @@ def load_checkpoint(
         raise CheckpointError(card_path, f"card is for model {card.model!r}, not {spec.name!r}")
     want_spec = spec.card_info()
     if dict(card.spec) != want_spec:
+        missing = object()  # a key absent on one side differs even when the other holds None
         diff = sorted(
-            k for k in set(want_spec) | set(card.spec) if card.spec.get(k) != want_spec.get(k)
+            k
+            for k in set(want_spec) | set(card.spec)
+            if card.spec.get(k, missing) != want_spec.get(k, missing)
         )
         raise CheckpointError(
             card_path, f"card's model spec differs from {spec.name}'s current spec in {diff}"

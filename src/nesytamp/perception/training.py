@@ -13,14 +13,23 @@ RNG); batch order comes from a private ``torch.Generator``; the models have no d
 process-wide: set it in a dedicated training process, not next to a task loop.
 
 Fine-tuning (``finetune``) — the update procedure of the continual-learning loop: start from the
-weights currently served for the model, train ``FinetuneConfig.epochs`` epochs (default 40) of
-Adam at ``lr`` (default 3e-3, the pretraining rate) over the new samples plus any ``replay``
-samples, in batches of ``batch_size`` (default 16). The defaults were measured on the 149
-cross-modal vision_pose samples a paper-mode run on the default scenario collected (train on
-its first 75, test on the 74 collected after them): the served model's lateral error on the
-later samples went 1.14 mm → 1.06 mm at the former 20 epochs / 3e-4 (the bias the camera and
-the tool wear give barely moved), 0.80 mm at 40 / 1e-3, 0.52 mm at 40 / 3e-3. It returns an
-unregistered ``Candidate``; the caller registers, gates and promotes it.
+weights currently served for the model and train Adam over the new samples plus any ``replay``
+samples, in batches of ``batch_size`` (16), with the ``FinetuneConfig`` that
+``FinetunePolicy`` gives the model's task:
+
+- pose estimators (regression on cross-modal labels, which are as good as the other modality's
+  estimate): 40 epochs at 3e-3, the pretraining rate. Measured on the 149 cross-modal
+  vision_pose samples a paper-mode run on the default scenario collected (train on its first
+  75, test on the 74 collected after them): the served model's lateral error on the later
+  samples went 1.14 mm → 1.06 mm at 20 epochs / 3e-4 (the bias the camera and the tool wear
+  give barely moved), 0.80 mm at 40 / 1e-3, 0.52 mm at 40 / 3e-3;
+- classifiers (labels from flips, a fair share of them wrong, and mostly of one class): 20
+  epochs at 3e-4, a tenth of the pretraining rate, so 75 such labels adapt the model without
+  erasing what pretraining taught it. At 40 / 3e-3 a paper-mode run's first target_aim update
+  learnt "aimed" nearly everywhere (SUS 92 % → 48 % over the next 40 tasks, most of them now
+  blocked before Mate_vision); at 20 / 3e-4 the same update took SUS to 100 %.
+
+``finetune`` returns an unregistered ``Candidate``; the caller registers, gates and promotes it.
 """
 
 from __future__ import annotations
@@ -75,9 +84,9 @@ class TrainConfig:
 class FinetuneConfig:
     """Continual-learning update hyper-parameters (see the module docstring)."""
 
-    epochs: int = 40
+    epochs: int = 20
     batch_size: int = 16
-    lr: float = 3e-3
+    lr: float = 3e-4
     weight_decay: float = 0.0
     threads: int | None = None
 
@@ -88,6 +97,17 @@ class FinetuneConfig:
         return TrainConfig(
             self.epochs, self.batch_size, self.lr, self.weight_decay, False, self.threads
         )
+
+
+@dataclass(frozen=True)
+class FinetunePolicy:
+    """The ``FinetuneConfig`` of each kind of model (see the module docstring for why)."""
+
+    pose: FinetuneConfig = FinetuneConfig(epochs=40, lr=3e-3)
+    classifier: FinetuneConfig = FinetuneConfig(epochs=20, lr=3e-4)
+
+    def for_spec(self, spec: ModelSpec) -> FinetuneConfig:
+        return self.classifier if spec.task is TaskType.CLASSIFIER else self.pose
 
 
 @dataclass(frozen=True)
@@ -296,17 +316,20 @@ def finetune(
     model_name: str,
     samples: Sequence[Sample],
     store: SensorStore,
-    cfg: FinetuneConfig,
+    cfg: FinetuneConfig | FinetunePolicy,
     seed: int,
     replay: Sequence[Sample] | None = None,
 ) -> Candidate:
-    """Fine-tune the served version of ``model_name`` on ``samples`` (+ ``replay``).
+    """Fine-tune the served version of ``model_name`` on ``samples`` (+ ``replay``), with
+    ``cfg`` or, for a ``FinetunePolicy``, the config it gives this model.
 
     Returns an unregistered Candidate whose parent is the served version. Metrics:
     ``loss_before`` / ``loss_after`` on the new samples, ``n_new``, ``n_replay``, ``seconds``.
     Safe to call from a background thread while the task loop keeps using the served model.
     """
     spec = registry.spec(model_name)
+    if isinstance(cfg, FinetunePolicy):
+        cfg = cfg.for_spec(spec)
     base: LoadedModel = registry.current(model_name)
     new = dataset_from_samples(spec, samples, store)
     parts = [new]

@@ -1,0 +1,97 @@
+"""End to end on the twin (issue 5 item 7): one continual-learning update lowers n̄.
+
+The loop runs a dozen tasks under a vision bias it cannot see coming (the wrist camera displaced
+1 mm / 0.5° from the first task, as the default scenario has it from task 30), with the models
+of a real pretraining at half the default vision data. The backward flow (paper rules) turns
+those tasks into samples; one update of vision_pose on them is made; the same tasks (same seed,
+same twin, same disturbances) then run again on the updated model. Nothing here reads the
+oracles.
+"""
+
+from __future__ import annotations
+
+import os
+
+os.environ.setdefault("MUJOCO_GL", "egl")
+
+import math
+from pathlib import Path
+
+import pytest
+
+from nesytamp.experiments.closed_loop import ClosedLoopRun, RunConfig
+from nesytamp.learning.updater import perception_updater
+from nesytamp.sim.disturbances import DisturbanceConfig
+
+TASKS = 12
+# The default scenario's camera displacement, from the first task, with its coarse-pose noise.
+BIAS = DisturbanceConfig(
+    coarse_sigma_mm=3.0,
+    coarse_sigma_deg=1.0,
+    hex_angles_per_task=True,
+    camera_shift_mm=1.0,
+    camera_rotation_deg=0.5,
+    camera_onset_task=0,
+)
+
+
+@pytest.fixture(scope="module")
+def small_pretrained(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """A real pretraining at half the default vision data (about 1.5 minutes)."""
+    from nesytamp.perception.pretrain import PretrainConfig, pretrain
+
+    out = tmp_path_factory.mktemp("pretrain_small")
+    cfg = PretrainConfig(n_vision=1500, n_probe=40, n_insert=60, n_unscrew=15, workers=2)
+    pretrain(out, cfg, seed=0, overwrite=True)
+    return out
+
+
+def _run(pretrained: Path, out: Path, learning: bool) -> ClosedLoopRun:
+    config = RunConfig(
+        seed=0,
+        scenario="e2e_bias",
+        disturbance=BIAS,
+        max_tasks=TASKS,
+        threshold=10_000,  # no update during the run: the one update is made below
+        learning=learning,
+        pretrained=str(pretrained),
+    )
+    run = ClosedLoopRun(config, out)
+    try:
+        for i in range(TASKS):
+            run.run_task(i)
+    finally:
+        run.twin.close()
+    return run
+
+
+def _nbar(run: ClosedLoopRun) -> float:
+    return sum(r.replans for r in run.records) / len(run.records)
+
+
+@pytest.mark.slow
+def test_one_update_lowers_mean_replans(small_pretrained: Path, tmp_path: Path) -> None:
+    before = _run(small_pretrained, tmp_path / "before", learning=True)
+    n_samples = before.buffer.count_pending("vision_pose")
+    assert n_samples >= 5, f"only {n_samples} cross-modal samples from {TASKS} tasks"
+    updater = perception_updater(
+        before.buffer,
+        before.registry,
+        before.store,
+        threshold=n_samples,
+        gate=False,
+        seed=0,
+    )
+    updater.on_task_end()
+    assert updater.wait_idle(timeout=300)
+    updater.close()
+    assert before.registry.current_version("vision_pose") == "v0002"
+
+    after = _run(tmp_path / "before", tmp_path / "after", learning=False)
+    assert {r.served["vision_pose"] for r in after.records} == {"v0002"}
+    n0, n1 = _nbar(before), _nbar(after)
+    ok0 = sum(r.status == "success" for r in before.records)
+    ok1 = sum(r.status == "success" for r in after.records)
+    assert n1 < n0, f"n̄ {n0:.2f} -> {n1:.2f} (successes {ok0} -> {ok1}, {n_samples} samples)"
+    assert ok1 >= ok0 - 1
+    assert math.isfinite(n1)
