@@ -109,8 +109,8 @@ def _run_config(seed: int, scenario: str, pretrained: Path, **kw):
 def task(
     index: Annotated[
         int, typer.Option("--index", "-i", help="Task index (sets screw and disturbances).")
-    ] = 60,
-    scenario: Annotated[str, typer.Option(help="Disturbance scenario (preset name).")] = "camera",
+    ] = 34,
+    scenario: Annotated[str, typer.Option(help="Disturbance scenario (preset name).")] = "all",
     seed: Annotated[int, typer.Option(help="Seed of the twin and the task.")] = 0,
     pretrained: Annotated[
         Path, typer.Option(help="Pretraining output (from `nesytamp pretrain`).")
@@ -119,9 +119,10 @@ def task(
 ) -> None:
     """Run one screw removal on the twin through the forward flow and print the step trace.
 
-    The default (task 60 of the `camera` scenario, the first with the camera displaced)
-    reproduces the paper's worked case: vision is biased, Insert fails, force says not
-    socketed, the flow replans with Mate_force and the screw comes out.
+    The default (task 34 of the default scenario `all`, the camera displaced since task 30)
+    reproduces the paper's worked case with the models of `nesytamp pretrain` (seed 0): vision
+    is biased, Insert fails, force says not socketed, the flow replans with Mate_force and the
+    screw comes out (n = 1). Task 39 is another; most others replan more or not at all.
     """
     from rich.console import Console
 
