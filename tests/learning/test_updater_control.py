@@ -114,6 +114,17 @@ def test_threshold_triggers_exactly_at_the_threshold(tmp_path: Path) -> None:
         up.buffer.close()
 
 
+def test_hold_starts_no_update_but_keeps_the_samples(tmp_path: Path) -> None:
+    up, _reg, tr = make(tmp_path, threshold=3)
+    tr.release.set()
+    up.hold()
+    for i in range(7):
+        assert up.submit([flip(i)]) and up.running() == ()
+    assert up.held and tr.calls == [] and up.iteration == 0
+    assert up.buffer.count_pending("target_aim") == 7  # acknowledged, left for later
+    up.buffer.close()
+
+
 def test_loop_keeps_running_on_the_served_version_while_an_update_runs(tmp_path: Path) -> None:
     up, reg, tr = make(tmp_path, threshold=5)
     up.submit([flip(i) for i in range(5)])

@@ -74,9 +74,11 @@ class RunError(RuntimeError):
 class RunConfig:
     """One run. ``iterations``: stop once this many iterations have been seen (iteration k =
     tasks that started with k model updates applied); ``tasks_last_iteration``: how many tasks
-    the last iteration runs; ``max_tasks`` bounds the run whatever happens. ``learning=False``
-    freezes the models (the no-continual-learning ablation). ``mode`` names a row of
-    ``nesytamp.learning.modes.MODES`` (rule set, validation gate, replay, exploratory
+    the last iteration runs — on the final models: once it starts no further update is started
+    (samples are still collected), so it is not cut short by an update that a fast-collecting
+    rule set would trigger within it; ``max_tasks`` bounds the run whatever happens.
+    ``learning=False`` freezes the models (the no-continual-learning ablation). ``mode`` names a
+    row of ``nesytamp.learning.modes.MODES`` (rule set, validation gate, replay, exploratory
     fallback): ``paper`` is the paper's loop exactly, ``improved`` the project's.
     ``sensing`` names a row of ``nesytamp.experiments.sensing.SENSING``: ``both`` (the paper),
     or the ``vision_only`` / ``force_only`` ablations. ``sync_updates``: after a task that
@@ -228,6 +230,8 @@ class ClosedLoopRun:
 
     def run_task(self, index: int) -> TaskRecord:
         iteration = self.iteration
+        if self.updater is not None and iteration >= self.config.iterations - 1:
+            self.updater.hold()  # the last iteration evaluates the final models
         served = dict(self.perception.inner.served_versions())
         task = self.twin.new_task(index)
         rng = np.random.default_rng([self.config.seed, index])

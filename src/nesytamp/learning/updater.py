@@ -228,6 +228,7 @@ class ContinualUpdater:
         self._unsurfaced: list[tuple[UpdateEvent, BaseException]] = []
         self._updates_of: Counter[str] = Counter()
         self._closed = False
+        self._held = False
 
     # --- the loop's side ------------------------------------------------------------------
 
@@ -244,6 +245,8 @@ class ContinualUpdater:
         self._surface()
         if self._closed:
             raise UpdateError("updater: closed, no more updates are started")
+        if self._held:
+            return []
         started = []
         for model in self.models:
             with self._lock:
@@ -261,6 +264,15 @@ class ContinualUpdater:
             job.thread.start()
             started.append(model)
         return started
+
+    def hold(self) -> None:
+        """Start no further update (samples are still appended; a running update finishes).
+        Used for a run's last iteration, which evaluates the final models."""
+        self._held = True
+
+    @property
+    def held(self) -> bool:
+        return self._held
 
     @property
     def iteration(self) -> int:
