@@ -232,17 +232,26 @@ def unscrew_samples(
     Gives the Insert as a ``socketed`` sample, the whole unscrew record and its prefixes (every
     ``prefix_every`` steps: a Disassemble cut short, or one of fewer turns) as ``disassembled``
     samples, each labelled by whether the screw was free after that step. An Insert that missed
-    gives the free-spinning negative records."""
+    gives the free-spinning negative records. An unscrew ended by a protective stop yields the
+    Insert sample only."""
     first = insert_sample(twin, rng, task_index, near=0.85)
     sid = first.screw_id
     removed: list[bool] = []
-    rec = run_unscrew(
-        twin.backend,
-        2 * math.pi * UNSCREW_TURNS,
-        UNSCREW_STEP_RAD,
-        UNSCREW_SPEED_RAD_S,
-        on_step=lambda _i: removed.append(twin.oracle.is_removed(sid)),
-    )
+    try:
+        rec = run_unscrew(
+            twin.backend,
+            2 * math.pi * UNSCREW_TURNS,
+            UNSCREW_STEP_RAD,
+            UNSCREW_SPEED_RAD_S,
+            on_step=lambda _i: removed.append(twin.oracle.is_removed(sid)),
+        )
+    except ProbeMotionError as exc:
+        if exc.status is not MotionStatus.FORCE_LIMIT:
+            raise
+        # A protective stop (the socket pressing on a head it did not catch as the breakaway
+        # torque builds: ~1 in 12 here) ends the program as it would end Disassemble. The
+        # Insert before it is still a valid socketed sample; the cut-off unscrew is not kept.
+        return [first]
     out = [first]
     for m in [*range(prefix_every, rec.n_steps, prefix_every), rec.n_steps]:
         part = (
