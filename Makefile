@@ -22,12 +22,12 @@ $(STAMP): pyproject.toml constraints.txt
 venv: $(STAMP)
 
 # The main job: pretrain perception on the twin if runs/pretrain has no models (~3 min), then the
-# paper's closed-loop experiment on the calibrated default scenario ("all"), bounded to 200 tasks
+# paper's closed-loop experiment on the calibrated default scenario ("all"), bounded to 220 tasks
 # (~2.8 s each on this machine) so install + pretrain + run stay within 15 min; the unbounded
 # protocol (4 iterations, up to 600 tasks) is `nesytamp experiment`.
 run: $(STAMP)
 	$(BIN)/nesytamp plan
-	$(BIN)/nesytamp experiment --max-tasks 200 --out runs/experiment
+	$(BIN)/nesytamp experiment --max-tasks 220 --out runs/experiment
 	$(BIN)/nesytamp report runs/experiment
 
 # Headless Chromium (Debian's package) checks the HTML report in tests/experiments; installed
