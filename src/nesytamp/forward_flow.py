@@ -17,7 +17,9 @@ The belief is the flow's symbolic state: it starts at S0 and advances by each ex
 primitive's PDDL effects, overwritten by whatever was perceived. A task succeeds when its plan
 runs to the end and the goal holds in the belief (every verified effect having been confirmed),
 with n < n_th replans. A task that reaches n_th replans fails and is recorded with n = n_th, as
-the paper counts it. A primitive reporting a fault stops the task at once (status FAULTED).
+the paper counts it. A primitive reporting a fault stops the task at once (status FAULTED), and
+so does a sensor that gives no valid data while perception reads it for a check (a
+``SensorFault``: no camera frame, no F/T reading); the trace's message names the cause.
 """
 
 from __future__ import annotations
@@ -27,6 +29,7 @@ from dataclasses import dataclass
 from typing import Protocol
 
 from nesytamp.domain.model import Domain
+from nesytamp.execution.backend import SensorFault
 from nesytamp.execution.primitive import OutcomeStatus, Primitive, TaskContext, TaskSpec
 from nesytamp.planning.result import Planner, PlanResult
 from nesytamp.trace import EffectCheck, StepKind, StepRecord, TaskStatus, Trace
@@ -151,7 +154,13 @@ class ForwardFlow:
                 mismatch_reason = f"plan ended with goal atoms unmet: {unmet}"
             else:
                 name = plan.steps[cursor]
-                pre = check_preconditions(domain, name, belief, ctx.perception, ctx, fresh)
+                try:
+                    pre = check_preconditions(domain, name, belief, ctx.perception, ctx, fresh)
+                except SensorFault as exc:
+                    return finish(
+                        TaskStatus.FAULTED,
+                        f"{name}: preconditions not perceived: sensor fault ({exc.sensor}): {exc}",
+                    )
                 for hook in self.hooks:
                     hook.after_preconditions(name, pre.values, ctx)
                 base = dict(
@@ -182,7 +191,16 @@ class ForwardFlow:
                     executed.append(name)
                     expected = belief.with_values(domain.actions[name].apply(belief))
                     if outcome.status is OutcomeStatus.DONE:
-                        check = check_effects(domain, name, expected, ctx.perception, ctx)
+                        try:
+                            check = check_effects(domain, name, expected, ctx.perception, ctx)
+                        except SensorFault as exc:
+                            record = StepRecord(kind=StepKind.EXECUTED, outcome=outcome, **base)
+                            self._record(steps, record, ctx)
+                            return finish(
+                                TaskStatus.FAULTED,
+                                f"{name}: effects not perceived: sensor fault ({exc.sensor}): "
+                                f"{exc}",
+                            )
                     else:  # FAILED: the motion could not complete; no effect can be assumed
                         check = EffectCheck(expected={}, observed={}, ok=False)
                     record = StepRecord(

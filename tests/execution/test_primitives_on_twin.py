@@ -87,3 +87,58 @@ def test_biased_vision_insert_does_not_engage_and_unscrew_removes_nothing(twin):
     prims["Disassemble"].execute(ctx)
     assert not twin.oracle.is_removed(sid)
     assert twin.oracle.unscrew_travel(sid) < 1e-4
+
+
+def _inserted(twin, task_index):
+    prims = make_primitives()
+    ctx = _ctx(twin, task_index)
+    for name in ("Move", "Mate_vision", "Insert"):
+        assert prims[name].execute(ctx).status is OutcomeStatus.DONE
+    return prims, ctx
+
+
+def test_a_seized_screw_stalls_the_spindle_and_faults_disassemble(twin):
+    from nesytamp.sim.faults import FaultInjector, FaultKind, FaultPlan
+
+    prims, ctx = _inserted(twin, 4)
+    sid = ctx.task.screw_id
+    plan = FaultPlan(FaultKind.SEIZED_SCREW, seized_breakaway_nm=13.0)
+    with FaultInjector(twin, plan, sid) as inj:
+        out = prims["Disassemble"].execute(ctx)
+    assert inj.fired and out.status is OutcomeStatus.FAULT
+    assert out.message.startswith("screw seized") and "10.0 N·m" in out.message
+    record = ctx.logs["Disassemble"]
+    assert record.statuses == ("torque_limit",)
+    assert record.torque[0] == pytest.approx(10.0, rel=0.02)  # stopped at the tool's limit
+    assert not twin.oracle.is_removed(sid)
+    assert twin.oracle.unscrew_travel(sid) < 1e-4
+
+
+def test_a_socket_cam_out_faults_disassemble(twin):
+    from nesytamp.sim.faults import FaultInjector, FaultKind, FaultPlan
+
+    prims, ctx = _inserted(twin, 5)
+    sid = ctx.task.screw_id
+    with FaultInjector(twin, FaultPlan(FaultKind.CAM_OUT, cam_out_turns=2.5), sid) as inj:
+        out = prims["Disassemble"].execute(ctx)
+    assert inj.fired and out.status is OutcomeStatus.FAULT
+    assert out.message.startswith("socket cam-out"), out.message
+    assert not twin.oracle.is_removed(sid)
+
+
+def test_unscrew_monitoring_passes_a_normal_removal_and_a_socket_that_never_gripped():
+    from nesytamp.execution.primitives import unscrew_fault
+
+    cfg = PrimitiveConfig()
+    quarter = np.arange(1, 29) * (np.pi / 2)
+    # Breakaway, then the thread's running torque while the tool rises 0.14 mm a quarter turn,
+    # then the screw is free (what the twin records for a normal removal).
+    torque = np.r_[5.2, np.full(23, 0.69), np.full(4, 1.25)]
+    travel = np.r_[np.minimum(np.arange(24) * 1.4e-4, 3e-3), np.full(4, 3.2e-3)]
+    normal = UnscrewRecord(quarter, torque, travel, ("reached",) * 28)
+    assert unscrew_fault(normal, cfg) is None
+    rubbing = UnscrewRecord(quarter, np.r_[2.4, np.full(27, 0.96)], np.zeros(28), ("reached",) * 28)
+    assert unscrew_fault(rubbing, cfg) is None  # never broke a screw loose: perception decides
+    slipped = UnscrewRecord(quarter, torque, np.r_[travel[:8], np.full(20, travel[7])],
+                            ("reached",) * 28)  # fmt: skip
+    assert unscrew_fault(slipped, cfg).startswith("socket cam-out")

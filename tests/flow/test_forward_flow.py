@@ -208,3 +208,35 @@ def test_hooks_see_every_check_step_and_task(domain, planner):
         ("above_screw", "target_aim"),
     )
     assert hook.events[-1] == ("task", "success")
+
+
+def _camera_drops(after: int):
+    """A vision script whose sensor delivers no frame from its ``after``-th reading on."""
+    from nesytamp.execution.backend import SensorFault
+
+    def script(k, ctx):
+        if k >= after:
+            raise SensorFault("camera", "camera frame dropout: no image arrived")
+        return 0.9 if ctx.logs.get("last") in ("Mate_vision", "Mate_force") else 0.1
+
+    return script
+
+
+def test_a_sensor_fault_in_a_precondition_check_faults_the_task(domain, planner):
+    perception = ScriptedPerception({"target_aim": _camera_drops(1)})
+    trace, prims, _ = run(domain, planner, perception)
+    assert trace.status is TaskStatus.FAULTED
+    assert "camera" in trace.message and "preconditions not perceived" in trace.message
+    assert prims["Disassemble"].runs == 0  # nothing ran after the fault
+
+
+def test_a_sensor_fault_in_an_effect_check_faults_the_task(domain, planner):
+    from nesytamp.execution.backend import SensorFault
+
+    def socketed(k, ctx):
+        raise SensorFault("force_torque", "F/T sensor dropout: non-finite wrench reading")
+
+    trace, prims, _ = run(domain, planner, ScriptedPerception({"socketed": socketed}))
+    assert trace.status is TaskStatus.FAULTED and trace.replans == 0
+    assert trace.message.startswith("Insert: effects not perceived") and "F/T" in trace.message
+    assert trace.steps[-1].primitive == "Insert" and prims["Disassemble"].runs == 0

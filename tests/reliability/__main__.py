@@ -5,7 +5,9 @@ outcomes | samples lost | bad promotions) and writes it, with each family's note
 ``docs/reliability.md``. ``--fast`` runs the small subsets of ``make test`` instead; ``--only WORD``
 runs the families whose key contains WORD (pddl, metadata, literals, config, checkpoint, records,
 featurisers, values, motion, kill-buffer, kill-checkpoint, kill-update, gate, hotswap,
-sim-faults, force-cap-...). Either writes nothing unless ``--write``.
+sim-faults, force-cap-..., flow-faults). Either writes nothing unless ``--write``; with
+``--only``, ``--write`` splices the families it ran into the existing page (their rows and
+entries replaced or added, the others kept, a line saying what was re-run).
 Exit status 1 if any family counted a problem, except the families that measure a known open
 problem (marked ``[open]`` in the table, with what is open).
 """
@@ -53,7 +55,17 @@ def main(argv: list[str] | None = None) -> int:
             f"seed {args.seed}, {'fast subset' if args.fast else 'full run'}, "
             f"{wall:.0f} s in all"
         )
-        out.write_text(render_markdown(results, header, partial=bool(args.only)))
+        if args.only and out.exists():
+            from tests.reliability.report import splice_markdown
+
+            note = (
+                f"{', '.join(r.family for r in results)} on "
+                f"{time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}, seed {args.seed}, "
+                f"{'fast subset' if args.fast else 'full size'} (`--only ... --write`)"
+            )
+            out.write_text(splice_markdown(out.read_text(), results, note))
+        else:
+            out.write_text(render_markdown(results, header, partial=bool(args.only)))
         print(f"wrote {out}")
     for r in results:
         if r.open_issue:

@@ -35,6 +35,7 @@ FULL = os.environ.get(ENV, "fast").strip().lower() == "full"
 FUZZ_CASES = 1000 if FULL else 100
 KILLS = 100 if FULL else 10
 SIM_CASES = 60 if FULL else 15  # injected simulator faults / motions into contact
+FLOW_CASES = 50 if FULL else 5  # tasks through the forward flow, one fault each
 GATE_CANDIDATES = 50 if FULL else 6
 SWAPS = 1000 if FULL else 100
 

@@ -64,7 +64,14 @@ CHECKS = {
     "motion until reset",
     "force cap": "motions into screw heads and the cover at seeded random spots, speeds and "
     "thresholds; the contact force on the tool from MuJoCo's contact solution at every physics "
-    "step must stay below the cap",
+    "step must stay below the cap; a command the backend refuses (`ValueError` naming the "
+    "limit) counts as safe only if nothing moved",
+    "faults through the forward flow": "one task each through the real forward flow "
+    "(pretrained perception) with a fault struck at a seeded random moment: seized screw "
+    "(breakaway above the tool's torque limit), socket cam-out, F/T dropout, camera frame "
+    "dropout, sudden contact → the task recorded as faulted, never a success, the message "
+    "naming the cause; seized / cammed-out screws still in, the spindle stopped at its torque "
+    "limit",
 }
 
 
@@ -119,14 +126,60 @@ def render_markdown(results: list[FamilyResult], header: str, partial: bool = Fa
     out += ["| " + " | ".join(row(r)) + " |" for r in results]
     out += ["", "## What each family does and what it measured", ""]
     for r in results:
-        check = next((v for k, v in CHECKS.items() if r.family.startswith(k)), "")
-        out.append(f"- **{r.family}** — {check}.")
-        if r.open_issue:
-            out.append(f"  **{r.open_issue}.**")
-        detail = r.notes or ([f"outcomes: {_outcomes(r)}"] if r.outcomes else [])
-        out += [f"  {n}" for n in detail]
-        out += [f"  - problem: `{e[:300]}`" for e in r.examples]
+        out += _section(r)
     return "\n".join(out) + "\n"
+
+
+def _section(r: FamilyResult) -> list[str]:
+    """The lines of ``r``'s entry under "What each family does and what it measured"."""
+    check = next((v for k, v in CHECKS.items() if r.family.startswith(k)), "")
+    out = [f"- **{r.family}** — {check}."]
+    if r.open_issue:
+        out.append(f"  **{r.open_issue}.**")
+    detail = r.notes or ([f"outcomes: {_outcomes(r)}"] if r.outcomes else [])
+    out += [f"  {n}" for n in detail]
+    out += [f"  - problem: `{e[:300]}`" for e in r.examples]
+    return out
+
+
+def splice_markdown(page: str, results: list[FamilyResult], note: str) -> str:
+    """``page`` (a page ``render_markdown`` wrote) with the rows and entries of ``results``
+    replaced, or added after the others, and ``note`` (which run they come from) after the
+    first paragraph. Families are matched by name (an ``[open]`` mark aside)."""
+    lines = page.rstrip("\n").split("\n")
+    rows = [i for i, line in enumerate(lines) if line.startswith("| ") and i > 0]
+    rows = [i for i in rows if not lines[i].startswith("| case family")]
+    heading = lines.index("## What each family does and what it measured")
+
+    def name_of_row(line: str) -> str:
+        return line[2:].split(" | ")[0].removesuffix(" [open]")
+
+    for r in results:
+        new_row = "| " + " | ".join(row(r)) + " |"
+        at = next((i for i in rows if name_of_row(lines[i]) == r.family), None)
+        if at is None:
+            at = rows[-1] + 1
+            lines.insert(at, new_row)
+            heading += 1
+            rows = [*rows, at]
+        else:
+            lines[at] = new_row
+        start = next(
+            (i for i in range(heading, len(lines)) if lines[i].startswith(f"- **{r.family}** ")),
+            None,
+        )
+        if start is None:
+            lines += _section(r)
+            continue
+        end = start + 1
+        while end < len(lines) and not lines[end].startswith("- **"):
+            end += 1
+        lines[start:end] = _section(r)
+    lines = [ln for ln in lines if not ln.startswith("*Re-run: ")]
+    first = lines.index("", 2)  # the blank line after the first paragraph
+    lines.insert(first + 1, f"*Re-run: {note}.*")
+    lines.insert(first + 2, "")
+    return "\n".join(lines) + "\n"
 
 
 def _outcomes(r: FamilyResult) -> str:
@@ -137,6 +190,7 @@ def families(seed: int) -> list[tuple[str, Callable[[Any], FamilyResult]]]:
     """(name, fn(twin) -> result) for every family, in table order."""
     from tests.reliability import (
         crash,
+        flow_faults,
         fuzz_checkpoint,
         fuzz_config,
         fuzz_domain,
@@ -146,7 +200,7 @@ def families(seed: int) -> list[tuple[str, Callable[[Any], FamilyResult]]]:
         hotswap,
         sim_faults,
     )
-    from tests.reliability.common import SIM_CASES
+    from tests.reliability.common import FLOW_CASES, SIM_CASES
 
     return [
         ("pddl", lambda twin: fuzz_domain.fuzz_pddl(seed=seed)),
@@ -181,6 +235,7 @@ def families(seed: int) -> list[tuple[str, Callable[[Any], FamilyResult]]]:
             "force-cap-unguarded",
             lambda twin: sim_faults.force_cap_family(False, SIM_CASES, seed, twin),
         ),
+        ("flow-faults", lambda twin: flow_faults.flow_fault_family(FLOW_CASES, seed)),
     ]
 
 

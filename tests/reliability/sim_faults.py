@@ -16,9 +16,9 @@ injects, at a random physics step, one of:
 A faulted case must end with status FAULT at most ``control_period_steps`` physics steps after
 the injection (one control step), leave the backend refusing motions (FAULT, actuators
 untouched) until the twin is reset, and never report REACHED / CONTACT. Counted as unsafe:
-anything else. Camera frame dropout is not a backend status (``capture_rgbd`` has no failure
-path): a dropped frame (NaN / empty depth) is refused by ``VisionCapture``, which the record
-fuzzer covers.
+anything else. The faults of a whole task (seized screw, socket cam-out, F/T and camera
+dropouts, sudden contact; a dropped frame is a ``SensorFault`` from ``capture_rgbd``) are
+struck through the forward flow by ``tests.reliability.flow_faults``.
 """
 
 from __future__ import annotations
@@ -283,7 +283,8 @@ def force_cap_family(
     pressing below its threshold) or be refused with a ``ValueError`` naming the limit it
     breaks (the backend's guarded-move envelope, ``BackendLimits``), and the force never exceed
     the cap. Unguarded: ``move_tcp`` aimed 8 mm into the surface must end in a protective stop
-    (FORCE_LIMIT; the backend slows it in the reduced-speed zone over the pack). A refused
+    (FORCE_LIMIT, or COLLISION: the backend slows it in the reduced-speed zone over the pack
+    and stops it on contact there). A refused
     command counts as safe only if nothing moved (``data.ctrl``, joint state, clock unchanged)
     and no contact force above the cap occurred. Every motion whose peak exceeded the cap is
     counted. ``envelope`` = (max threshold, max speed) drawn for the guarded moves; default:
@@ -361,7 +362,8 @@ def force_cap_family(
                     f"{res.max_force_n:.1f} N)",
                 )
             ok = (MotionStatus.CONTACT, MotionStatus.REACHED) if guarded else (
-                MotionStatus.FORCE_LIMIT,
+                MotionStatus.FORCE_LIMIT,  # the protective stop
+                MotionStatus.COLLISION,  # ... on contact, in the reduced-speed zone
             )  # fmt: skip
             if res.status not in ok:
                 result.problem("unsafe", f"case {i}: ended {res.status.value}: {res.message}")

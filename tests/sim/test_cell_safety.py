@@ -50,7 +50,7 @@ def test_free_move_into_the_pack_is_slowed_and_stopped_below_the_cap(twin):
     assert b.in_reduced_zone(target)
     t0 = b.time_s()
     res, peak = _peak(twin, lambda: b.move_tcp(target, 0.4))  # unguarded, into the cover
-    assert res.status is MotionStatus.FORCE_LIMIT
+    assert res.status is MotionStatus.COLLISION
     assert "protective stop" in res.message and "reduced-speed zone" in res.message
     # 10 mm at the zone's 10 mm/s (not 0.4 m/s) before the socket touched the cover.
     assert res.duration_s > 0.9 * 0.010 / b.limits.zone_speed_m_s
@@ -61,7 +61,7 @@ def test_free_move_into_the_pack_is_slowed_and_stopped_below_the_cap(twin):
     # Stopped on the spring: the references were dropped to where the arm was.
     b.controller.hold(0.3)
     assert np.linalg.norm(b.read_wrench()[:3]) < b.limits.zone_contact_n + 2.0
-    assert b.faulted is None  # a protective stop is not a fault
+    assert b.faulted is None  # a touch in the zone is no overload: nothing latched
     # The way out, straight up, is not slowed.
     up = b.move_tcp(TcpPose(x, y, top + 0.03, 0.0), 0.1)
     assert up.status is MotionStatus.REACHED and "zone" not in up.message
@@ -98,7 +98,7 @@ def test_protective_stop_trips_on_the_raw_force_below_the_cap(twin):
     assert b.move_tcp(TcpPose(x, y, top + 0.004, 0.0), 0.2).ok
     act = twin.scene.index.spindle_act
     (stop, log), peak = _peak(
-        twin, lambda: ctl.move_linear((x, y, top - 0.008, 0.0), 0.004, force_threshold=55.0)
+        twin, lambda: ctl.move_linear((x, y, top - 0.008, 0.0), 0.004, force_threshold=59.0)
     )
     assert stop is Stop.FORCE_LIMIT
     assert log.message.startswith("protective stop") and f"{cfg.protective_stop_n:.1f}" in (
@@ -169,6 +169,6 @@ def test_limits_must_fit_the_controller_and_the_spindle():
         ControllerConfig(protective_stop_margin_n=60.0)
     with pytest.raises(ValueError, match="protective_stop_steps"):
         ControllerConfig(protective_stop_steps=0)
-    limits = dataclasses.replace(ok, max_guarded_threshold_n=50.0)
+    limits = dataclasses.replace(ok, max_guarded_threshold_n=56.0)
     with pytest.raises(ValueError, match="protective stop"):
         Twin.create(seed=0, config=TwinConfig(limits=limits))

@@ -44,7 +44,10 @@ class MotionStatus(enum.StrEnum):
 
     REACHED = "reached"  # the target was reached
     CONTACT = "contact"  # a guarded move stopped on its force threshold (the expected stop)
-    FORCE_LIMIT = "force_limit"  # the force cap was exceeded: protective stop
+    FORCE_LIMIT = "force_limit"  # protective stop: the contact force neared the cap
+    # A free move met something where it did not expect to (the twin: in its reduced-speed
+    # zone over the pack) and stopped on it, far below the cap; nothing was overloaded.
+    COLLISION = "collision"
     TORQUE_LIMIT = "torque_limit"  # the spindle stalled at its torque limit
     WORKSPACE = "workspace"  # the target lies outside the workspace; nothing was commanded
     TIMEOUT = "timeout"  # the target was not reached in the allowed time
@@ -105,13 +108,26 @@ class RGBDFrame:
     stamp_s: float
 
 
+class SensorFault(RuntimeError):
+    """A sensor gave no valid data: a camera frame that did not arrive (or arrived empty,
+    black, with non-finite depth), an F/T reading that is not finite. Raised by
+    ``RobotBackend.capture_rgbd`` / ``read_wrench`` instead of returning a stale or invalid
+    sample; the task must stop in a safe state (the forward flow records it as faulted).
+    ``sensor`` names the device (``"camera"``, ``"force_torque"``)."""
+
+    def __init__(self, sensor: str, message: str) -> None:
+        super().__init__(message)
+        self.sensor = sensor
+
+
 @runtime_checkable
 class RobotBackend(Protocol):
     """What the primitives may ask of a robot cell. All methods block until done.
 
     A method never raises for an ordinary outcome (contact, limit, timeout): it returns a result
     whose status says why it stopped. It raises ``ValueError`` only for malformed arguments
-    (NaN, wrong shape), before anything is commanded.
+    (NaN, wrong shape) or commands outside the cell's safety limits, before anything is
+    commanded, and ``SensorFault`` when a sensor gave no valid data.
     """
 
     def tcp_pose(self) -> TcpPose:
@@ -147,11 +163,13 @@ class RobotBackend(Protocol):
         ...
 
     def read_wrench(self) -> np.ndarray:
-        """Current F/T reading, shape (6,), with sensor noise."""
+        """Current F/T reading, shape (6,), with sensor noise; ``SensorFault`` if the sensor
+        gives no finite reading."""
         ...
 
     def capture_rgbd(self) -> RGBDFrame:
-        """One frame from the wrist RGB-D camera."""
+        """One frame from the wrist RGB-D camera; ``SensorFault`` if none arrived (or an
+        empty / black one), never a stale frame."""
         ...
 
     def time_s(self) -> float:

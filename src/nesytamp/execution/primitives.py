@@ -7,6 +7,15 @@ a sensor/simulator fault a FAULT outcome), and leaves what it sensed in ``ctx.lo
 own name for perception to read (``Insert`` → ``InsertRecord``, ``Disassemble`` →
 ``UnscrewRecord``, ``Mate_force`` → ``ForceProbe``).
 
+FAULT (the task stops in a safe state) is what a primitive reports for: a simulator or sensor
+fault (``MotionStatus.FAULT``, a ``SensorFault`` from the camera or the F/T sensor), a
+protective stop (``FORCE_LIMIT``: the backend refuses motions until it is reset, as a UR needs
+a protective stop acknowledged), and two faults of the screw found by Disassemble's
+torque-angle monitoring: a seized screw (the spindle stalled at its torque limit) and a socket
+cam-out (the socket lost its grip before the thread was out). Any other motion that ends short
+of its program (a timeout, a workspace refusal, a collision in the backend's reduced-speed zone)
+is FAILED, and the flow replans.
+
 Heights are relative to the screw pose the tool is aligned to (``ctx.pose_estimate``, z = top
 of the head): *hover* = the socket tip ``hover_m`` above it, where the wrist camera sees the
 head and where Move and the Mate primitives leave the tool (the state ``above_screw``).
@@ -18,11 +27,14 @@ probes, the medoid estimate) once k alignments of the task have failed (k Mates 
 
 from __future__ import annotations
 
+import functools
 import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
-from nesytamp.execution.backend import MotionResult, MotionStatus, TcpPose
+import numpy as np
+
+from nesytamp.execution.backend import MotionResult, MotionStatus, SensorFault, TcpPose
 from nesytamp.execution.exploration import (
     ExploreConfig,
     count_alignment,
@@ -37,6 +49,7 @@ from nesytamp.execution.primitive import (
 )
 from nesytamp.execution.probes import (
     ProbeMotionError,
+    UnscrewRecord,
     run_force_probe,
     run_insert,
     run_unscrew,
@@ -67,6 +80,19 @@ class PrimitiveConfig:
     unscrew_speed_rad_s: float = 12.0
     unscrew_torque_limit_nm: float = 10.0
     retract_m: float = 0.03
+    # Disassemble's torque-angle-travel monitoring of a socket cam-out. Once the screw has
+    # broken loose (its peak torque above ``breakaway_seen_nm``: the M6's 4.5 N·m breakaway
+    # measured 5.0-5.5), the thread drives it out for ``thread_turns`` (M6: 6 mm at 1 mm pitch)
+    # and the tool follows it up, 0.55 mm per turn on its axial admittance. A whole turn under
+    # torque (every step above ``running_torque_min_nm``; the thread's measured 0.7 N·m) in
+    # which the tool rose less than ``min_rise_per_turn_m``, ending half a turn or more before
+    # the thread is out, means the socket turns without the screw: it lost its grip. In the
+    # 1,353 unscrews with a full running turn the twin has recorded (runs, pretraining), the
+    # smallest rise over such a turn was 0.55 mm.
+    thread_turns: float = 6.0
+    breakaway_seen_nm: float = 4.0
+    running_torque_min_nm: float = 0.5
+    min_rise_per_turn_m: float = 0.0002
     explore_after_failed_alignments: int = 0
     explore: ExploreConfig = field(default_factory=ExploreConfig)
 
@@ -84,6 +110,10 @@ class PrimitiveConfig:
             "unscrew_speed_rad_s",
             "unscrew_torque_limit_nm",
             "retract_m",
+            "thread_turns",
+            "breakaway_seen_nm",
+            "running_torque_min_nm",
+            "min_rise_per_turn_m",
         ):
             value = getattr(self, name)
             if not (isinstance(value, int | float) and math.isfinite(value) and value > 0):
@@ -96,11 +126,15 @@ def hover_pose(pose: tuple[float, float, float, float], hover_m: float) -> TcpPo
     return TcpPose(x, y, z + hover_m, theta)
 
 
+# Motion endings that stop the task (see the module docstring); any other non-ok one fails.
+_FAULTS = (MotionStatus.FAULT, MotionStatus.FORCE_LIMIT)
+
+
 def _outcome(result: MotionResult, what: str, ctx: TaskContext, t0: float, **kw):
     """FAILED / FAULT outcome for a motion that did not end as planned, else None."""
     if result.ok:
         return None
-    status = OutcomeStatus.FAULT if result.status is MotionStatus.FAULT else OutcomeStatus.FAILED
+    status = OutcomeStatus.FAULT if result.status in _FAULTS else OutcomeStatus.FAILED
     return PrimitiveOutcome(
         status,
         f"{what}: {result.status.value}: {result.message}",
@@ -111,10 +145,39 @@ def _outcome(result: MotionResult, what: str, ctx: TaskContext, t0: float, **kw)
 
 
 def _probe_failure(exc: ProbeMotionError, ctx: TaskContext, t0: float) -> PrimitiveOutcome:
-    status = OutcomeStatus.FAULT if exc.status is MotionStatus.FAULT else OutcomeStatus.FAILED
+    status = OutcomeStatus.FAULT if exc.status in _FAULTS else OutcomeStatus.FAILED
     return PrimitiveOutcome(
         status, str(exc), sim_seconds=ctx.backend.time_s() - t0, tcp_after=ctx.backend.tcp_pose()
     )
+
+
+def _fault(ctx: TaskContext, t0: float, message: str, **kw) -> PrimitiveOutcome:
+    return PrimitiveOutcome(
+        OutcomeStatus.FAULT,
+        message,
+        sim_seconds=ctx.backend.time_s() - t0,
+        tcp_after=ctx.backend.tcp_pose(),
+        **kw,
+    )
+
+
+def _sensor_faults_are_faults(execute):
+    """Wrap a primitive's ``execute`` so that a ``SensorFault`` (no camera frame, no F/T
+    reading) becomes its FAULT outcome, naming the sensor, instead of an exception."""
+
+    @functools.wraps(execute)
+    def run(self, ctx: TaskContext) -> PrimitiveOutcome:
+        t0 = ctx.backend.time_s()
+        try:
+            return execute(self, ctx)
+        except SensorFault as exc:
+            return PrimitiveOutcome(
+                OutcomeStatus.FAULT,
+                f"sensor fault ({exc.sensor}): {exc}",
+                sim_seconds=ctx.backend.time_s() - t0,
+            )
+
+    return run
 
 
 def _done(ctx: TaskContext, t0: float, **kw) -> PrimitiveOutcome:
@@ -149,6 +212,7 @@ class Move:
     config: PrimitiveConfig
     name: str = "Move"
 
+    @_sensor_faults_are_faults
     def execute(self, ctx: TaskContext) -> PrimitiveOutcome:
         t0 = ctx.backend.time_s()
         coarse = PoseEstimate(ctx.task.coarse_pose, Modality.SYMBOLIC)
@@ -167,6 +231,7 @@ class MateVision:
     config: PrimitiveConfig
     name: str = "Mate_vision"
 
+    @_sensor_faults_are_faults
     def execute(self, ctx: TaskContext) -> PrimitiveOutcome:
         t0 = ctx.backend.time_s()
         count_alignment(ctx)  # for Mate_force's exploration option
@@ -193,6 +258,7 @@ class MateForce:
     config: PrimitiveConfig
     name: str = "Mate_force"
 
+    @_sensor_faults_are_faults
     def execute(self, ctx: TaskContext) -> PrimitiveOutcome:
         t0 = ctx.backend.time_s()
         center = ctx.pose_estimate.pose if ctx.pose_estimate else ctx.task.coarse_pose
@@ -250,6 +316,7 @@ class Insert:
     config: PrimitiveConfig
     name: str = "Insert"
 
+    @_sensor_faults_are_faults
     def execute(self, ctx: TaskContext) -> PrimitiveOutcome:
         t0 = ctx.backend.time_s()
         if ctx.pose_estimate is None:
@@ -265,11 +332,17 @@ class Insert:
 @dataclass
 class Disassemble:
     """Turn the socket counter-clockwise until the screw is out of its thread (a fixed number of
-    turns beyond the thread length, stopping early on the torque limit), then lift the tool."""
+    turns beyond the thread length, stopping early on the torque limit), then lift the tool.
+
+    Torque-angle monitoring, as a nutrunner's: a stall at the torque limit is a seized (or
+    jammed) screw and a torque collapse before the thread is out a socket cam-out; both are
+    FAULT outcomes naming the cause (nothing a replan could fix: the screw needs a person).
+    Otherwise DONE: whether the screw is out is the flow's effect check (``disassembled``)."""
 
     config: PrimitiveConfig
     name: str = "Disassemble"
 
+    @_sensor_faults_are_faults
     def execute(self, ctx: TaskContext) -> PrimitiveOutcome:
         t0 = ctx.backend.time_s()
         try:
@@ -282,7 +355,42 @@ class Disassemble:
         except ProbeMotionError as exc:
             return _probe_failure(exc, ctx, t0)
         ctx.logs[self.name] = record
+        why = unscrew_fault(record, self.config)
+        if why is not None:
+            return _fault(ctx, t0, why, pose_estimate=ctx.pose_estimate)
         return _done(ctx, t0, pose_estimate=ctx.pose_estimate)
+
+
+def unscrew_fault(record: UnscrewRecord, cfg: PrimitiveConfig) -> str | None:
+    """Why an unscrew record shows a fault of the screw (seized / jammed, socket cam-out; see
+    ``Disassemble``), or None."""
+    turns = record.angle / (2.0 * math.pi)
+    if record.statuses[-1] == MotionStatus.TORQUE_LIMIT:
+        return (
+            f"screw seized: the spindle stalled at its torque limit "
+            f"{cfg.unscrew_torque_limit_nm:.1f} N·m after {float(turns[-1]):.2f} turns "
+            f"(breakaway or thread torque above the tool's limit)"
+        )
+    peak = int(record.torque.argmax())
+    if record.torque[peak] <= cfg.breakaway_seen_nm:
+        return None  # never broke a screw loose: nothing to lose (the effect check will tell)
+    torque, travel = record.torque, record.travel
+    last = cfg.thread_turns - 0.5
+    for s in range(peak + 1, record.n_steps):
+        e = int(np.searchsorted(turns, turns[s] + 1.0 - 1e-9))  # one turn later
+        if e >= record.n_steps or turns[e] > last:
+            break
+        rise = float(travel[e] - travel[s])
+        if torque[s + 1 : e + 1].min() >= cfg.running_torque_min_nm and (
+            rise < cfg.min_rise_per_turn_m
+        ):
+            return (
+                f"socket cam-out: the socket turned from {float(turns[s]):.2f} to "
+                f"{float(turns[e]):.2f} turns under {float(torque[s + 1 : e + 1].min()):.2f} "
+                f"N·m with the tool rising {rise * 1e3:.2f} mm, before the "
+                f"{cfg.thread_turns:g} turns of the thread (it lost its grip on the head)"
+            )
+    return None
 
 
 PRIMITIVES: dict[str, Callable[[PrimitiveConfig], Primitive]] = {

@@ -31,6 +31,7 @@ from nesytamp.execution.backend import (
     MotionResult,
     MotionStatus,
     RGBDFrame,
+    SensorFault,
     SpindleResult,
     TcpPose,
 )
@@ -48,7 +49,11 @@ _STATUS = {
     Stop.TORQUE_LIMIT: MotionStatus.TORQUE_LIMIT,
     Stop.TIMEOUT: MotionStatus.TIMEOUT,
     Stop.FAULT: MotionStatus.FAULT,
+    Stop.COLLISION: MotionStatus.COLLISION,
 }
+# Endings after which the backend refuses motions until the twin is reset: a simulator or
+# sensor fault, and a protective stop (a UR needs one acknowledged before it moves again).
+_LATCHING = (MotionStatus.FAULT, MotionStatus.FORCE_LIMIT)
 
 
 @dataclass(frozen=True)
@@ -215,7 +220,13 @@ class MujocoBackend:
         return self.scene.time
 
     def read_wrench(self) -> np.ndarray:
-        return self.ft.read()
+        """``RobotBackend.read_wrench``; a non-finite reading (an F/T dropout) faults the
+        backend and raises ``SensorFault``."""
+        w = self.ft.read()
+        if not np.isfinite(w).all():
+            self._health.fault = "F/T sensor dropout: non-finite wrench reading"
+            raise SensorFault("force_torque", self._health.fault)
+        return w
 
     @property
     def faulted(self) -> str | None:
@@ -259,7 +270,7 @@ class MujocoBackend:
     # --- results ---------------------------------------------------------------------------
     def _motion_result(self, stop: Stop, log: MotionLog, t0: float) -> MotionResult:
         status = _STATUS[stop]
-        if status is MotionStatus.FAULT:
+        if status in _LATCHING:
             if not log.message:
                 log.message = f"simulator fault: {self.scene.warnings() or 'non-finite state'}"
             self._health.fault = log.message
@@ -403,7 +414,7 @@ class MujocoBackend:
         z0 = self.tcp_pose().z
         stop, log, turned = self.controller.rotate_spindle(angle, speed, torque)
         status = _STATUS[stop]
-        if status is MotionStatus.FAULT:
+        if status in _LATCHING:
             if not log.message:  # say why, as _motion_result does
                 log.message = f"simulator fault: {self.scene.warnings() or 'non-finite state'}"
             self._health.fault = log.message
@@ -419,12 +430,24 @@ class MujocoBackend:
         )
 
     def capture_rgbd(self) -> RGBDFrame:
+        """``RobotBackend.capture_rgbd``. ``SensorFault`` when the camera gives no valid frame
+        (none, wrong shape or type, non-finite depth, no depth at all: a black frame) and when
+        the backend is faulted (no frame of a cell in an unknown state); a protective stop
+        while the arm holds still for the frame faults the backend (the frame itself stands)."""
+        if self._health.fault:
+            raise SensorFault("camera", f"no frame: {self._fault_message()}")
         stop = self.controller.hold(self.limits.frame_period_s)
         if stop is Stop.FAULT:
-            self._health.fault = "simulator fault while capturing a frame"
+            self._health.fault = self.controller.stop_reason or "simulator fault"
+            raise SensorFault("camera", f"no frame: {self._health.fault}")
+        if stop is not None:
+            self._health.fault = f"{self.controller.stop_reason} (while capturing a frame)"
         rgb, depth = self.camera.rgbd(self.scene.data)
-        rgb, depth = add_noise(rgb, depth, self.camera_noise, self.rng)
         cam = self.scene.config.camera
+        why = _invalid_frame(rgb, depth, (cam.height, cam.width))
+        if why is not None:
+            raise SensorFault("camera", f"camera frame dropout: {why}")
+        rgb, depth = add_noise(rgb, depth, self.camera_noise, self.rng)
         return RGBDFrame(
             rgb=rgb,
             depth=depth,
@@ -434,6 +457,19 @@ class MujocoBackend:
             cy=cam.cy,
             stamp_s=self.scene.time,
         )
+
+
+def _invalid_frame(rgb: object, depth: object, shape: tuple[int, int]) -> str | None:
+    """Why a rendered (rgb, depth) pair is not a frame, or None if it is one."""
+    if not isinstance(rgb, np.ndarray) or not isinstance(depth, np.ndarray):
+        return "no image arrived"
+    if rgb.shape != (*shape, 3) or rgb.dtype != np.uint8 or depth.shape != shape:
+        return f"rgb {rgb.shape} {rgb.dtype} / depth {depth.shape}, expected {shape}"
+    if not np.isfinite(depth).all():
+        return "depth contains NaN or Inf"
+    if not (depth > 0.0).any():
+        return "no depth at all (a black frame)"
+    return None
 
 
 def _forward(method):

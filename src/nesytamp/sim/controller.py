@@ -20,8 +20,8 @@ UR's real-time rate):
    ``protective_stop_n`` = ``force_cap_n`` - ``protective_stop_margin_n`` for
    ``protective_stop_steps`` consecutive physics steps is a protective stop (FORCE_LIMIT: the
    references are frozen at the measured joint angles and the spindle's torque is cut until
-   the next motion). The margin holds the force that still builds while the arm stops; two
-   steps, because a single-step spike is a rigid-body impulse that no stop can act on (a
+   the next motion). The margin holds the force that still builds while the arm stops; three
+   steps, because a spike of a step or two is a rigid-body impulse that no stop can act on (a
    released screw rattling in the turning socket gives ones up to ~60 N raw) and that the
    sensor's compliance spreads. What keeps impacts themselves below the cap is the motion
    envelope of the backend (``nesytamp.sim.backend.BackendLimits``): speeds and thresholds
@@ -92,6 +92,7 @@ class Stop(enum.StrEnum):
     TORQUE_LIMIT = "torque_limit"
     TIMEOUT = "timeout"
     FAULT = "fault"
+    COLLISION = "collision"  # a lowered protective-stop level tripped below the normal one
 
 
 @dataclass(frozen=True)
@@ -113,13 +114,15 @@ class ControllerConfig:
     settle_timeout_s: float = 1.5
     # --- safety ---
     force_cap_n: float = 60.0  # the contact force at the tool must never exceed this
-    # The protective stop trips this far below the cap, on the raw (unfiltered) F/T force: the
-    # force that still builds while the arm stops must fit in the margin. 15 N: the peaks of
-    # stops from the backend's envelope (``BackendLimits``) stayed below 35 N, 25 N below the
-    # cap (docs/reliability.md, families "force cap"); and the loop's own sustained forces
-    # (two physics steps) stayed below 34 N, so it never trips on them.
-    protective_stop_margin_n: float = 15.0
-    protective_stop_steps: int = 2  # consecutive physics steps above the level (1 ms each)
+    # The protective stop trips this far below the cap, on the raw (unfiltered) F/T force held
+    # for ``protective_stop_steps`` physics steps (a spike of a step or two is a rigid-body
+    # impulse no stop can act on). 5 N and 3 steps: above every force the cell's own programs
+    # hold for 3 steps, so they never trip it (the loop: 36 N in 80 tasks through the forward
+    # flow with pretrained perception; pretraining's unscrews on heads the socket missed: 48 N
+    # in 60 samples, where 2 steps at 45 N tripped 1 in 12), while what keeps contacts below the
+    # cap is the backend's envelope (``BackendLimits``): docs/reliability.md, "force cap".
+    protective_stop_margin_n: float = 5.0
+    protective_stop_steps: int = 3  # consecutive physics steps above the level (1 ms each)
     # Check after every physics step (False: after each tick's last only, ~3 % less CPU time,
     # and a spike in a tick's first step goes unseen).
     safety_every_physics_step: bool = True
@@ -427,11 +430,18 @@ class CellController:
         return None
 
     def _force_stop(self, force: float) -> Stop:
-        why = self._trip_context or (
-            f"force cap {self.config.force_cap_n:.0f} N less the stopping margin"
-        )
+        """FORCE_LIMIT (or COLLISION, when a motion's lowered level tripped on a force below
+        the normal protective-stop level: a touch, not an overload), with ``stop_reason``."""
+        normal = self.config.protective_stop_n
+        if self._trip_n < normal and force <= normal:
+            self.stop_reason = (
+                f"protective stop on contact: force {force:.1f} N > {self._trip_n:.1f} N "
+                f"({self._trip_context or 'lowered stop level'})"
+            )
+            return Stop.COLLISION
         self.stop_reason = (
-            f"protective stop: contact force {force:.1f} N > {self._trip_n:.1f} N ({why})"
+            f"protective stop: contact force {force:.1f} N > {normal:.1f} N (force cap "
+            f"{self.config.force_cap_n:.0f} N less the stopping margin)"
         )
         return Stop.FORCE_LIMIT
 
@@ -722,7 +732,7 @@ class CellController:
                 if not guarded and self._settled(p_goal, yaw_goal):
                     stop = Stop.REACHED
                     break
-        if stop in (Stop.FORCE_LIMIT, Stop.FAULT):
+        if stop in (Stop.FORCE_LIMIT, Stop.FAULT, Stop.COLLISION):
             self._protective_stop()
         else:
             if stop is Stop.TIMEOUT:

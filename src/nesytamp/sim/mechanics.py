@@ -63,6 +63,7 @@ class PackMechanics:
         self._thread = screw.thread_length
         self._release_at = screw.thread_length - RELEASE_TOLERANCE
         self._breakaway = screw.breakaway_torque_nm
+        self._model = model
         self._running = screw.running_torque_nm
         self._free_range = (screw.thread_length, screw.thread_length + FREE_TRAVEL)
         self._seated_range = (0.0, screw.thread_length + FREE_TRAVEL)
@@ -82,6 +83,8 @@ class PackMechanics:
         self._eq = np.array(eq)
         self._phase = [ScrewPhase.SEATED] * len(ids)
         self._index = {s: i for i, s in enumerate(ids)}
+        # Each screw's breakaway torque: the spec's, unless ``set_breakaway`` overrode it.
+        self._breakaway_nm = [self._breakaway] * len(ids)
         # The fast check's operands: the joint values of all screws in one vector
         # [rot0, lift0, rot1, lift1, ...] (a view of qpos when they are contiguous, as
         # build_pack lays them out), the box bounds of each one's phase, and the thread
@@ -101,6 +104,27 @@ class PackMechanics:
         # or lift > half the thread.
         self._released_from = min(self._release_at, math.nextafter(0.5 * self._thread, math.inf))
         self._apply_all(model, data)
+
+    def set_breakaway(self, screw_id: str, torque_nm: float | None) -> None:
+        """Give one screw another breakaway torque (N·m), e.g. a seized screw (corrosion,
+        thread-locker: fault injection), or back its spec's with None; it acts at once on a
+        seated screw, else from when the screw is next seated."""
+        i = self._index_of(screw_id)
+        if torque_nm is None:
+            value = self._breakaway
+        elif isinstance(torque_nm, bool) or not (
+            isinstance(torque_nm, int | float) and math.isfinite(torque_nm) and torque_nm > 0.0
+        ):
+            raise ValueError(f"breakaway torque must be a finite number > 0, got {torque_nm!r}")
+        else:
+            value = float(torque_nm)
+        self._breakaway_nm[i] = value
+        if self._phase[i] is ScrewPhase.SEATED:
+            self._model.dof_frictionloss[self._rot_dof[i]] = value
+
+    def breakaway(self, screw_id: str) -> float:
+        """The breakaway torque (N·m) screw ``screw_id`` has now."""
+        return self._breakaway_nm[self._index_of(screw_id)]
 
     def phase(self, screw_id: str) -> ScrewPhase:
         """The phase the screw was in at the last step."""
@@ -134,7 +158,7 @@ class PackMechanics:
             data.eq_active[eq] = 1
             model.jnt_range[jnt] = self._seated_range
             model.dof_frictionloss[dof] = (
-                self._breakaway if ph is ScrewPhase.SEATED else self._running
+                self._breakaway_nm[i] if ph is ScrewPhase.SEATED else self._running
             )
         self._phase[i] = ph
 

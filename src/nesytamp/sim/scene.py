@@ -288,6 +288,13 @@ class Scene:
             raise ValueError(f"observer period must be >= 1 step, got {period_steps}")
         self._observers.append((int(period_steps), fn))
 
+    def remove_observer(self, fn: Callable[[Scene], None]) -> None:
+        """Stop calling ``fn`` (every registration of it); ``ValueError`` if it was not one."""
+        kept = [(p, f) for p, f in self._observers if f != fn]
+        if len(kept) == len(self._observers):
+            raise ValueError("not an observer of this scene")
+        self._observers[:] = kept
+
     def clear_observers(self) -> None:
         self._observers.clear()
 
