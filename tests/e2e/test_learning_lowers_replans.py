@@ -2,10 +2,10 @@
 
 The loop runs a dozen tasks under a vision bias it cannot see coming (the wrist camera displaced
 1 mm / 0.5° from the first task, as the default scenario has it from task 30), with the models
-of a real pretraining at half the default vision data. The backward flow (paper rules) turns
-those tasks into samples; one update of vision_pose on them is made; the same tasks (same seed,
-same twin, same disturbances) then run again on the updated model. Nothing here reads the
-oracles.
+of a real pretraining at half the default vision data (the session's ``small_pretrained``).
+The backward flow (paper rules) turns those tasks into samples; one update of vision_pose on
+them is made; the same tasks (same seed, same twin, same disturbances) then run again on the
+updated model. Nothing here reads the oracles.
 """
 
 from __future__ import annotations
@@ -33,17 +33,6 @@ BIAS = DisturbanceConfig(
     camera_rotation_deg=0.5,
     camera_onset_task=0,
 )
-
-
-@pytest.fixture(scope="module")
-def small_pretrained(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    """A real pretraining at half the default vision data (about 1.5 minutes)."""
-    from nesytamp.perception.pretrain import PretrainConfig, pretrain
-
-    out = tmp_path_factory.mktemp("pretrain_small")
-    cfg = PretrainConfig(n_vision=1500, n_probe=40, n_insert=60, n_unscrew=15, workers=2)
-    pretrain(out, cfg, seed=0, overwrite=True)
-    return out
 
 
 def _run(pretrained: Path, out: Path, learning: bool) -> ClosedLoopRun:

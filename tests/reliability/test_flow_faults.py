@@ -2,16 +2,19 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import pytest
 
 from tests.reliability import flow_faults
 from tests.reliability.common import FLOW_CASES
 
 
-def test_every_injected_fault_ends_the_task_faulted_and_named() -> None:
-    if not flow_faults.PRETRAINED.is_dir():
-        pytest.skip(f"no pretrained models at {flow_faults.PRETRAINED} (nesytamp pretrain)")
-    result = flow_faults.flow_fault_family(FLOW_CASES, seed=1)
+@pytest.mark.slow
+def test_every_injected_fault_ends_the_task_faulted_and_named(small_pretrained: Path) -> None:
+    # The session's own real pretraining, so the test runs on a fresh clone too (the full
+    # family in `make reliability` uses runs/pretrain).
+    result = flow_faults.flow_fault_family(FLOW_CASES, seed=1, models=small_pretrained / "models")
     assert result.clean, result.summary()
     assert result.cases == FLOW_CASES
     assert result.faults >= FLOW_CASES - 1, result.summary()  # nearly every fault struck

@@ -1,0 +1,26 @@
+"""Fixtures shared across test folders."""
+
+from __future__ import annotations
+
+import os
+
+# MuJoCo picks its GL backend when first imported: EGL (headless) before any test imports it.
+os.environ.setdefault("MUJOCO_GL", "egl")
+
+from pathlib import Path
+
+import pytest
+
+
+@pytest.fixture(scope="session")
+def small_pretrained(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """A real pretraining at half the default vision data and about two thirds of the contact
+    data (about 1.5 minutes on two cores): models good enough for tasks on the twin to run
+    their course, for the tests that need real tasks (the e2e learning test, the faults
+    through the forward flow). Built once per session, only when a test asks for it."""
+    from nesytamp.perception.pretrain import PretrainConfig, pretrain
+
+    out = tmp_path_factory.mktemp("pretrain_small")
+    cfg = PretrainConfig(n_vision=1500, n_probe=40, n_insert=60, n_unscrew=15, workers=2)
+    pretrain(out, cfg, seed=0, overwrite=True)
+    return out
