@@ -23,8 +23,8 @@ venv: $(STAMP)
 
 # The main job: pretrain perception on the twin if runs/pretrain has no models (~3 min), then the
 # paper's closed-loop experiment on the calibrated default scenario ("all"), bounded to 220 tasks
-# (~2.8 s each on this machine) so install + pretrain + run stay within 15 min; the unbounded
-# protocol (4 iterations, up to 600 tasks) is `nesytamp experiment`.
+# (2.3 s each on this machine: 515 s for 220) so install + pretrain + run stay near 15 min; the
+# unbounded protocol (4 iterations, up to 600 tasks) is `nesytamp experiment`.
 run: $(STAMP)
 	$(BIN)/nesytamp plan
 	$(BIN)/nesytamp experiment --max-tasks 220 --out runs/experiment
