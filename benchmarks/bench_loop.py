@@ -74,6 +74,7 @@ from nesytamp.perception.checkpoint import code_version
 from nesytamp.perception.registry import ModelRegistry
 from nesytamp.perception.store import SensorStore
 from nesytamp.perception.training import FinetunePolicy
+from nesytamp.sim.backend import BackendView
 
 ROOT = Path(__file__).resolve().parent.parent
 PRETRAINED = ROOT / "runs" / "pretrain"
@@ -165,16 +166,8 @@ class _Timed:
         return getattr(object.__getattribute__(self, "_inner"), name)
 
 
-BACKEND_METHODS = (
-    "capture_rgbd",
-    "guarded_move",
-    "joint_positions",
-    "move_tcp",
-    "read_wrench",
-    "rotate_spindle",
-    "tcp_pose",
-    "time_s",
-)
+# The RobotBackend methods the task loop is handed (the twin's BackendView exposes exactly these).
+BACKEND_METHODS = BackendView.__slots__
 
 
 def _thread_cpu() -> dict[int, float]:
