@@ -70,6 +70,14 @@ class StepRecord:
             return True
         return self.effect_check is not None and not self.effect_check.ok
 
+    @property
+    def failed_action(self) -> bool:
+        """True when this step ran its primitive and it failed to achieve its expected effects
+        (an effect mismatch, or a primitive that could not complete): a "failed action" of the
+        paper (§III-D), whose preconditions the backward flow suspects. A step whose perceived
+        preconditions did not hold never ran, so it is not a failed action."""
+        return self.kind is StepKind.EXECUTED and self.failed
+
 
 @dataclass(frozen=True)
 class Trace:
@@ -90,7 +98,12 @@ class Trace:
         return self.status is TaskStatus.SUCCESS
 
     def first_failed_step(self) -> StepRecord | None:
+        """The first step that triggered a replan, whatever the cause."""
         return next((s for s in self.steps if s.failed), None)
+
+    def first_failed_action(self) -> StepRecord | None:
+        """The first executed step that failed to achieve its effects (``failed_action``)."""
+        return next((s for s in self.steps if s.failed_action), None)
 
 
 # --- JSON form (results on disk, reports) -------------------------------------------------------

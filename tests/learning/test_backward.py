@@ -60,7 +60,7 @@ def test_confidence_is_max_p0_p1_not_p_true() -> None:
     b.step(
         "Insert",
         {"target_aim": pv("target_aim", 0.55, "r/a"), "above_screw": pv("above_screw", 0.1, "r/b")},
-        precondition_failed=("above_screw",),
+        effect={"socketed": pv("socketed", 0.2, "f/0")},
     )
     b.plan("Mate_force", "Insert", "Disassemble")
     b.step("Mate_force", {}, pose=FORCE_POSE)
@@ -69,7 +69,8 @@ def test_confidence_is_max_p0_p1_not_p_true() -> None:
     assert (flip.model, flip.input_ref, flip.label) == ("target_aim", "r/a", (0.0,))
 
 
-def test_precondition_failure_flips_a_false_prediction_to_true() -> None:
+def precondition_failure_then_failed_insert() -> TraceBuilder:
+    """Insert refused (above_screw perceived false), then a force-aligned Insert that fails."""
     b = TraceBuilder(DOMAIN).plan("Move", "Mate_vision", "Insert", "Disassemble")
     b.step("Move", {"have_coarse_pose": sym("have_coarse_pose", True)}, pose=COARSE_POSE)
     b.step("Mate_vision", {"target_aim": pv("target_aim", 0.1, "r/0")}, pose=VISION_POSE)
@@ -80,11 +81,35 @@ def test_precondition_failure_flips_a_false_prediction_to_true() -> None:
     )
     b.plan("Mate_force", "Insert", "Disassemble")
     b.step("Mate_force", {}, pose=FORCE_POSE)
-    b.step("Insert", {}, pose=FORCE_POSE, effect={"socketed": pv("socketed", 0.9, "f/1")})
+    return b
+
+
+def test_a_refused_step_is_not_a_failed_action() -> None:
+    # The paper backtracks from an action that failed to achieve its effects: the refused
+    # Insert never ran, so the flip goes to the later Insert whose effect failed.
+    b = precondition_failure_then_failed_insert()
+    b.step(
+        "Insert",
+        {"target_aim": pv("target_aim", 0.7, "r/4"), "above_screw": pv("above_screw", 0.95, "r/4")},
+        pose=FORCE_POSE,
+        effect={"socketed": pv("socketed", 0.1, "f/4")},
+    )
+    b.plan("Mate_force", "Insert", "Disassemble")
+    b.step("Mate_force", {}, pose=FORCE_POSE)
+    b.step("Insert", {}, pose=FORCE_POSE, effect={"socketed": pv("socketed", 0.9, "f/6")})
     c = flow().process(b.build(TaskStatus.SUCCESS, FORCE_POSE))
     flip = c.samples[-1]
-    assert (flip.model, flip.label, flip.source_rule) == ("above_screw", (1.0,), FLIP_LOWEST)
-    assert c.decisions[1].details["kind"] == "precondition_failed"
+    assert (flip.model, flip.input_ref, flip.label) == ("target_aim", "r/4", (0.0,))
+    assert c.decisions[1].step_index == 4
+
+
+def test_only_refused_steps_give_no_flip() -> None:
+    b = precondition_failure_then_failed_insert()
+    b.step("Insert", {}, pose=FORCE_POSE, effect={"socketed": pv("socketed", 0.9, "f/5")})
+    c = flow().process(b.build(TaskStatus.SUCCESS, FORCE_POSE))
+    assert [s.source_rule for s in c.samples] == [CROSS_MODAL]
+    assert c.decisions[1].verdict is Verdict.NOT_APPLICABLE
+    assert "no executed action failed" in c.decisions[1].reason
 
 
 def two_failures(
@@ -167,16 +192,14 @@ def test_every_earlier_estimate_of_the_other_modality_is_labelled_once() -> None
 
 
 def test_non_neural_preconditions_are_never_flipped_and_traceback_stops() -> None:
-    # First failed step: Move, whose preconditions are all non-neural → no flip, even though a
-    # later failed step has neural preconditions (the paper stops at the first failed action).
+    # First failed action: a Move that could not complete, whose preconditions are all
+    # non-neural → no flip, even though a later failed action has neural preconditions (the
+    # paper stops at the first failed action).
     b = TraceBuilder(DOMAIN).plan("Move", "Mate_vision", "Insert")
     b.step(
         "Move",
-        {
-            "have_coarse_pose": sym("have_coarse_pose", True),
-            "near_screw": sym("near_screw", True),
-        },
-        precondition_failed=("near_screw",),
+        {"have_coarse_pose": sym("have_coarse_pose", True)},
+        status=OutcomeStatus.FAILED,
     )
     b.plan("Mate_vision", "Insert")
     b.step("Mate_vision", {}, pose=VISION_POSE)

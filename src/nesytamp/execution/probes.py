@@ -649,24 +649,30 @@ class InsertConfig:
     spring-loaded spindle (the socket yields upwards above a 4 N preload).
 
     1. approach: ``clearance_m`` above the head top at yaw θ - ``lead_rad``;
-    2. touch: guarded descent towards ``depth_m`` below the head top (the socket mouth meets
-       the cover at the head height, 4 mm for M6), stopping at ``touch_force_n``: the socket
-       rests on the head's corners in its lead-in, the spring pressing it (or, with the hex in
-       line, it is already over the head);
+    2. touch: guarded descent towards ``depth_m`` below the estimated head top, stopping at
+       ``touch_force_n``: the socket rests on the head's corners in its lead-in, the spring
+       pressing it (or, with the hex in line, it is already over the head);
     3. find angle: turn the socket counter-clockwise by ``turn_rad`` (more than the 60° hex
        period plus the lead) at ``turn_speed_rad_s`` with a ``turn_torque_limit_nm`` torque
        limit, well below a seated screw's breakaway torque so nothing is loosened: when the
        flats line up the spring snaps the socket over the head and the spindle stalls against
        the seated screw (TORQUE_LIMIT: the socket caught the head; a turn that completes found
        nothing to grip);
-    4. seat: guarded descent to the same depth at ``seat_force_n``;
+    4. seat: guarded descent to the same depth at ``seat_force_n``: the move ends when the
+       socket's mouth presses on the cover around the head (insertion = head height, 4 mm for
+       M6), not at the estimated depth;
     5. the lateral push test (if ``push``).
     """
 
     # 8 mm: a vision estimate up to that much too high still ends in a touch (the descent is
     # guarded, so the extra height costs time, 1.6 s at 5 mm/s, not force).
     clearance_m: float = 0.008
-    depth_m: float = 0.0045
+    # The mouth meets the cover 4 mm (M6 head height) below the true head top and the flats
+    # grip from 3.5 mm (``SocketSpec.engage_depth``): aiming 8.5 mm below the estimate lets the
+    # seat force, not the estimate, end the descent, so an estimate up to 4 mm too high still
+    # seats. At 4.5 mm a vision z error above 1 mm left the head short of the flats and Insert
+    # failed although the socket was aligned (measured: 0/4 engaged at +1.5 mm, 4/4 at 8.5 mm).
+    depth_m: float = 0.0085
     lead_rad: float = math.radians(15.0)
     touch_speed_m_s: float = 0.005
     touch_force_n: float = 10.0

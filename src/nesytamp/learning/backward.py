@@ -17,14 +17,20 @@ the same run:
       ``Sample(model=<that modality's pose model>, input_ref=<its input>, label=<final pose>)``.
       Earlier estimates of the final pose's own modality are not corrected: the paper corrects
       "the other modality" only.
-  (b) ``paper.flip_lowest_confidence``: the first failed step (a precondition that did not hold,
-      an effect mismatch after the primitive, or a primitive that could not complete) is taken;
-      among its *neural* preconditions (non-neural ones are assumed reliable, as the paper
-      does) the one with the lowest confidence c = max(p0, p1) is assumed misjudged and its
-      prediction flipped: label = 1 - argmax(p0, p1). One sample; the traceback stops there
-      (later failed steps are not looked at). Ties in c go to the first precondition in the
-      order the trace recorded them. A neural precondition whose value has no stored input
-      (it was not perceived at that step) cannot be relabelled and is not a candidate.
+  (b) ``paper.flip_lowest_confidence``: the first failed action is taken — the first executed
+      step that failed to achieve its expected effects (an effect mismatch after the primitive,
+      e.g. Insert without ``socketed``, or a primitive that could not complete). The paper
+      backtracks "when an action fails to achieve its expected effects" (§III-D); a step whose
+      perceived preconditions did not hold never ran, so it is not a failed action (its failing
+      precondition is itself the perception under suspicion, and flipping another one of its
+      preconditions was wrong 61 times in 92 in a paper-mode run of 215 tasks, seed 0, before
+      this reading). Among its *neural* preconditions (non-neural ones are assumed reliable,
+      as the paper does) the one with the lowest confidence c = max(p0, p1) is assumed
+      misjudged and its prediction flipped: label = 1 - argmax(p0, p1). One sample; the
+      traceback stops there (later failed actions are not looked at). Ties in c go to the
+      first precondition in the order the trace recorded them. A neural precondition whose
+      value has no stored input (it was not perceived at that step) cannot be relabelled and
+      is not a candidate.
 
 Extension point: a rule set is any object with a ``name`` and ``process(trace) -> Corrections``
 (the ``RuleSet`` protocol), built by a factory ``(domain, **options) -> RuleSet`` registered
@@ -275,10 +281,11 @@ def neural_candidates(step: StepRecord, domain: Domain) -> tuple[list[PredicateV
 def flip_lowest_confidence(
     trace: Trace, domain: Domain, rule: str = FLIP_LOWEST
 ) -> tuple[RuleDecision, list[Sample]]:
-    """Rule (b): flip the least confident neural precondition of the first failed step."""
-    step = trace.first_failed_step()
+    """Rule (b): flip the least confident neural precondition of the first failed action."""
+    step = trace.first_failed_action()
     if step is None:
-        return RuleDecision(rule, Verdict.NOT_APPLICABLE, "no failed step in the trace"), []
+        reason = "no executed action failed to achieve its effects"
+        return RuleDecision(rule, Verdict.NOT_APPLICABLE, reason), []
     usable, unusable = neural_candidates(step, domain)
     details: dict[str, Any] = {
         "primitive": step.primitive,
@@ -289,7 +296,7 @@ def flip_lowest_confidence(
     if step.kind is StepKind.EXECUTED and step.effect_check is not None:
         details["mismatched_effects"] = list(step.effect_check.mismatched)
     if not usable:
-        reason = f"first failed step {step.primitive} has no perceived neural precondition"
+        reason = f"first failed action {step.primitive} has no perceived neural precondition"
         return RuleDecision(rule, Verdict.NOT_APPLICABLE, reason, step.index, details=details), []
     pick = min(usable, key=lambda pv: pv.confidence)  # min keeps the first of equal ones
     flipped = 0.0 if pick.value else 1.0
@@ -309,7 +316,7 @@ def flip_lowest_confidence(
         },
     )
     reason = (
-        f"first failed step {step.primitive} (#{step.index}, {step.kind}): "
+        f"first failed action {step.primitive} (#{step.index}): "
         f"{pick.name} had the lowest confidence {pick.confidence:.3f}; flipped to {int(flipped)}"
     )
     return RuleDecision(rule, Verdict.LABELLED, reason, step.index, 1, details), [sample]

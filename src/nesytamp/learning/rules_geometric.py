@@ -44,7 +44,7 @@ Rules (decisions carry the reason in ``RuleDecision.reason`` and figures in ``de
   too). One decision per (predicate, input): LABELLED, or WITHHELD saying why geometry could not
   decide.
 - ``geometric.fallback_flip`` — the paper's flip, only where geometry cannot decide: on the
-  first failed step, if geometry found no misjudged vision precondition there, the least
+  first failed action, if geometry found no misjudged vision precondition there, the least
   confident of the neural preconditions geometry did *not* decide (force predicates, a capture
   without a TCP, an offset on the boundary) is flipped. If geometry decided every candidate and
   found them all right, the failure was not a misjudged precondition: WITHHELD, nothing flipped.
@@ -362,10 +362,12 @@ def predicate_labels(
 def fallback_flip(
     trace: Trace, domain: Domain, judgements: list[Judgement], rule: str = FALLBACK_RULE
 ) -> tuple[RuleDecision, list[Sample]]:
-    """The paper's flip on the first failed step, restricted to what geometry left undecided."""
-    step = trace.first_failed_step()
+    """The paper's flip on the first failed action, restricted to what geometry left
+    undecided."""
+    step = trace.first_failed_action()
     if step is None:
-        return RuleDecision(rule, Verdict.NOT_APPLICABLE, "no failed step in the trace"), []
+        reason = "no executed action failed to achieve its effects"
+        return RuleDecision(rule, Verdict.NOT_APPLICABLE, reason), []
     usable, _ = neural_candidates(step, domain)
     by_key = {(j.value.name, j.value.input_ref): j for j in judgements}
     here = {pv.name: by_key[k] for pv in usable if (k := (pv.name, pv.input_ref)) in by_key}
@@ -383,7 +385,7 @@ def fallback_flip(
                  for pv in left}  # fmt: skip
     details["undecided"] = undecided
     if not usable:
-        reason = f"first failed step {step.primitive} has no perceived neural precondition"
+        reason = f"first failed action {step.primitive} has no perceived neural precondition"
         return RuleDecision(rule, Verdict.NOT_APPLICABLE, reason, step.index, details=details), []
     if not left:
         reason = (

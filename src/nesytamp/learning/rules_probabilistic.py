@@ -1,6 +1,6 @@
 """Rule set ``"probabilistic"``: blame a failure on a precondition only when the posterior says so.
 
-The paper flips the least confident precondition of the first failed step, but low confidence
+The paper flips the least confident precondition of the first failed action, but low confidence
 does not mean a wrong prediction, so wrong labels enter the training set. Here a small explicit
 Bayesian model, learnt from the robot's own past traces, computes for each perceived neural
 precondition of a failed step the posterior probability that it was misjudged, and labels it
