@@ -170,6 +170,13 @@ def experiment(
     sync_updates: Annotated[
         bool, typer.Option(help="Wait for a started update before the next task (reproducible).")
     ] = False,
+    return_nominal: Annotated[
+        int,
+        typer.Option(
+            help="After the run: this many nominal tasks with the pretrained, then the final "
+            "models, frozen: forgetting (0 = off)."
+        ),
+    ] = 0,
     seeds: Annotated[
         str | None, typer.Option(help="Several seeds (0,1,2 or 0-3): one run each.")
     ] = None,
@@ -214,6 +221,7 @@ def experiment(
         tasks_last_iteration=tasks_last_iteration,
         sensing=sensing,
         sync_updates=sync_updates,
+        return_nominal=return_nominal,
     )
     from nesytamp.experiments.cli import explicit_fields, parse_seeds, plan_from_cli, run_specs
 

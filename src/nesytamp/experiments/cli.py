@@ -31,6 +31,7 @@ CLI_FIELDS = {
     "pretrained": "pretrained",
     "sensing": "sensing",
     "sync_updates": "sync_updates",
+    "return_nominal": "return_nominal",
 }
 
 
@@ -153,6 +154,9 @@ def ablations_command(
     sync_updates: Annotated[
         bool, typer.Option(help="Wait for a started update before the next task (reproducible).")
     ] = False,
+    return_nominal: Annotated[
+        int, typer.Option(help="Nominal tasks per model set after each run: forgetting (0: off).")
+    ] = 0,
     workers: Annotated[
         int | None, typer.Option(help="Run on a local Ray with this many worker processes.")
     ] = None,
@@ -186,6 +190,7 @@ def ablations_command(
             max_tasks=max_tasks,
             threshold=threshold,
             sync_updates=sync_updates,
+            return_nominal=return_nominal,
             pretrained=str(pretrained),
         )
         seed_list = parse_seeds(seeds)
@@ -210,9 +215,9 @@ def expand_run_dirs(paths: Sequence[Path]) -> list[Path]:
         if (p / "config.json").exists():
             found.append(p)
             continue
-        below = sorted(
-            c.parent for c in p.rglob("metrics.json") if (c.parent / "config.json").exists()
-        )
+        runs = {c.parent for c in p.rglob("metrics.json") if (c.parent / "config.json").exists()}
+        # A run's own sub-runs (its return_nominal/ frozen runs) belong to its report section.
+        below = sorted(r for r in runs if not any(a in runs for a in r.parents))
         if not below:
             raise fail(f"{p}: neither a run directory (no config.json) nor a directory of runs")
         found += below

@@ -19,7 +19,8 @@ record per task), ``traces.jsonl`` (the full trace of each task, ``nesytamp.trac
 ``metrics.json`` (SUS and n̄ per iteration, label precision per rule, pose errors),
 ``updates.json`` (every background update: model, version, samples, duration, promoted or not),
 ``models/`` (the model registry: every version with its lineage), ``buffer.sqlite`` (the sample
-buffers), ``sensors.sqlite`` (every sensed input), ``truth.json`` (the graded truth per input).
+buffers), ``sensors.sqlite`` (every sensed input), ``truth.json`` (the graded truth per input);
+with ``return_nominal``, ``forgetting.json`` and ``return_nominal/`` (the two frozen runs).
 """
 
 from __future__ import annotations
@@ -84,7 +85,9 @@ class RunConfig:
     or the ``vision_only`` / ``force_only`` ablations. ``sync_updates``: after a task that
     started a model update, wait for it before the next task, so which task first runs on the
     new version no longer depends on wall time (runs become bit-reproducible whatever the
-    machine's load; off = the paper's background updates)."""
+    machine's load; off = the paper's background updates). ``return_nominal``: after the run,
+    this many tasks on the nominal twin with the pretrained and then with the final models,
+    frozen, to measure forgetting (``nesytamp.experiments.forgetting``; 0 = not measured)."""
 
     seed: int = 0
     scenario: str = "all"
@@ -99,14 +102,17 @@ class RunConfig:
     pretrained: str = str(DEFAULT_PRETRAINED)
     sensing: str = "both"
     sync_updates: bool = False
+    return_nominal: int = 0
 
     def __post_init__(self) -> None:
         for name in ("iterations", "tasks_last_iteration", "max_tasks", "n_th", "threshold"):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, int) or v < 1:
                 raise ValueError(f"RunConfig.{name} must be an int >= 1, got {v!r}")
-        if isinstance(self.seed, bool) or not isinstance(self.seed, int) or self.seed < 0:
-            raise ValueError(f"RunConfig.seed must be an int >= 0, got {self.seed!r}")
+        for name in ("seed", "return_nominal"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, int) or v < 0:
+                raise ValueError(f"RunConfig.{name} must be an int >= 0, got {v!r}")
         learning_mode(self.mode)  # KeyError listing the modes
         sensing_variant(self.sensing)  # KeyError listing the variants
         for name in ("learning", "sync_updates"):
@@ -287,8 +293,12 @@ class ClosedLoopRun:
         last = cfg.iterations - 1
         return sum(r.iteration == last for r in self.records) >= cfg.tasks_last_iteration
 
-    def run(self, progress: Callable[[TaskRecord], None] | None = None) -> dict[str, Any]:
-        index = 0
+    def run(
+        self, progress: Callable[[TaskRecord], None] | None = None, start: int = 0
+    ) -> dict[str, Any]:
+        """Run tasks ``start``, ``start + 1``, ... until ``done``; write the summary (and,
+        with ``config.return_nominal``, the forgetting measurement) and return the summary."""
+        index = start
         try:
             while not self.done():
                 record = self.run_task(index)
@@ -299,7 +309,12 @@ class ClosedLoopRun:
             if self.updater is not None:
                 self.updater.close(timeout=120)
             self.twin.close()
-        return self.write_summary()
+        summary = self.write_summary()
+        if self.config.return_nominal > 0:
+            from nesytamp.experiments.forgetting import measure_forgetting
+
+            measure_forgetting(self.config, self.out)
+        return summary
 
     def write_summary(self) -> dict[str, Any]:
         n_th = self.config.n_th

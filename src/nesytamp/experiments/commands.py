@@ -10,6 +10,7 @@ from rich.console import Console
 from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 
 from nesytamp.experiments.closed_loop import ClosedLoopRun, RunConfig, TaskRecord
+from nesytamp.experiments.forgetting import FORGETTING_FILE
 from nesytamp.experiments.metrics import IterationRow, format_table
 from nesytamp.trace import StepKind, Trace, trace_from_dict
 
@@ -113,4 +114,14 @@ def run_experiment(config: RunConfig, out: Path, console: Console) -> list[Itera
         f"{summary['tasks']} tasks, {summary['sim_s']:.0f} s robot time in "
         f"{time.perf_counter() - t0:.0f} s wall; results in {out}"
     )
+    if config.return_nominal > 0:
+        f = json.loads((out / FORGETTING_FILE).read_text())
+        b, a, loss = f["before"]["loop"], f["after"]["loop"], f["forgetting"]
+        console.print(
+            f"return to nominal ({f['tasks']} tasks each): SUS {100 * b['sus']:.1f}% "
+            f"pretrained → {100 * a['sus']:.1f}% final (forgetting {loss['sus_points']:+.1f} "
+            f"points); n̄ {b['mean_replans']:.3f} → {a['mean_replans']:.3f}",
+            markup=False,
+            highlight=False,
+        )
     return rows

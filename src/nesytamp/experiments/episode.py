@@ -106,14 +106,29 @@ def _captioned(rgb: np.ndarray, text: str) -> np.ndarray:
     return np.asarray(out)
 
 
+def _merge_repeats(frames: list[np.ndarray], ms: float) -> tuple[list[np.ndarray], list[float]]:
+    """Consecutive identical frames (the robot standing still) as one frame shown as long:
+    the GIF writer would merge them anyway, so the frame count written is the one returned."""
+    kept: list[np.ndarray] = []
+    durations: list[float] = []
+    for f in frames:
+        if kept and np.array_equal(kept[-1], f):
+            durations[-1] += ms
+        else:
+            kept.append(f)
+            durations.append(ms)
+    return kept, durations
+
+
 def _write_gif(path: Path, frames: list[np.ndarray], play_fps: float) -> tuple[int, int]:
     """Write the GIF, dropping every other frame (and halving the playback rate, so it still
     lasts as long) until it fits ``MAX_GIF_BYTES``; (bytes, frames written)."""
     while True:
-        iio.imwrite(path, np.stack(frames), duration=1000.0 / play_fps, loop=0)
+        kept, durations = _merge_repeats(frames, 1000.0 / play_fps)
+        iio.imwrite(path, np.stack(kept), duration=durations, loop=0)
         size = path.stat().st_size
-        if size <= MAX_GIF_BYTES or len(frames) <= 8:
-            return size, len(frames)
+        if size <= MAX_GIF_BYTES or len(kept) <= 8:
+            return size, len(kept)
         frames, play_fps = frames[::2], play_fps / 2.0
 
 

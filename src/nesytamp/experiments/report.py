@@ -10,10 +10,12 @@ task with a replan, re-simulated from the run (``nesytamp.experiments.episode``;
 ``report_assets/`` with ``episode.json`` and reused by later reports of the same run).
 
 With several runs (e.g. paper vs improved mode on one seed and scenario) a comparison table
-comes first: per run the mode, sensing and learning, tasks, SUS and n̄ of the last iteration,
+comes first: per run the scenario, mode, sensing and learning, tasks, SUS over all tasks, SUS
+and n̄ of the last iteration,
 tasks until SUS first reached 100 % within an iteration (the tasks run before the first
 iteration whose SUS is 100 %), the removal rate, every rule's label precision, every
-predicate's online accuracy, and the updates promoted / rejected.
+predicate's online accuracy, the updates promoted / rejected, and — for runs that measured the
+return to nominal — the forgetting figures (``forgetting_section``).
 
 Files: ``report.md`` (figures as files under ``report_assets/``) and ``report.html`` (the same
 content, every image embedded as a base64 data URI: no external asset, opens anywhere).
@@ -327,12 +329,51 @@ def run_section(r: RunResults, out: Path, prefix: str, heading: bool) -> list[Bl
                 ),
             )
         )
+    if r.forgetting is not None:
+        blocks += forgetting_section(r.forgetting)
     blocks.append(Heading("Update log", 3))
     if r.updates:
         blocks.append(_update_table(r.updates))
     else:
         blocks.append(Para("No model update ran in this run."))
     return blocks
+
+
+def forgetting_section(f: dict[str, Any]) -> list[Block]:
+    """The return to nominal: pretrained ("before") vs final ("after") models."""
+    b, a, loss = f["before"], f["after"], f["forgetting"]
+    rows: list[tuple[str, ...]] = [
+        ("SUS", _pct(b["loop"]["sus"]), _pct(a["loop"]["sus"]), f"{loss['sus_points']:+.1f}"),
+        (
+            "n̄",
+            f"{b['loop']['mean_replans']:.3f}",
+            f"{a['loop']['mean_replans']:.3f}",
+            f"{loss['mean_replans']:+.3f}",
+        ),
+    ]
+    for name in sorted(b["perception"]):
+        pb, pa = b["perception"][name], a["perception"][name]
+        label = f"{name} ({pb['version']} → {pa['version']})"
+        if "accuracy" in pb:
+            key = f"accuracy_points:{name}"
+            rows.append((f"{label}: accuracy", _pct(pb["accuracy"]), _pct(pa["accuracy"]),
+                         f"{loss[key]:+.1f}"))  # fmt: skip
+        else:
+            key = f"error_mm:{name}"
+            rows.append((f"{label}: error median (mm)", f"{pb['err_xy_mm_median']:.2f}",
+                         f"{pa['err_xy_mm_median']:.2f}", f"{loss[key]:+.2f}"))  # fmt: skip
+    note = (
+        f"After the run the conditions return to nominal (preset `{f['scenario']}`): the "
+        f"pretrained and the final models, frozen, each run the same {f['tasks']} tasks (from "
+        f"task index {f['first_task']}) and are scored on the pretraining's held-out nominal "
+        "test split. Forgetting = before − after (points; n̄ and errors after − before): "
+        "positive is a loss."
+    )
+    return [
+        Heading("Return to nominal: forgetting", 3),
+        Para(note),
+        Table(("figure", "before (pretrained)", "after (final)", "forgetting"), tuple(rows)),
+    ]
 
 
 def episode_section(r: RunResults, out: Path, prefix: str, refilm: bool) -> list[Block]:
@@ -376,17 +417,42 @@ def episode_section(r: RunResults, out: Path, prefix: str, refilm: bool) -> list
     ]
 
 
+def _forget_label(key: str) -> str:
+    """A ``forgetting.json`` loss key as a table label."""
+    if key == "sus_points":
+        return "SUS (points)"
+    if key == "mean_replans":
+        return "n̄ (replans)"
+    kind, _, name = key.partition(":")
+    unit = {"accuracy_points": "accuracy (points)", "error_mm": "error (mm)",
+            "online_accuracy_points": "online accuracy (points)"}[kind]  # fmt: skip
+    return f"{name} {unit}"
+
+
+def _forget_value(key: str, value: float | None) -> str:
+    if value is None:
+        return "–"
+    return (
+        f"{value:+.2f}"
+        if key.startswith("error_mm") or key == "mean_replans"
+        else (f"{value:+.1f}")
+    )
+
+
 def comparison_section(runs: Sequence[RunResults]) -> list[Block]:
     """One column per run, one row per figure (module docstring)."""
     rules = sorted({k for r in runs for k in r.metrics.get("label_precision", {})})
     preds = sorted({k for r in runs for k in r.metrics.get("online_accuracy", {})})
+    forget_keys = sorted({k for r in runs if r.forgetting for k in r.forgetting["forgetting"]})
     header = (
         "run",
+        "scenario",
         "mode",
         "sensing",
         "learning",
         "tasks",
         "iterations",
+        "SUS (all tasks)",
         "SUS (last)",
         "n̄ (last)",
         "tasks until SUS 100 %",
@@ -395,6 +461,7 @@ def comparison_section(runs: Sequence[RunResults]) -> list[Block]:
         *(f"precision: {k}" for k in rules),
         *(f"accuracy: {k}" for k in preds),
         "updates promoted / rejected",
+        *(f"forgetting: {_forget_label(k)}" for k in forget_keys),
     )
     rows = []
     for r in runs:
@@ -405,14 +472,18 @@ def comparison_section(runs: Sequence[RunResults]) -> list[Block]:
         prec = r.metrics.get("label_precision", {})
         acc = r.metrics.get("online_accuracy", {})
         status = [str(e.get("status")) for e in r.updates]
+        loss = r.forgetting["forgetting"] if r.forgetting else {}
+        sus_all = sum(t["status"] == "success" for t in r.tasks) / max(1, len(r.tasks))
         rows.append(
             (
                 r.label,
+                str(r.config.get("scenario")),
                 str(r.config.get("mode")),
                 str(r.config.get("sensing", "both")),
                 "on" if r.config.get("learning", True) else "off",
                 str(len(r.tasks)),
                 str(len(its)),
+                _pct(sus_all),
                 _pct(last["sus"]) if last else "–",
                 f"{last['mean_replans']:.3f}" if last else "–",
                 "not reached" if until is None else str(until),
@@ -426,6 +497,7 @@ def comparison_section(runs: Sequence[RunResults]) -> list[Block]:
                 ),
                 *(_pct(acc[k]) if k in acc else "–" for k in preds),
                 f"{status.count('promoted')} / {status.count('rejected')}",
+                *(_forget_value(k, loss.get(k)) for k in forget_keys),
             )
         )
     same = {(r.config.get("seed"), r.config.get("scenario")) for r in runs}

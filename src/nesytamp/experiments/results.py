@@ -76,7 +76,8 @@ class RunResults:
     """The files of one finished run. ``config``: the run's config as JSON data;
     ``tasks``: one dict per task (``TaskRecord``); ``metrics``: ``metrics.json``;
     ``updates``: ``updates.json``'s events; ``complete``: ``complete.json`` when the run was
-    part of a batch (None otherwise)."""
+    part of a batch (None otherwise); ``forgetting``: ``forgetting.json`` when the run measured
+    the return to nominal (``nesytamp.experiments.forgetting``; None otherwise)."""
 
     path: Path
     config: dict[str, Any]
@@ -85,6 +86,7 @@ class RunResults:
     metrics: dict[str, Any]
     updates: list[dict[str, Any]]
     complete: dict[str, Any] | None = None
+    forgetting: dict[str, Any] | None = None
     _traces: list[dict[str, Any]] | None = field(default=None, repr=False)
 
     @classmethod
@@ -97,6 +99,8 @@ class RunResults:
             raise ResultsError(f"{d / 'config.json'}: no 'config' entry")
         updates = _read_json(d / "updates.json") if (d / "updates.json").exists() else []
         complete = _read_json(d / "complete.json") if (d / "complete.json").exists() else None
+        forget = d / "forgetting.json"
+        forgetting = _read_json(forget) if forget.exists() else None
         return cls(
             path=d,
             config=cfg["config"],
@@ -105,6 +109,7 @@ class RunResults:
             metrics=_read_json(d / "metrics.json"),
             updates=updates,
             complete=complete,
+            forgetting=forgetting,
         )
 
     @property
