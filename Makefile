@@ -10,7 +10,7 @@ export PYOPENGL_PLATFORM ?= egl
 # Ray: no usage stats, no dashboard, nothing leaves loopback.
 export RAY_USAGE_STATS_ENABLED := 0
 
-.PHONY: run test lint format bench reliability venv clean chromium
+.PHONY: run compare test lint format bench reliability venv clean chromium
 
 $(STAMP): pyproject.toml constraints.txt
 	test -d $(VENV) || $(PY) -m venv $(VENV)
@@ -29,6 +29,13 @@ run: $(STAMP)
 	$(BIN)/nesytamp plan
 	$(BIN)/nesytamp experiment --max-tasks 220 --out runs/experiment
 	$(BIN)/nesytamp report runs/experiment
+
+# Beyond the paper, measured against it (issue 7): paper vs improved mode, same seed, on the
+# default scenario then a return to nominal (forgetting) and with both modalities disturbed;
+# 4 runs on a local Ray with 2 workers, one comparison report in runs/compare/report.html.
+compare: $(STAMP)
+	$(BIN)/nesytamp experiment --scenario all_then_nominal,both_disturbed \
+		--ablations paper,improved --workers 2 --out runs/compare
 
 # Headless Chromium (Debian's package) checks the HTML report in tests/experiments; installed
 # once, only when missing (needs root and the Debian mirrors, as in CI).

@@ -202,7 +202,8 @@ def experiment(
     paper's.
 
     Several seeds, scenarios or ablations make several runs, under `OUT/<scenario>/<ablation>/
-    seed<k>`, one after the other here or on Ray with `--workers` / `--ray-address`.
+    seed<k>`, one after the other here or on Ray with `--workers` / `--ray-address`, and one
+    comparison report over them in OUT (`make compare`: paper vs improved mode).
     """
     from rich.console import Console
 
@@ -231,8 +232,15 @@ def experiment(
         raise _fail(str(exc)) from exc
     specs = plan_from_cli(config, scenario, seed_list, ablations, out, explicit_fields(ctx))
     if len(specs) > 1 or workers is not None or ray_address is not None:
-        outcomes = run_specs(specs, workers, ray_address, max_retries, rerun, Console())
-        if any(o.status == "failed" for o in outcomes):
+        from nesytamp.experiments.cli import report_runs
+
+        console = Console()
+        outcomes = run_specs(specs, workers, ray_address, max_retries, rerun, console)
+        ok = [Path(o.out) for o in outcomes if o.status != "failed"]
+        if len(ok) > 1:  # several runs: one comparison report over them, into --out
+            files = report_runs(ok, out, episode=True, refilm=False)
+            console.print(f"report: {files.markdown} and {files.html}")
+        if len(ok) < len(outcomes):
             raise typer.Exit(code=1)
         return
     try:
