@@ -1,7 +1,8 @@
-"""``Scene.step(n)`` is the plain physics, bit for bit: n × (``mj_step`` + the pack hook) with
-every stage on, even though it skips the sensor stage of all but the last step (nothing in the
-dynamics reads sensors). Checked on the cell with the socket pressed onto a head and spinning,
-so contacts, the thread coupling and the F/T sensor are all at work."""
+"""``Scene.step(n)`` is the plain physics, bit for bit: n × (``mj_step`` with MuJoCo's sleeping on
++ the pack hook) with every stage on, even though it skips the sensor stage of all but the last
+step (nothing in the dynamics reads sensors). Checked on the cell with the socket pressed onto a
+head and spinning, so contacts, the thread coupling and the F/T sensor are all at work (and the
+other seven screws asleep)."""
 
 from __future__ import annotations
 
@@ -40,14 +41,19 @@ def test_scene_step_is_plain_stepping_bit_for_bit():
     _pressing(fast)
     _pressing(plain)
     m, d, hook = plain.model, plain.data, plain.mechanics.after_step
+    sleep = int(mujoco.mjtEnableBit.mjENBL_SLEEP)
     touched = 0
     for _ in range(300):
         fast.step(2)
+        m.opt.enableflags |= sleep
         for _ in range(2):
             mujoco.mj_step(m, d)
             hook(m, d)
+        m.opt.enableflags &= ~sleep
         assert _snapshot(fast) == _snapshot(plain)
         touched += fast.data.ncon > 0
     assert touched > 100  # most of it in contact with the head
     assert np.abs(fast.data.sensordata).max() > 1.0  # and the F/T sensor loaded
+    assert fast.data.ntree_awake == 2  # the arm and the pressed screw; the others asleep
     assert fast.model.opt.disableflags == plain.model.opt.disableflags  # flags restored
+    assert fast.model.opt.enableflags == plain.model.opt.enableflags == 0  # sleeping off again

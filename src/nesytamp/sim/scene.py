@@ -11,6 +11,26 @@ Physics: timestep 1 ms with ``implicitfast`` (the stiff servos and the pack's st
 solref of 0.002 s are stable at this step; a scripted removal at 0.5 ms gives the same outcome
 and peak forces within ~2 N, at half the speed), pyramidal friction cones (MuJoCo's default,
 as the pack's own rig uses; elliptic cones doubled the contact cost for no change in outcome).
+
+Sleeping screws: inside ``Scene.step`` MuJoCo's sleeping is on (``mjENBL_SLEEP``), so a screw at
+rest that nothing touches (every screw but the one the socket works on) is put to sleep after a
+few steps below ``opt.sleep_tolerance`` and costs nothing: no kinematics, collision tests,
+constraint rows (joint limits, thread, breakaway friction) or integration. A screw at rest with
+nothing touching it has no force that could move it (its hinge is held by friction, its slide
+by its lower limit), so its state is exactly what stepping it would keep, up to the sub-µm
+settling of the soft limit that sleeping freezes. Contact with an awake body (the socket)
+wakes it in the same step, before the constraints are made. The arm and tool never sleep
+(actuated tree, and ``mjSLEEP_NEVER`` on its root). Outside ``step`` the flag is off, so every
+``mj_forward`` a caller makes after changing the model or state by hand (a reset, a disturbance
+moving the pack, a teleport) wakes every tree and recomputes every position: sleeping is a
+cost saving of the stepping alone, invisible to everything else.
+
+Only the pack, the arm and the tool collide: the floor and the table are drawn but have no
+collision geometry. Nothing can reach them (the pack is welded to the world, the screws are on
+joints, and ``WorkspaceLimits`` keeps the TCP over the pack at >= 60 mm above the table, where
+no part of the arm or tool comes within 2 cm of it: tests/sim/test_cell_sleep.py), and a collidable
+geom on the world body would make MuJoCo pair the world with every moving body at every step
+(~6 % of the step time).
 """
 
 from __future__ import annotations
@@ -26,10 +46,12 @@ from nesytamp.sim.geometry import socket_for
 from nesytamp.sim.mechanics import PackMechanics
 from nesytamp.sim.pack import PackLayout, build_pack
 from nesytamp.sim.tool import CameraSpec, SpindleSpec, add_tool
-from nesytamp.sim.ur10e import JOINT_NAMES, ServoGains, add_ur10e
+from nesytamp.sim.ur10e import JOINT_NAMES, LINK_NAMES, ServoGains, add_ur10e
 
 TIMESTEP = 0.001  # s
 _NO_SENSORS = int(mujoco.mjtDisableBit.mjDSBL_SENSOR)
+_SLEEP = int(mujoco.mjtEnableBit.mjENBL_SLEEP)
+JOINT_BODY_ROOT = LINK_NAMES[0]  # the arm's first moving body: the root of its kinematic tree
 
 
 @dataclass(frozen=True)
@@ -82,12 +104,15 @@ def _add_cell(spec: mujoco.MjSpec, config: SceneConfig) -> None:
     spec.visual.headlight.specular = [0.0, 0.0, 0.0]
 
     world = spec.worldbody
+    # Drawn, never collided with (see the module docstring): contype = conaffinity = 0.
     world.add_geom(
         name="floor",
         type=mujoco.mjtGeom.mjGEOM_PLANE,
         size=[3.0, 3.0, 0.05],
         pos=[0.0, 0.0, -0.75],
         rgba=[0.42, 0.43, 0.45, 1.0],
+        contype=0,
+        conaffinity=0,
     )
     world.add_geom(
         name="table",
@@ -95,6 +120,8 @@ def _add_cell(spec: mujoco.MjSpec, config: SceneConfig) -> None:
         size=[0.7, 0.6, 0.02],
         pos=[0.35, 0.0, -0.02],
         rgba=[0.62, 0.58, 0.52, 1.0],
+        contype=0,
+        conaffinity=0,
     )
     cx, cy = config.layout.centre_x, config.layout.centre_y
     key = world.add_light(
@@ -151,6 +178,9 @@ def build_cell_spec(config: SceneConfig) -> tuple[mujoco.MjSpec, float]:
         spec.add_sensor(name=name, type=kind, objtype=mujoco.mjtObj.mjOBJ_SITE, objname="ft_site")
     build_pack(spec, config.layout)
     _exclude_heads_from_cover(spec, config.layout)
+    # The arm's tree never sleeps (it is actuated, which MuJoCo's automatic policy also reads
+    # as "never"; said here so that no later default can put a servoed arm to sleep).
+    spec.body(JOINT_BODY_ROOT).sleep = mujoco.mjtSleepPolicy.mjSLEEP_NEVER
     return spec, offset
 
 
@@ -241,7 +271,7 @@ class Scene:
 
     def step(self, n: int = 1) -> None:
         """Advance the physics by ``n`` steps, running the pack's mechanics after each (and
-        the observers, if any, every their period).
+        the observers, if any, every their period), with sleeping on (module docstring).
 
         Without observers, the steps before the last run with MuJoCo's sensor stage disabled:
         ``mj_step`` evaluates the sensors (here the F/T sensor, whose force and torque need a
@@ -249,37 +279,42 @@ class Scene:
         dynamics reads them, and the next step overwrites them; so only the last step's are
         ever seen, and the trajectory is bit for bit the same."""
         model, data, hook = self.model, self.data, self.mechanics.after_step
-        if not self._observers:
-            step, opt = mujoco.mj_step, self._opt
-            flags = opt.disableflags
-            quiet = n > 1 and not flags & _NO_SENSORS
-            if quiet:
-                opt.disableflags = flags | _NO_SENSORS
-                try:
-                    if n == 2:  # the controller's period: no loop
-                        step(model, data)
-                        hook(model, data)
-                    else:
-                        for _ in range(n - 1):
+        opt = self._opt
+        enable = opt.enableflags
+        opt.enableflags = enable | _SLEEP
+        try:
+            if not self._observers:
+                step = mujoco.mj_step
+                flags = opt.disableflags
+                if n > 1 and not flags & _NO_SENSORS:
+                    opt.disableflags = flags | _NO_SENSORS
+                    try:
+                        if n == 2:  # the controller's period: no loop
                             step(model, data)
                             hook(model, data)
-                finally:
-                    opt.disableflags = flags
-                step(model, data)
-                hook(model, data)
-            else:
-                for _ in range(n):
+                        else:
+                            for _ in range(n - 1):
+                                step(model, data)
+                                hook(model, data)
+                    finally:
+                        opt.disableflags = flags
                     step(model, data)
                     hook(model, data)
-            self._steps += n
-            return
-        for _ in range(n):
-            mujoco.mj_step(model, data)
-            hook(model, data)
-            self._steps += 1
-            for period, fn in self._observers:
-                if self._steps % period == 0:
-                    fn(self)
+                else:
+                    for _ in range(n):
+                        step(model, data)
+                        hook(model, data)
+                self._steps += n
+                return
+            for _ in range(n):
+                mujoco.mj_step(model, data)
+                hook(model, data)
+                self._steps += 1
+                for period, fn in self._observers:
+                    if self._steps % period == 0:
+                        fn(self)
+        finally:
+            opt.enableflags = enable
 
     def add_observer(self, period_steps: int, fn: Callable[[Scene], None]) -> None:
         """Call ``fn(scene)`` every ``period_steps`` physics steps (e.g. to film the demo).
