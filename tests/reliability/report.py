@@ -72,6 +72,11 @@ CHECKS = {
     "dropout, sudden contact → the task recorded as faulted, never a success, the message "
     "naming the cause; seized / cammed-out screws still in, the spindle stopped at its torque "
     "limit",
+    "long run": "one closed-loop run (scenario `all`, the paper's mode, learning on, background "
+    "updates at 75 samples, real pretrained models) on one process; RSS sampled through the "
+    "run, the gap between task ends timed (a stall: above 60 s), acknowledged sample ids "
+    "checked against `buffer.sqlite` at the end; memory is stable when RSS grows at most "
+    "25 MB per 1,000 tasks after the warm-up (the first 10 %)",
 }
 
 
@@ -175,7 +180,13 @@ def splice_markdown(page: str, results: list[FamilyResult], note: str) -> str:
         while end < len(lines) and not lines[end].startswith("- **"):
             end += 1
         lines[start:end] = _section(r)
-    lines = [ln for ln in lines if not ln.startswith("*Re-run: ")]
+    # The previous re-run line goes, with the blank line after it.
+    lines = [
+        ln
+        for i, ln in enumerate(lines)
+        if not ln.startswith("*Re-run: ")
+        and not (ln == "" and i > 0 and lines[i - 1].startswith("*Re-run: "))
+    ]
     first = lines.index("", 2)  # the blank line after the first paragraph
     lines.insert(first + 1, f"*Re-run: {note}.*")
     lines.insert(first + 2, "")
@@ -198,6 +209,7 @@ def families(seed: int) -> list[tuple[str, Callable[[Any], FamilyResult]]]:
         fuzz_sensors,
         gate,
         hotswap,
+        long_run,
         sim_faults,
     )
     from tests.reliability.common import FLOW_CASES, SIM_CASES
@@ -236,6 +248,7 @@ def families(seed: int) -> list[tuple[str, Callable[[Any], FamilyResult]]]:
             lambda twin: sim_faults.force_cap_family(False, SIM_CASES, seed, twin),
         ),
         ("flow-faults", lambda twin: flow_faults.flow_fault_family(FLOW_CASES, seed)),
+        ("long-run", long_run.family(seed)),
     ]
 
 
