@@ -72,6 +72,12 @@ CHECKS = {
     "dropout, sudden contact → the task recorded as faulted, never a success, the message "
     "naming the cause; seized / cammed-out screws still in, the spindle stopped at its torque "
     "limit",
+    "Ray faults": "short closed-loop runs through `run_batch` on a local Ray of 2 workers "
+    "(max_retries 2); the workers running them SIGKILLed at seeded random points (set-up, "
+    "mid-task, between tasks; one run in ten at every attempt); every run must end done (its "
+    "attempt = kills + 1, its records equal to an unkilled re-run) or failed (retries spent), "
+    "reported once, each task recorded once; the Ray processes' listening TCP sockets on "
+    "loopback only, no dashboard web UI",
     "long run": "one closed-loop run (scenario `all`, the paper's mode, learning on, background "
     "updates at 75 samples, real pretrained models) on one process; RSS sampled through the "
     "run, the gap between task ends timed (a stall: above 60 s), acknowledged sample ids "
@@ -210,6 +216,7 @@ def families(seed: int) -> list[tuple[str, Callable[[Any], FamilyResult]]]:
         gate,
         hotswap,
         long_run,
+        ray_faults,
         sim_faults,
     )
     from tests.reliability.common import FLOW_CASES, SIM_CASES
@@ -248,6 +255,7 @@ def families(seed: int) -> list[tuple[str, Callable[[Any], FamilyResult]]]:
             lambda twin: sim_faults.force_cap_family(False, SIM_CASES, seed, twin),
         ),
         ("flow-faults", lambda twin: flow_faults.flow_fault_family(FLOW_CASES, seed)),
+        ("ray-faults", lambda twin: ray_faults.ray_fault_family(ray_faults.RUNS, seed)),
         ("long-run", long_run.family(seed)),
     ]
 
