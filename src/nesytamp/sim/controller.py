@@ -377,17 +377,9 @@ class CellController:
         filter advances and the sensor is read (a non-finite reading is a FAULT)."""
         scene, ft = self.scene, self.ft
         if self._substeps:
-            trip = self._trip_n
-            for _ in range(self._substeps):
-                scene.step(1)
-                f = ft.raw_force_n()
-                if f > trip:  # (False for NaN: a NaN state is found by the checks below)
-                    self._over += 1
-                    if self._over >= self._persist:
-                        return self._sim_fault() or self._force_stop(f)
-                else:
-                    self._over = 0
-            scene.step(1)
+            stop = scene.step_checked(self._period, self._substep_check)
+            if stop is not None:
+                return stop
         else:
             scene.step(self._period)
         fault = self._sim_fault()
@@ -406,6 +398,19 @@ class CellController:
             self._over += 1
             if self._over >= self._persist:
                 return self._force_stop(f)
+        else:
+            self._over = 0
+        return None
+
+    def _substep_check(self) -> Stop | None:
+        """The safety check after a physics step inside a tick (``Scene.step_checked``): the
+        raw contact force above the protective-stop level for ``_persist`` consecutive steps
+        is a FORCE_LIMIT (or the FAULT the state shows); None otherwise."""
+        f = self.ft.raw_force_n()
+        if f > self._trip_n:  # (False for NaN: a NaN state is found by the tick's checks)
+            self._over += 1
+            if self._over >= self._persist:
+                return self._sim_fault() or self._force_stop(f)
         else:
             self._over = 0
         return None

@@ -316,6 +316,39 @@ class Scene:
         finally:
             opt.enableflags = enable
 
+    def step_checked(self, n: int, check: Callable[[], object]) -> object:
+        """``step(n)`` that calls ``check()`` after every step but the last (on the state just
+        stepped, sensors evaluated) and stops as soon as it returns something other than None,
+        returning that; None when all ``n`` steps ran. The controller's per-physics-step safety
+        check: one call (and one switch of the sleeping flag) per control tick instead of one
+        per physics step."""
+        if self._observers:  # observers run per step anyway: no saving to be had
+            for _ in range(n - 1):
+                self.step(1)
+                out = check()
+                if out is not None:
+                    return out
+            self.step(1)
+            return None
+        model, data, hook, step = self.model, self.data, self.mechanics.after_step, mujoco.mj_step
+        opt = self._opt
+        enable = opt.enableflags
+        opt.enableflags = enable | _SLEEP
+        try:
+            for _ in range(n - 1):
+                step(model, data)
+                hook(model, data)
+                self._steps += 1
+                out = check()
+                if out is not None:
+                    return out
+            step(model, data)
+            hook(model, data)
+            self._steps += 1
+        finally:
+            opt.enableflags = enable
+        return None
+
     def add_observer(self, period_steps: int, fn: Callable[[Scene], None]) -> None:
         """Call ``fn(scene)`` every ``period_steps`` physics steps (e.g. to film the demo).
         Observers must not change the state."""
