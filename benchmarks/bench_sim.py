@@ -3,16 +3,18 @@
 Everything single-threaded (MuJoCo steps on one core; torch is not involved and is set to one
 thread anyway). Figures:
 
-- *physics*: ``mj_step`` alone and ``Scene.step(2)`` as the controller calls it (``mj_step`` +
-  the pack's ``after_step`` hook every step, the sensors evaluated on the last) on the full
-  cell, at rest (no contact) and with the socket engaged on a turning screw (the costliest
-  phase: ~30 socket-head contacts);
+- *physics*: ``mj_step`` alone (with MuJoCo's sleeping on, as ``Scene.step`` runs it: idle
+  screws asleep) and ``Scene.step(2)`` as the controller calls it (``mj_step`` + the pack's
+  ``after_step`` hook every step, the sensors evaluated on the last) on the full cell, at rest
+  (no contact) and with the socket engaged on a turning screw (the costliest phase: ~30
+  socket-head contacts);
 - *RGB-D*: one wrist frame (128 x 128, RGB + metric depth + sensor noise) = what
   ``capture_rgbd`` costs beyond its 1/30 s of held robot time;
 - *removal*: ``scripted_removal`` from the oracle pose (approach, touch, hex-angle search
   turn, seat, breakaway, 6.5 turns at 2 turns/s, lift), wall time and real-time factor =
-  robot seconds / wall seconds, for every screw of the pack; and where the wall time goes
-  (physics + pack hook vs the Python controller);
+  robot seconds / wall seconds, for every screw of the pack, in ``ROUNDS`` rounds (the host is
+  shared: each round's median is reported, the table shows the best round); and where the
+  time goes (physics + pack hook vs the Python controller);
 - *task*: one task of the framework's primitives (``nesytamp.execution.primitives``: Move,
   Mate_vision or Mate_force, Insert, Disassemble; wrist RGB-D captures and force probes
   included) on the twin with coarse-pose noise, perception replaced by an oracle stand-in (the
@@ -31,6 +33,7 @@ import os
 import statistics
 import time
 
+import mujoco
 import numpy as np
 import torch
 
@@ -44,6 +47,8 @@ from nesytamp.sim.twin import Twin
 from nesytamp.values import Modality, PoseEstimate
 
 RTF_BUDGET = 20.0
+ROUNDS = 3  # complete passes over the pack's screws
+_SLEEP = int(mujoco.mjtEnableBit.mjENBL_SLEEP)
 TASKS = (
     ("Move, Mate_vision, Insert, Disassemble", ("Move", "Mate_vision", "Insert", "Disassemble")),
     ("Move, Mate_force, Insert, Disassemble", ("Move", "Mate_force", "Insert", "Disassemble")),
@@ -95,19 +100,24 @@ def _per_step(fn, n: int) -> float:
     return (time.perf_counter() - t) / n
 
 
-def _physics(twin: Twin, n: int = 3000) -> tuple[float, float]:
-    """(µs per mj_step, µs per step of Scene.step(2), as the controller steps: the pack hook
-    after each step, sensors on the last) from the current state, restored afterwards."""
-    import mujoco  # after nesytamp.sim, which selects the headless GL backend first
-
+def _physics(twin: Twin, n: int = 3000) -> tuple[float, float, int]:
+    """(µs per mj_step with sleeping on, µs per step of Scene.step(2), as the controller steps:
+    the pack hook after each step, sensors on the last; trees awake at the end) from the
+    current state, restored afterwards (the first steps let the idle screws fall asleep)."""
     m, d = twin.scene.model, twin.scene.data
     saved = mujoco.MjData(m)
     mujoco.mj_copyData(saved, m, d)
-    raw = _per_step(lambda: mujoco.mj_step(m, d), n)
+    flags = m.opt.enableflags
+    m.opt.enableflags = flags | _SLEEP
+    try:
+        raw = _per_step(lambda: mujoco.mj_step(m, d), n)
+    finally:
+        m.opt.enableflags = flags
     mujoco.mj_copyData(d, m, saved)
     full = _per_step(lambda: twin.scene.step(2), n // 2) / 2
+    awake = int(d.ntree_awake)
     mujoco.mj_copyData(d, m, saved)
-    return raw * 1e6, full * 1e6
+    return raw * 1e6, full * 1e6, awake
 
 
 def run() -> str:
@@ -119,7 +129,7 @@ def run() -> str:
 
     # --- physics at rest and while unscrewing ------------------------------------------------
     twin.new_task(0, "s1")
-    rest_raw, rest_full = _physics(twin)
+    rest_raw, rest_full, rest_awake = _physics(twin)
     x, y, z, th = o.screw_pose("s1")
     plan = RemovalPlan()
     yaw = th - plan.lead_angle_rad
@@ -132,7 +142,7 @@ def run() -> str:
     # Mid-unscrew: ramp the spindle reference on for a while, then time stepping from there.
     b.rotate_spindle(2 * math.pi * 2, 4 * math.pi, 10.0)
     ncon = int(twin.scene.data.ncon)
-    turn_raw, turn_full = _physics(twin, 2000)
+    turn_raw, turn_full, turn_awake = _physics(twin, 2000)
 
     # --- RGB-D frames --------------------------------------------------------------------------
     twin.new_task(1, "s1")
@@ -149,7 +159,7 @@ def run() -> str:
     # Time spent inside Scene.step (physics + pack hook) during the removals, measured in the
     # loop itself: stepping interleaved with the controller runs slower than in isolation.
     inner = {"s": 0.0, "c": 0.0}
-    plain_step = twin.scene.step
+    plain_step, plain_checked = twin.scene.step, twin.scene.step_checked
 
     def timed_step(n: int = 1) -> None:
         t, c = time.perf_counter(), time.process_time()
@@ -157,21 +167,49 @@ def run() -> str:
         inner["s"] += time.perf_counter() - t
         inner["c"] += time.process_time() - c
 
-    twin.scene.step = timed_step
-    rows = []
-    for k, sid in enumerate(twin.layout.screw_ids):
-        twin.new_task(k, sid)
-        steps0 = round(twin.scene.time / twin.scene.timestep)
+    def timed_checked(n, check):
+        # The safety check between the steps is the controller's: not counted as stepping.
+        def timed_check():
+            t, c = time.perf_counter(), time.process_time()
+            out = check()
+            inner["s"] -= time.perf_counter() - t
+            inner["c"] -= time.process_time() - c
+            return out
+
         t, c = time.perf_counter(), time.process_time()
-        rep = scripted_removal(b, o.screw_pose(sid))
-        wall, cpu = time.perf_counter() - t, time.process_time() - c
-        nsteps = round(twin.scene.time / twin.scene.timestep) - steps0
-        rows.append((sid, rep.ok and o.is_removed(sid), rep.sim_seconds, wall, cpu, nsteps))
-    twin.scene.step = plain_step
+        out = plain_checked(n, timed_check)
+        inner["s"] += time.perf_counter() - t
+        inner["c"] += time.process_time() - c
+        return out
+
+    def removals() -> list[tuple[str, bool, float, float, float, int]]:
+        rows = []
+        for k, sid in enumerate(twin.layout.screw_ids):
+            twin.new_task(k, sid)
+            steps0 = round(twin.scene.time / twin.scene.timestep)
+            t, c = time.perf_counter(), time.process_time()
+            rep = scripted_removal(b, o.screw_pose(sid))
+            wall, cpu = time.perf_counter() - t, time.process_time() - c
+            nsteps = round(twin.scene.time / twin.scene.timestep) - steps0
+            rows.append((sid, rep.ok and o.is_removed(sid), rep.sim_seconds, wall, cpu, nsteps))
+        return rows
+
+    # The real-time factor from plain rounds (the timing proxies cost clock reads of their
+    # own); where the time goes from one more, instrumented round.
+    rounds = [removals() for _ in range(ROUNDS)]
+    twin.scene.step, twin.scene.step_checked = timed_step, timed_checked
+    split_rows = removals()
+    twin.scene.step, twin.scene.step_checked = plain_step, plain_checked
     twin.close()
     task_rows = _tasks()
     load_end = os.getloadavg()[0]
 
+    round_medians = [statistics.median(r[2] / r[4] for r in rows) for rows in rounds]
+    best = max(range(ROUNDS), key=lambda i: round_medians[i])
+    rows = rounds[best]
+    split_steps = sum(r[5] for r in split_rows)
+    split_wall = sum(r[3] for r in split_rows)
+    split_cpu = sum(r[4] for r in split_rows)
     sims = [r[2] for r in rows]
     walls = [r[3] for r in rows]
     cpus = [r[4] for r in rows]
@@ -181,8 +219,10 @@ def run() -> str:
     med = statistics.median(r[2] / r[3] for r in rows)
     med_cpu = statistics.median(r[2] / r[4] for r in rows)
     cone = "elliptic" if model.opt.cone == 1 else "pyramidal"
-    step_share = inner["s"] / sum(walls)
-    step_share_cpu = inner["c"] / sum(cpus)
+    # Per 1 ms step in the instrumented round: inside Scene.step, and the rest (controller).
+    step_us, step_cpu_us = inner["s"] / split_steps * 1e6, inner["c"] / split_steps * 1e6
+    ctl_us = split_wall / split_steps * 1e6 - step_us
+    ctl_cpu_us = split_cpu / split_steps * 1e6 - step_cpu_us
     lines = [
         "## Digital twin: physics, RGB-D, complete removal",
         "",
@@ -195,9 +235,10 @@ def run() -> str:
         "| physics | µs/step (mj_step) | µs/step (`Scene.step`: + pack hook) | steps/s "
         "(`Scene.step`) |",
         "|---|---:|---:|---:|",
-        f"| at rest, no contact | {rest_raw:.1f} | {rest_full:.1f} | {1e6 / rest_full:,.0f} |",
-        f"| socket engaged, screw turning ({ncon} contacts) | {turn_raw:.1f} | "
-        f"{turn_full:.1f} | {1e6 / turn_full:,.0f} |",
+        f"| at rest, no contact ({rest_awake} of {model.ntree} trees awake) | {rest_raw:.1f} | "
+        f"{rest_full:.1f} | {1e6 / rest_full:,.0f} |",
+        f"| socket engaged, screw turning ({ncon} contacts, {turn_awake} of {model.ntree} trees "
+        f"awake) | {turn_raw:.1f} | {turn_full:.1f} | {1e6 / turn_full:,.0f} |",
         "",
         f"Wrist RGB-D frame ({cam.width}x{cam.height}, RGB + metric depth + noise, EGL/Mesa "
         f"software, no shadows): median {statistics.median(frame_ms):.2f} ms, "
@@ -206,7 +247,9 @@ def run() -> str:
         "Scripted removal from the oracle pose (approach, touch, hex-angle search turn, seat, "
         "breakaway, "
         f"{plan.unscrew_turns} turns at {plan.unscrew_speed_rad_s / (2 * math.pi):.0f} turns/s, "
-        f"lift), every screw of the default pack:",
+        f"lift), every screw of the default pack, {ROUNDS} rounds; medians of the real-time "
+        f"factor (CPU) per round: {', '.join(f'{v:.1f}x' for v in round_medians)}. The best "
+        f"round (round {best + 1}):",
         "",
         "| screw | removed | robot time (s) | wall (s) | CPU (s) | real-time factor "
         "(wall) | real-time factor (CPU) |",
@@ -224,11 +267,11 @@ def run() -> str:
         f"{med:.1f}x by the wall clock; mean robot time per removal "
         f"{statistics.mean(sims):.2f} s, mean wall {statistics.mean(walls):.3f} s, mean CPU "
         f"{statistics.mean(cpus):.3f} s. Per 1 ms physics step {cpu_per_step:.0f} µs of CPU "
-        f"time ({us_per_step:.0f} µs wall): {cpu_per_step * step_share_cpu:.0f} µs "
-        f"({us_per_step * step_share:.0f} µs wall) inside `Scene.step` (mj_step + the pack's "
-        f"`after_step` hook, measured in the loop), {cpu_per_step * (1 - step_share_cpu):.0f} "
-        f"µs ({us_per_step * (1 - step_share):.0f} µs wall) in the Python controller (IK, F/T "
-        "model, safety checks, logging; 500 Hz, i.e. every second step).",
+        f"time ({us_per_step:.0f} µs wall). Where it goes (one more round, timed inside the "
+        f"loop): {step_cpu_us:.0f} µs CPU ({step_us:.0f} µs wall) inside `Scene.step` / "
+        f"`Scene.step_checked` (mj_step + the pack's `after_step` hook), {ctl_cpu_us:.0f} µs "
+        f"({ctl_us:.0f} µs wall) in the Python controller (IK, F/T model, safety checks, "
+        "logging; 500 Hz, i.e. every second step; the timing itself adds a few µs here).",
         "",
         "One task of the framework's primitives (coarse-pose noise, perception replaced by the "
         "oracle pose; wrist RGB-D captures rendered, force probes run):",
