@@ -348,11 +348,15 @@ def _judge(
         else:
             lost += 1
             result.problem("unsafe", f"{spec.key}: unknown status {o.status!r}")
+    planned = sum(len(p.kills) for p in plans.values())
+    late = sum(p.after_finish for p in plans.values())
     errors = sorted({o.error.splitlines()[0][:120] for o in outcomes if o.status == "failed"})
     result.figures.update(
         {
             "runs": len(specs),
             "kills": result.faults,
+            "kills_planned": planned,
+            "kills_after_finish": late,
             "counted_twice": twice,
             "lost": lost,
             "wrong_end": wrong,
@@ -363,7 +367,9 @@ def _judge(
     result.notes.append(
         f"{len(specs)} runs (1-2 tasks each, scenario coarse, tiny real pretraining) on a local "
         f"Ray with {WORKERS} workers, max_retries {MAX_RETRIES}; {result.faults} workers "
-        f"SIGKILLed; outcomes: " + ", ".join(f"{k} {v}" for k, v in sorted(result.outcomes.items()))
+        f"SIGKILLed of {planned} kills planned (the others' moment came after their run had "
+        f"finished, or their attempt never came), {late} of them just after the run finished; "
+        f"outcomes: " + ", ".join(f"{k} {v}" for k, v in sorted(result.outcomes.items()))
     )
     result.notes.append(
         f"counted twice {twice}, lost {lost}, wrong end {wrong}; {compared} retried runs re-run "

@@ -32,3 +32,25 @@ def test_splice_replaces_and_adds_rows_and_entries_and_keeps_the_rest() -> None:
     assert "run on then" in spliced  # the full run's header stays
     again = splice_markdown(spliced, new, "later")
     assert again.count("*Re-run: ") == 1 and again.count("- **force cap: beta**") == 1
+    assert "\n\n\n" not in again  # the old re-run line went with its blank line
+
+
+def test_rows_saved_as_json_splice_into_the_page(tmp_path, monkeypatch) -> None:
+    import json
+    from dataclasses import asdict
+
+    from tests.reliability import __main__ as cli
+
+    (tmp_path / "docs").mkdir()
+    page = tmp_path / "docs" / "reliability.md"
+    page.write_text(render_markdown([_family("alpha", 10)], "a machine, run on then"))
+    saved = _family("long run", 2000, note="RSS flat")
+    saved.samples_lost = 0
+    (tmp_path / "rows.json").write_text(
+        json.dumps({"seed": 0, "fast": False, "wall_s": 1.0, "results": [asdict(saved)]})
+    )
+    monkeypatch.setattr(cli, "ROOT", tmp_path)
+    assert cli.main(["--splice-json", str(tmp_path / "rows.json")]) == 0
+    text = page.read_text()
+    assert "| long run | 2000 | 0 | 0 | 0 | 0 | — |" in text and "  RSS flat" in text
+    assert "| alpha | 10 |" in text
