@@ -1,0 +1,37 @@
+"""The long run (fast subset: a few tasks with an update threshold low enough to learn)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+from tests.reliability import long_run
+
+
+def test_rss_is_read_from_proc_and_the_slope_is_per_1000_tasks() -> None:
+    assert 1.0 < long_run.rss_mb() <= long_run.peak_rss_mb()
+    assert long_run.slope_per_1000([(0, 100.0), (500, 105.0), (1000, 110.0)]) == pytest.approx(10.0)
+    assert long_run.slope_per_1000([(10, 50.0)]) == 0.0
+
+
+@pytest.mark.slow
+def test_a_short_run_learns_and_loses_no_sample(small_pretrained: Path, tmp_path: Path) -> None:
+    # The session's real pretraining (shared with the forward-flow faults test); threshold 3
+    # so that updates run within the few tasks.
+    log = tmp_path / "progress.log"
+    result = long_run.long_run_family(
+        4, seed=0, pretrained=small_pretrained, out=tmp_path / "run", log=log, threshold=3
+    )
+    assert result.clean, result.summary()
+    f = result.figures
+    assert result.cases == f["tasks"] == 4
+    assert f["updates"] >= 1, result.notes
+    assert f["samples_acknowledged"] == f["samples_in_buffer"] > 0
+    assert f["rss_end_mb"] > 0 and f["gap_max_s"] >= f["task_wall_max_s"] > 0
+    lines = [ln.split(" ", 1)[1] for ln in log.read_text().splitlines()]  # without the time
+    assert lines[0].startswith("start: 4 tasks") and lines[-1].startswith("end: ")
+    assert [ln.split()[1] for ln in lines if ln.startswith("tasks ")] == [
+        f"{k}/4" for k in (1, 2, 3, 4)
+    ]
+    assert (tmp_path / "run" / "long_run.json").exists()
