@@ -10,7 +10,8 @@ sim-faults, force-cap-..., flow-faults, ray-faults, long-run). Either writes not
 (their rows and entries replaced or added, the others kept, a line saying what was re-run).
 ``--json PATH`` also saves the rows (every count, note and figure) as JSON, and
 ``--splice-json PATH`` runs nothing and splices rows saved so into the page (a long run made
-elsewhere, e.g. from a snapshot of the code). ``--long-run-tasks N`` sizes the long run.
+elsewhere, e.g. from a snapshot of the code). ``--long-run-tasks N`` sizes the long run: at full
+size (2,000 tasks) it alone takes hours on two cores.
 Exit status 1 if any family counted a problem, except the families that measure a known open
 problem (marked ``[open]`` in the table, with what is open).
 """
