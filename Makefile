@@ -58,8 +58,11 @@ format: $(STAMP)
 bench: $(STAMP)
 	$(BIN)/python -m benchmarks.run
 
-# Fuzzing, SIGKILL crash durability, gate and hot-swap at full size (~6 min on 2 cores): prints
-# the table and writes docs/reliability.md (`make test` runs the same families on small subsets).
+# Every reliability family at full size: fuzzing, SIGKILL crash durability, gate, hot-swap,
+# simulator faults, force cap, faults through the flow, Ray faults (~15 min on 2 cores) and the
+# 2,000-task long run (hours: `python -m tests.reliability --only long-run --long-run-tasks N`
+# for a shorter one); prints the table and writes docs/reliability.md (`make test` runs the
+# same families on small subsets).
 reliability: $(STAMP)
 	$(BIN)/python -m tests.reliability
 
