@@ -62,7 +62,8 @@ def test_presets():
     assert 0.0 < allc.camera_shift_mm < cam.camera_shift_mm
     assert 0.0 < allc.camera_rotation_deg < cam.camera_rotation_deg
     assert 0.0 < allc.tool_wear_max_mm < wear.tool_wear_max_mm
-    assert allc.light_switch_prob > 0.0 and allc.light_intensity_jitter > 0.0
+    # Stationary once set in: lighting jitters per task but never switches regime.
+    assert allc.light_switch_prob == 0.0 and allc.light_intensity_jitter > 0.0
     assert 2.0 <= allc.coarse_sigma_mm <= 4.0
 
 

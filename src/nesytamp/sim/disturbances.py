@@ -158,21 +158,20 @@ PRESETS["coarse"] = DisturbanceConfig(**_COARSE)
 PRESETS["lighting"] = DisturbanceConfig(**_COARSE, **_LIGHTING)
 PRESETS["camera"] = DisturbanceConfig(**_COARSE, **_CAMERA)
 PRESETS["tool_wear"] = DisturbanceConfig(**_COARSE, **_TOOL_WEAR)
-# The default scenario of `nesytamp experiment`, calibrated once (docs/experiments.md,
+# The default scenario of `nesytamp experiment`, calibrated (docs/experiments.md,
 # "Calibration") so that iteration 0 on the pretrained models lands near the paper's: every
-# disturbance at once, each milder than its own preset. The camera's 3 mm / 2° made vision's
-# target_aim reject every correct alignment (almost every task ran to n_th, nothing to learn
-# from); 1 mm / 0.5° from task 30 biases it without blinding it. Lighting regimes stay within
-# 0.7-1.4x. Tool wear stops at 0.5 mm (task 50): with the camera's bias it already takes
-# vision-aligned Inserts past the socket's ~1 mm capture, while a drift without bound (or one
-# stopping at 0.8 mm) outran the paper's learner, which needs 75 samples per update and gets
-# none from failed tasks: from task ~80 every task ran to n_th.
+# disturbance at once, each milder than its own preset, and stationary once it has set in, so
+# that what changes across iterations is the models, not the conditions: the camera displaced
+# 1.9 mm / 0.95° from task 30 (3 mm / 2° made vision's target_aim reject every correct
+# alignment: nothing to learn from), lighting jitter per task without regime switches (random
+# switches every ~20 tasks made each iteration face lighting its predecessor never saw), tool
+# wear growing to 0.5 mm by task 50 and staying there (a drift without bound outran the
+# paper's learner, which needs 75 samples per update and gets none from failed tasks).
 _ALL = dict(
     _LIGHTING,
-    light_switch_intensity=(0.7, 1.4),
-    light_switch_off_prob=0.1,
-    camera_shift_mm=1.0,
-    camera_rotation_deg=0.5,
+    light_switch_prob=0.0,
+    camera_shift_mm=1.9,
+    camera_rotation_deg=0.95,
     camera_onset_task=30,
     tool_wear_mm_per_task=0.01,
     tool_wear_max_mm=0.5,
