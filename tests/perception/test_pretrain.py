@@ -39,6 +39,11 @@ def test_tiny_pretrain_is_complete_and_deterministic(tmp_path):
     assert rows_b == (tmp_path / "a/data/labels.jsonl").read_text()  # same data, same refs
     manifest = json.loads((tmp_path / "a/data/manifest.json").read_text())
     assert manifest["seed"] == 3 and manifest["counts"]["rgbd"]["train"] == 8
+    # The geometry classifiers were fitted to the frames' oracle geometry too.
+    report = json.loads((tmp_path / "a/report.json").read_text())
+    for name in ("target_aim", "above_screw"):
+        assert "train_err_uv_mm_median" in report[name]["train"], name
+    assert "train_err_uv_mm_median" not in report["socketed"]["train"]
     reg_a, reg_b = ModelRegistry(tmp_path / "a/models"), ModelRegistry(tmp_path / "b/models")
     for name in MODEL_SPECS:
         assert a.versions[name] == "v0001"

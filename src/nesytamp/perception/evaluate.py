@@ -183,8 +183,12 @@ from the domain metadata (`domain/disassembly.json`), checked at start-up.
 | vision_pose | vision | wrist RGB-D frame + TCP pose (`rgbd`) | 5×64×64 crop: RGB/255, depth \
 relief (m − median)/1 cm, median depth/10 cm | 4-stage strided CNN | screw relative to the TCP: \
 dx, dy, dz mm (tool frame), cos 6Δθ, sin 6Δθ |
-| above_screw | vision | `rgbd` | same crop | same CNN | [p0, p1] |
-| target_aim | vision | `rgbd` | same crop | same CNN | [p0, p1] |
+| above_screw | vision | `rgbd` | same crop | the same CNN over the crop + 2 coordinate \
+channels, regressing the socket tip's offset from the screw axis (u, v mm, tool frame) and \
+height above the head (h mm); class = soft min of k(5 − r), k(h − 8), k(60 − h) (learnt k, \
+thresholds) | [p0, p1] |
+| target_aim | vision | `rgbd` | same crop | as above_screw; class = k(τ − r), τ from the 1 mm \
+capture tolerance | [p0, p1] |
 | force_pose | force | `ForceProbe`: top touch + 3 pairs of side touches (`force_probe`) | \
 8×18 touch table (start, direction, stop relative to the probe centre, wrench) | MLP | head \
 top minus probe centre, mm (θ kept from the centre) |
@@ -192,6 +196,11 @@ top minus probe centre, mm (θ kept from the centre) |
 (`insert`) | 76 (push reactions, depths, turn stall, resampled F/T trace) | MLP | [p0, p1] |
 | disassembled | force | `UnscrewRecord`: per-step angle, torque, axial travel (`unscrew`) | \
 40 (totals, tail torque/travel, resampled traces) | MLP | [p0, p1] |
+
+The two vision classifiers are pretrained on the oracle geometry of each frame as well as its
+class (`perception.training`): cross-entropy alone on 2,400 frames learnt target_aim to 89-92 %
+held out; regressing the 1-mm boundary's geometry first reaches ~98-99 %. Fine-tuning on
+relabelled predicates has no geometry and trains the same network by cross-entropy.
 
 Inputs are stored (SQLite WAL, `.npy` blobs, content-addressed refs: `perception.store`) before
 any model reads them, so learning can relabel exactly what was seen; checkpoints are safetensors

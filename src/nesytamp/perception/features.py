@@ -167,6 +167,26 @@ def vision_pose_decode(out: np.ndarray, meta: Mapping[str, Any]) -> tuple[float,
     return (x + dxy[0], y + dxy[1], z + out[2] * 1e-3, theta)
 
 
+def tip_geometry_target(truth: Mapping[str, Any], meta: Mapping[str, Any]) -> np.ndarray:
+    """The geometry the vision classifiers regress on the way to their class (pretraining
+    only: it comes from the twin's oracle truth of a frame, ``perception.datagen``'s
+    ``_tip_truth``): ``[u, v, h]``, the socket tip relative to the screw axis in the TCP's
+    yaw-rotated frame (u, v = R(-yaw_tcp) (tip - axis), mm) and the tip's height above the head
+    top (mm). The camera is fixed to the tool, so this is what a frame shows the same way at
+    any yaw."""
+    _, _, _, yaw = tcp_of(meta)
+    try:
+        dxy = np.array([float(truth["tip_dx_m"]), float(truth["tip_dy_m"])])
+        h = float(truth["tip_height_m"])
+    except KeyError as exc:
+        raise FeatureError(f"rgbd truth has no {exc.args[0]!r}; has {sorted(truth)}") from None
+    uv = _rot(-yaw) @ dxy
+    out = np.array([uv[0] * 1e3, uv[1] * 1e3, h * 1e3], np.float32)
+    if not np.isfinite(out).all():
+        raise FeatureError(f"rgbd truth: tip geometry is not finite: {out}")
+    return out
+
+
 # ---------------------------------------------------------------------------------------------
 # force probe
 

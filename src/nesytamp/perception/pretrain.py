@@ -70,11 +70,15 @@ class PretrainError(RuntimeError):
 
 def _default_train() -> dict[str, TrainConfig]:
     # Vision: thousands of frames, a CNN: few epochs of large batches. Force: a few hundred
-    # records, small MLPs: many epochs of small batches (seconds either way).
+    # records, small MLPs: many epochs of small batches (seconds either way). The geometry
+    # classifiers (target_aim, above_screw) at 4e-3 with a 3-epoch warm-up: held out on 1,500
+    # fresh nominal frames, target_aim reached 98.0-98.3 % over four seeds on 2,400 training
+    # frames, 98.8-98.9 % on 3,300 (at 2e-3 without warm-up 96.2-98.3 %; without warm-up at
+    # 4e-3 one seed in three lost the head for good: 89 %).
     return {
-        "vision_pose": TrainConfig(epochs=60, batch_size=64, lr=2e-3),
-        "above_screw": TrainConfig(epochs=20, batch_size=64, lr=2e-3),
-        "target_aim": TrainConfig(epochs=40, batch_size=64, lr=2e-3),
+        "vision_pose": TrainConfig(epochs=45, batch_size=64, lr=2e-3),
+        "above_screw": TrainConfig(epochs=40, batch_size=64, lr=4e-3, warmup_epochs=3),
+        "target_aim": TrainConfig(epochs=40, batch_size=64, lr=4e-3, warmup_epochs=3),
         "force_pose": TrainConfig(epochs=400, batch_size=16, lr=2e-3, weight_decay=1e-4),
         "socketed": TrainConfig(epochs=150, batch_size=32, lr=2e-3),
         "disassembled": TrainConfig(epochs=150, batch_size=32, lr=2e-3),
@@ -86,10 +90,12 @@ class PretrainConfig:
     """How much data of each kind (and in what chunks), how to train, where to run.
 
     Default sizes fit ``nesytamp pretrain`` into 5 minutes on two cores: ~16 ms per frame,
-    ~0.9 s per force probe, ~0.35 s per Insert, ~1.2 s per unscrew task on the twin.
+    ~0.9 s per force probe, ~0.35 s per Insert, ~1.2 s per unscrew task on the twin. Vision
+    frames are the cheap data and the vision classifiers' accuracy grows with them (see
+    ``_default_train``): 4,000 (3,250 for training).
     """
 
-    n_vision: int = 3000
+    n_vision: int = 4000
     n_probe: int = 60  # f_F learns a near-linear map (the stops' midpoints): few probes suffice
     n_insert: int = 100
     n_unscrew: int = 25
@@ -234,14 +240,17 @@ def _dataset(
     name: str, rows: Sequence[Mapping[str, Any]], store: SensorStore
 ) -> ArrayDataset | None:
     spec = MODEL_SPECS[name]
-    xs, ys = [], []
+    xs, ys, gs = [], [], []
     for row in rows:
         stored = store.get(row["ref"])
         xs.append(spec.featurise(stored.arrays, stored.meta))
         ys.append(spec.target(tuple(row["labels"][name]), stored.meta))
+        if spec.geometry_fn is not None:
+            # Geometry classifiers fit the oracle geometry of each frame as well (training).
+            gs.append(spec.geometry_target(row["truth"], stored.meta))
     if not xs:
         return None
-    return ArrayDataset(np.stack(xs), np.stack(ys))
+    return ArrayDataset(np.stack(xs), np.stack(ys), np.stack(gs) if gs else None)
 
 
 def model_rows(name: str, rows: Sequence[Mapping[str, Any]], split: str) -> list[Mapping[str, Any]]:

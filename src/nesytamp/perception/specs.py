@@ -22,7 +22,7 @@ from torch import nn
 
 from nesytamp.execution.probes import ForceProbe, InsertRecord, UnscrewRecord, VisionCapture
 from nesytamp.perception import features as fx
-from nesytamp.perception.models import RGBDNet, VectorMLP
+from nesytamp.perception.models import GeometryClassifierNet, RGBDNet, VectorMLP
 from nesytamp.values import Modality
 
 if TYPE_CHECKING:
@@ -59,6 +59,16 @@ RECORD_TYPES: Mapping[str, type] = MappingProxyType(
 Featurise = Callable[[Mapping[str, np.ndarray], Mapping[str, Any]], np.ndarray]
 Target = Callable[[tuple[float, ...], Mapping[str, Any]], np.ndarray]
 Decode = Callable[[np.ndarray, Mapping[str, Any]], tuple[float, ...]]
+Geometry = Callable[[Mapping[str, Any], Mapping[str, Any]], np.ndarray]
+
+# The label definitions of the vision classifiers (perception.datagen, experiments.grading),
+# as the initial thresholds of their geometry rule (mm; learnt from there). Written out here
+# so that importing the specs does not import the simulator; a test checks them against
+# datagen's constants and the default pack's socket.
+TARGET_AIM_TOLERANCE_MM = 1.0  # the M6 socket's capture tolerance
+ABOVE_RADIUS_MM = 5.0
+ABOVE_MIN_MM = 8.0
+ABOVE_MAX_MM = 60.0
 
 
 @dataclass(frozen=True)
@@ -73,6 +83,12 @@ class ModelSpec:
     error that counts as one unit in the loss (the loss is the mean of ((output - target) /
     scale)^2), so millimetres of lateral error, centimetres of height and a few degrees of hex
     angle weigh alike instead of the largest-valued component drowning the rest.
+
+    ``geometry_fn`` (a classifier whose module has ``geometry``, see
+    ``models.GeometryClassifierNet``): the pretraining target of the geometry the class is
+    computed from, from a labelled record's oracle ``truth`` and its metadata;
+    ``geometry_scale`` weighs its components in the loss as ``target_scale`` does. Only
+    pretraining has that truth; fine-tuning on relabelled predicates uses the class alone.
     """
 
     name: str
@@ -91,6 +107,8 @@ class ModelSpec:
     decode_fn: Decode | None = field(default=None, repr=False)
     log_key: str | None = None
     target_scale: tuple[float, ...] | None = None
+    geometry_fn: Geometry | None = field(default=None, repr=False)
+    geometry_scale: tuple[float, ...] | None = None
 
     def build(self) -> nn.Module:
         """A freshly initialised module (uses torch's global RNG: seed it first)."""
@@ -140,6 +158,12 @@ class ModelSpec:
         """The training target for ``label`` (world pose or (0.0,)/(1.0,)) of a stored input."""
         return self.target_fn(tuple(float(v) for v in label), meta)
 
+    def geometry_target(self, truth: Mapping[str, Any], meta: Mapping[str, Any]) -> np.ndarray:
+        """The pretraining geometry target of a record (oracle ``truth`` + its metadata)."""
+        if self.geometry_fn is None:
+            raise TypeError(f"{self.name} regresses no geometry")
+        return self.geometry_fn(truth, meta)
+
     def decode(self, out: np.ndarray, meta: Mapping[str, Any]) -> tuple[float, ...]:
         """A pose model's output -> world pose [x, y, z, θ] (using the capture metadata)."""
         if self.decode_fn is None:
@@ -163,13 +187,47 @@ class ModelSpec:
             "architecture": dict(self.architecture),
             "target_scale": None if self.target_scale is None else list(self.target_scale),
         }
+        if self.geometry_scale is not None:
+            info["geometry_scale"] = list(self.geometry_scale)
         return json.loads(json.dumps(info))
 
 
-def _vision(name: str, task: TaskType, out_dim: int, doc: str) -> ModelSpec:
+def _vision(
+    name: str,
+    task: TaskType,
+    out_dim: int,
+    doc: str,
+    rule: str | None = None,
+    tau: tuple[float, ...] = (),
+) -> ModelSpec:
+    """A vision model over the RGB-D crop: the pose estimator (``RGBDNet``) or a classifier
+    computed from regressed tip geometry by ``rule`` (``GeometryClassifierNet``)."""
     cfg = fx.VisionFeatureConfig()
-    arch = {"class": "RGBDNet", "in_channels": fx.VISION_CHANNELS, "size": cfg.size, "width": 16}
     pose = task is TaskType.POSE
+    base = {"in_channels": fx.VISION_CHANNELS, "size": cfg.size, "width": 16}
+    if pose:
+        arch: dict[str, Any] = {"class": "RGBDNet", **base, "out_dim": out_dim}
+
+        def build() -> nn.Module:
+            return RGBDNet(fx.VISION_CHANNELS, cfg.size, out_dim, width=16)
+
+    else:
+        if rule is None:
+            raise ValueError(f"{name}: a vision classifier needs a geometry rule")
+        arch = {
+            "class": "GeometryClassifierNet",
+            **base,
+            "hidden": 64,
+            "rule": rule,
+            "tau": list(tau),
+            "out_dim": out_dim,
+        }
+
+        def build() -> nn.Module:
+            return GeometryClassifierNet(
+                fx.VISION_CHANNELS, cfg.size, rule, tau, width=16, hidden=64
+            )
+
     return ModelSpec(
         name=name,
         task=task,
@@ -179,14 +237,18 @@ def _vision(name: str, task: TaskType, out_dim: int, doc: str) -> ModelSpec:
         output_dim=out_dim,
         featuriser="rgbd_crop_v1",
         featuriser_config=MappingProxyType(cfg.to_dict()),
-        architecture=MappingProxyType({**arch, "out_dim": out_dim}),
+        architecture=MappingProxyType(arch),
         doc=doc,
-        build_fn=lambda: RGBDNet(fx.VISION_CHANNELS, cfg.size, out_dim, width=16),
+        build_fn=build,
         featurise_fn=lambda a, m: fx.rgbd_features(a, m, cfg),
         target_fn=fx.vision_pose_target if pose else fx.class_target,
         decode_fn=fx.vision_pose_decode if pose else None,
         # 1 mm lateral ~ 10 mm height ~ 0.2 of the angle code (about 2° of hex angle).
         target_scale=(1.0, 1.0, 10.0, 0.2, 0.2) if pose else None,
+        geometry_fn=None if pose else fx.tip_geometry_target,
+        # 1 mm of lateral tip offset weighs as 10 mm of height (the lateral boundaries are
+        # 1 and 5 mm, the height ones 8 and 60 mm).
+        geometry_scale=None if pose else (1.0, 1.0, 10.0),
     )
 
 
@@ -224,13 +286,19 @@ def _specs() -> dict[str, ModelSpec]:
             "above_screw",
             TaskType.CLASSIFIER,
             2,
-            "Vision: the tool hovers at approach height over the screw head, not in contact.",
+            "Vision: the tool hovers at approach height over the screw head, not in contact "
+            "(from the regressed tip offset and height).",
+            rule="box",
+            tau=(ABOVE_RADIUS_MM, ABOVE_MIN_MM, ABOVE_MAX_MM),
         ),
         _vision(
             "target_aim",
             TaskType.CLASSIFIER,
             2,
-            "Vision: the socket axis is within the screw's capture tolerance.",
+            "Vision: the socket axis is within the screw's capture tolerance (from the "
+            "regressed tip offset).",
+            rule="radius",
+            tau=(TARGET_AIM_TOLERANCE_MM,),
         ),
         ModelSpec(
             name="force_pose",

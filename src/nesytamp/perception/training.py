@@ -6,6 +6,16 @@ factors, in the target units of ``nesytamp.perception.features`` weighted by the
 ``target_scale``); a
 classifier minimises cross-entropy against its (possibly flipped) label. Adam, mini-batches.
 
+A vision classifier computes its class from regressed tip geometry
+(``models.GeometryClassifierNet``). When its dataset carries that geometry (``ArrayDataset.aux``:
+pretraining data, labelled from the twin's oracle truth) the loss adds
+``GEOMETRY_WEIGHT`` x the smooth-L1 error of the geometry in units of the spec's
+``geometry_scale`` (quadratic within half a unit): the class label alone says on which side of a
+1-mm boundary a frame lies, the geometry says how far, which is what makes the boundary
+learnable from a few thousand frames (target_aim 89 % -> 97 % held-out at 128 px, measured
+with the same data). Fine-tuning data (relabelled predicates) has no geometry: cross-entropy
+only, through the same geometry.
+
 Determinism: the same seed, data and thread count give bit-identical weights. Initial weights
 come from torch's global RNG, seeded under a module lock (other threads' inference uses no
 RNG); batch order comes from a private ``torch.Generator``; the models have no dropout.
@@ -54,6 +64,8 @@ if TYPE_CHECKING:
     from nesytamp.perception.store import SensorStore
 
 _SEED_LOCK = threading.Lock()
+GEOMETRY_WEIGHT = 1.0
+GEOMETRY_BETA = 0.5  # smooth-L1: quadratic below half a scale unit, linear beyond
 
 
 class TrainingError(ValueError):
@@ -70,6 +82,9 @@ class TrainConfig:
     weight_decay: float = 0.0
     lr_decay: bool = True  # cosine decay to 5% of lr over the epochs: steadier final weights
     threads: int | None = None
+    # Linear warm-up of the rate over the first epochs (0 = none): the geometry classifiers
+    # at 4e-3 sometimes lost the head in the first steps and never found it again.
+    warmup_epochs: float = 0.0
 
     def __post_init__(self) -> None:
         if self.epochs < 1 or self.batch_size < 1:
@@ -78,6 +93,10 @@ class TrainConfig:
             raise ValueError(f"TrainConfig: lr must be > 0 and weight_decay >= 0, got {self}")
         if self.threads is not None and self.threads < 1:
             raise ValueError(f"TrainConfig.threads: must be >= 1 or None, got {self.threads}")
+        if not 0.0 <= self.warmup_epochs < self.epochs:
+            raise ValueError(
+                f"TrainConfig.warmup_epochs: must be in [0, epochs), got {self.warmup_epochs}"
+            )
 
 
 @dataclass(frozen=True)
@@ -113,16 +132,25 @@ class FinetunePolicy:
 @dataclass(frozen=True)
 class ArrayDataset:
     """Featurised inputs ``x`` (N, *input_shape) float32 and targets ``y``: (N, output_dim)
-    float32 for a pose model, (N,) int64 class indices for a classifier."""
+    float32 for a pose model, (N,) int64 class indices for a classifier; ``aux`` (N, G) float32
+    (optional): a geometry classifier's geometry targets (``ModelSpec.geometry_target``)."""
 
     x: np.ndarray
     y: np.ndarray
+    aux: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         if len(self.x) != len(self.y):
             raise TrainingError(f"dataset: {len(self.x)} inputs but {len(self.y)} targets")
         if not np.isfinite(self.x).all():
             raise TrainingError("dataset: inputs contain NaN or Inf")
+        if self.aux is not None:
+            if self.aux.ndim != 2 or len(self.aux) != len(self.x):
+                raise TrainingError(
+                    f"dataset: geometry targets {self.aux.shape} for {len(self.x)} inputs"
+                )
+            if not np.isfinite(self.aux).all():
+                raise TrainingError("dataset: geometry targets contain NaN or Inf")
 
     def __len__(self) -> int:
         return len(self.x)
@@ -130,7 +158,7 @@ class ArrayDataset:
     def digest(self) -> str:
         """sha256 of inputs and targets: the card's ``training_data_hash``."""
         h = hashlib.sha256()
-        for a in (self.x, self.y):
+        for a in (self.x, self.y) if self.aux is None else (self.x, self.y, self.aux):
             a = np.ascontiguousarray(a)
             h.update(str((a.dtype.str, a.shape)).encode())
             h.update(a.tobytes())
@@ -150,10 +178,25 @@ class ArrayDataset:
                 )
         elif self.y.ndim != 1 or not np.isin(self.y, (0, 1)).all():
             raise TrainingError(f"{spec.name}: classifier targets must be 0/1 class indices")
+        if self.aux is not None:
+            if spec.geometry_scale is None:
+                raise TrainingError(f"{spec.name}: has geometry targets but regresses none")
+            if self.aux.shape[1] != len(spec.geometry_scale):
+                raise TrainingError(
+                    f"{spec.name}: geometry targets are {self.aux.shape[1:]}, "
+                    f"need ({len(spec.geometry_scale)},)"
+                )
 
     @classmethod
     def concat(cls, parts: Sequence[ArrayDataset]) -> ArrayDataset:
-        return cls(np.concatenate([p.x for p in parts]), np.concatenate([p.y for p in parts]))
+        """One dataset of ``parts``; geometry targets are kept if every part has them, dropped
+        if none has (a part with and one without is an error: a silent mix would train the
+        geometry on part of the data only)."""
+        with_aux = [p.aux is not None for p in parts]
+        if any(with_aux) and not all(with_aux):
+            raise TrainingError("concat: some parts have geometry targets and some do not")
+        aux = np.concatenate([p.aux for p in parts]) if all(with_aux) and parts else None
+        return cls(np.concatenate([p.x for p in parts]), np.concatenate([p.y for p in parts]), aux)
 
 
 def _tensors(spec: ModelSpec, data: ArrayDataset) -> tuple[torch.Tensor, torch.Tensor]:
@@ -174,24 +217,51 @@ def _loss(spec: ModelSpec, out: torch.Tensor, y: torch.Tensor) -> torch.Tensor:
     return F.cross_entropy(out, y)
 
 
+def _geometry_loss(spec: ModelSpec, g: torch.Tensor, aux: torch.Tensor) -> torch.Tensor:
+    scale = torch.tensor(spec.geometry_scale, dtype=g.dtype)
+    return F.smooth_l1_loss(g / scale, aux / scale, beta=GEOMETRY_BETA)
+
+
+def _geometric(module: nn.Module, spec: ModelSpec, data: ArrayDataset) -> bool:
+    """Whether training on ``data`` fits ``module``'s geometry too (see the module doc)."""
+    if data.aux is None:
+        return False
+    if not callable(getattr(module, "geometry", None)):
+        raise TrainingError(f"{spec.name}: the dataset has geometry targets, the model has none")
+    return True
+
+
 def evaluate(spec: ModelSpec, module: nn.Module, data: ArrayDataset) -> dict[str, float]:
     """Loss and task metrics of ``module`` on ``data`` (eval mode, no gradients).
 
     Classifier: ``loss``, ``accuracy``, ``ece`` (expected calibration error of the confidence
-    max(p0, p1) over 10 equal-width bins). Pose: ``loss``, ``err_xy_mm_median`` / ``_p95``
-    (planar distance; the target's xy is in mm, and a rotation preserves distances),
-    ``err_z_mm_median``, and for ``vision_pose`` ``err_theta_deg_median`` (hex angle, modulo
-    60°).
+    max(p0, p1) over 10 equal-width bins); with geometry targets also ``err_uv_mm_median`` /
+    ``err_h_mm_median`` (lateral and height error of the regressed geometry). Pose: ``loss``,
+    ``err_xy_mm_median`` / ``_p95`` (planar distance; the target's xy is in mm, and a rotation
+    preserves distances), ``err_z_mm_median``, and for ``vision_pose``
+    ``err_theta_deg_median`` (hex angle, modulo 60°).
     """
     data.check(spec)
     x, y = _tensors(spec, data)
     was_training = module.training
     module.eval()
+    geometric = _geometric(module, spec, data)
     with torch.inference_mode():
-        out = torch.cat([module(x[i : i + 256]) for i in range(0, len(x), 256)])
+        if geometric:
+            parts = [module.geometry(x[i : i + 256]) for i in range(0, len(x), 256)]
+            out = torch.cat([p[0] for p in parts])
+            geo = torch.cat([p[1] for p in parts]).double().numpy()
+        else:
+            out = torch.cat([module(x[i : i + 256]) for i in range(0, len(x), 256)])
         loss = float(_loss(spec, out, y))
     module.train(was_training)
     metrics = {"loss": loss, "n": float(len(x))}
+    if geometric:
+        t = np.asarray(data.aux, dtype=float)
+        metrics["err_uv_mm_median"] = float(
+            np.median(np.hypot(geo[:, 0] - t[:, 0], geo[:, 1] - t[:, 1]))
+        )
+        metrics["err_h_mm_median"] = float(np.median(np.abs(geo[:, 2] - t[:, 2])))
     if spec.task is TaskType.CLASSIFIER:
         p = torch.softmax(out.double(), dim=1).numpy()
         pred = p.argmax(axis=1)
@@ -249,16 +319,23 @@ def train(
         module = spec.from_state({k: v.detach().clone() for k, v in state.items()})
     t0 = time.perf_counter()
     x, y = _tensors(spec, dataset)
+    geometric = _geometric(module, spec, dataset)
+    aux = torch.from_numpy(np.ascontiguousarray(dataset.aux, np.float32)) if geometric else None
     loss_initial = evaluate(spec, module, dataset)["loss"]
     gen = torch.Generator().manual_seed(seed)
     opt = torch.optim.Adam(module.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
     steps_per_epoch = -(-len(x) // cfg.batch_size)
     total = cfg.epochs * steps_per_epoch
+    warm = cfg.warmup_epochs * steps_per_epoch
+
+    def rate(step: int) -> float:
+        f = 0.05 + 0.95 * 0.5 * (1 + np.cos(np.pi * min(step, total) / total))
+        f = f if cfg.lr_decay else 1.0
+        return f * min(1.0, (step + 1) / warm) if warm > 0 else f
+
     sched = (
-        torch.optim.lr_scheduler.LambdaLR(
-            opt, lambda s: 0.05 + 0.95 * 0.5 * (1 + np.cos(np.pi * min(s, total) / total))
-        )
-        if cfg.lr_decay
+        torch.optim.lr_scheduler.LambdaLR(opt, rate)
+        if cfg.lr_decay or cfg.warmup_epochs > 0
         else None
     )
     module.train()
@@ -268,7 +345,13 @@ def train(
         for i in range(0, len(x), cfg.batch_size):
             idx = order[i : i + cfg.batch_size]
             opt.zero_grad(set_to_none=True)
-            loss = _loss(spec, module(x[idx]), y[idx])
+            if aux is not None:
+                logits, g = module.geometry(x[idx])
+                loss = _loss(spec, logits, y[idx]) + GEOMETRY_WEIGHT * _geometry_loss(
+                    spec, g, aux[idx]
+                )
+            else:
+                loss = _loss(spec, module(x[idx]), y[idx])
             loss.backward()
             opt.step()
             if sched is not None:
