@@ -1,11 +1,18 @@
 """End to end on the twin (issue 5 item 7): one continual-learning update lowers n̄.
 
 The loop runs a dozen tasks under a vision bias it cannot see coming (the wrist camera displaced
-1 mm / 0.5° from the first task, as the default scenario has it from task 30), with the models
-of a real pretraining at half the default vision data (the session's ``small_pretrained``).
-The backward flow (paper rules) turns those tasks into samples; one update of vision_pose on
-them is made; the same tasks (same seed, same twin, same disturbances) then run again on the
-updated model. Nothing here reads the oracles.
+1.9 mm / 0.95° from the first task, as the default scenario has it from task 30), with the
+models of a real pretraining at half the default vision data (the session's
+``small_pretrained``). The backward flow turns those tasks into samples; one update of every
+vision model that received samples (vision_pose and target_aim) is made; the same tasks (same
+seed, same twin, same disturbances) then run again on the updated models. Nothing here reads
+the oracles.
+
+The rule set is the improved mode's: since Insert seats by force, updating vision_pose alone
+(the paper's cross-modal rule) makes this run worse (n̄ 2.08 → 2.83, measured): the corrected
+alignments look off-centre through the displaced camera, and target_aim, which the paper's
+flips only ever label "not aimed" after a failed Insert, rejects them. Both models must move
+together, which the geometric relabelling gives (target_aim labelled from the verified pose).
 """
 
 from __future__ import annotations
@@ -24,13 +31,14 @@ from nesytamp.learning.updater import perception_updater
 from nesytamp.sim.disturbances import DisturbanceConfig
 
 TASKS = 12
+UPDATED = ("vision_pose", "target_aim")
 # The default scenario's camera displacement, from the first task, with its coarse-pose noise.
 BIAS = DisturbanceConfig(
     coarse_sigma_mm=3.0,
     coarse_sigma_deg=1.0,
     hex_angles_per_task=True,
-    camera_shift_mm=1.0,
-    camera_rotation_deg=0.5,
+    camera_shift_mm=1.9,
+    camera_rotation_deg=0.95,
     camera_onset_task=0,
 )
 
@@ -43,6 +51,7 @@ def _run(pretrained: Path, out: Path, learning: bool) -> ClosedLoopRun:
         max_tasks=TASKS,
         threshold=10_000,  # no update during the run: the one update is made below
         learning=learning,
+        mode="improved",
         pretrained=str(pretrained),
     )
     run = ClosedLoopRun(config, out)
@@ -61,26 +70,28 @@ def _nbar(run: ClosedLoopRun) -> float:
 @pytest.mark.slow
 def test_one_update_lowers_mean_replans(small_pretrained: Path, tmp_path: Path) -> None:
     before = _run(small_pretrained, tmp_path / "before", learning=True)
-    n_samples = before.buffer.count_pending("vision_pose")
-    assert n_samples >= 5, f"only {n_samples} cross-modal samples from {TASKS} tasks"
-    updater = perception_updater(
-        before.buffer,
-        before.registry,
-        before.store,
-        threshold=n_samples,
-        gate=False,
-        seed=0,
-    )
-    updater.on_task_end()
-    assert updater.wait_idle(timeout=300)
-    updater.close()
-    assert before.registry.current_version("vision_pose") == "v0002"
+    counts = {m: before.buffer.count_pending(m) for m in UPDATED}
+    assert min(counts.values()) >= 5, f"too few samples from {TASKS} tasks: {counts}"
+    for model in UPDATED:
+        updater = perception_updater(
+            before.buffer,
+            before.registry,
+            before.store,
+            threshold=counts[model],
+            gate=False,
+            seed=0,
+            models=(model,),
+        )
+        updater.on_task_end()
+        assert updater.wait_idle(timeout=300)
+        updater.close()
+        assert before.registry.current_version(model) == "v0002"
 
     after = _run(tmp_path / "before", tmp_path / "after", learning=False)
-    assert {r.served["vision_pose"] for r in after.records} == {"v0002"}
+    assert all({r.served[m] for r in after.records} == {"v0002"} for m in UPDATED)
     n0, n1 = _nbar(before), _nbar(after)
     ok0 = sum(r.status == "success" for r in before.records)
     ok1 = sum(r.status == "success" for r in after.records)
-    assert n1 < n0, f"n̄ {n0:.2f} -> {n1:.2f} (successes {ok0} -> {ok1}, {n_samples} samples)"
+    assert n1 < n0, f"n̄ {n0:.2f} -> {n1:.2f} (successes {ok0} -> {ok1}, samples {counts})"
     assert ok1 >= ok0 - 1
     assert math.isfinite(n1)
