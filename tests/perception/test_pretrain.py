@@ -1,9 +1,11 @@
 """``pretrain`` end to end at a tiny scale: data on disk in the documented format, every model
-registered and served, and the same seed gives the same data and the same weights."""
+registered and served, and the same seed gives the same data and the same weights, with one
+worker or two."""
 
 from __future__ import annotations
 
 import json
+from dataclasses import replace
 
 import pytest
 import torch
@@ -28,7 +30,9 @@ TINY = PretrainConfig(
 @pytest.mark.slow
 def test_tiny_pretrain_is_complete_and_deterministic(tmp_path):
     a = pretrain(tmp_path / "a", TINY, seed=3)
-    pretrain(tmp_path / "b", TINY, seed=3)
+    # Two workers run the jobs in another order (training overlaps the contact data): the
+    # same seed must still give the same data and the same weights.
+    pretrain(tmp_path / "b", replace(TINY, workers=2), seed=3)
     rows = [
         json.loads(line) for line in (tmp_path / "a/data/labels.jsonl").read_text().splitlines()
     ]

@@ -23,6 +23,8 @@ On-disk format of a pretraining run, under ``out`` (default ``runs/pretrain``)::
 Work is split into jobs (a chunk of samples of one generator, or the training of one model),
 each fully determined by (seed, job) and run in a pool of worker processes, each with its own
 twin: the same seed gives the same data and the same weights whatever the number of workers.
+A model's training starts as soon as the data it trains on is in (the vision models' while the
+contact data is still being generated: ``_data_and_training``).
 Every ``test_every``-th chunk of each generator is held out (split "test").
 """
 
@@ -264,10 +266,10 @@ def model_rows(name: str, rows: Sequence[Mapping[str, Any]], split: str) -> list
 
 
 def run_train_job(
-    name: str, cfg: TrainConfig, seed: int, labels_path: str, store_path: str
+    name: str, cfg: TrainConfig, seed: int, rows: Sequence[Mapping[str, Any]], store_path: str
 ) -> dict[str, Any]:
-    """Train one model on the run's train split; evaluate on its test split."""
-    rows = [json.loads(line) for line in Path(labels_path).read_text().splitlines()]
+    """Train one model on the train split of the run's label ``rows``; evaluate on its test
+    split."""
     with SensorStore(store_path) as store:
         train_data = _dataset(name, model_rows(name, rows, "train"), store)
         test_data = _dataset(name, model_rows(name, rows, "test"), store)
@@ -334,6 +336,126 @@ def _indexed(item: tuple[int, tuple[Callable[..., Any], tuple[Any, ...]]]) -> tu
     return i, _call(call)
 
 
+def _data_and_training(
+    data_dir: Path,
+    cfg: PretrainConfig,
+    seed: int,
+    tcfg: Mapping[str, TrainConfig],
+    progress: Callable[[str, int], None] | None,
+) -> tuple[list[dict[str, Any]], list[dict[str, Any]], float, float]:
+    """Every data job and every training job of a run on ``cfg.workers`` processes; returns
+    (label rows in job order, training results, data seconds, training seconds).
+
+    A model's training waits only for the data it trains on: the vision data jobs go first,
+    then the vision models' training (the longest jobs), then the contact data, then the force
+    models. So the contact data fills the workers while the three vision CNNs train instead of
+    one worker idling through the last of them (with the phases one after the other, two
+    ~130k-sample trainings and a ~90k one on two workers left one worker idle for a third of
+    the training). Every job is determined by (seed, job), so the order changes no result.
+    ``data`` seconds: start to the last data job's end; ``training``: first training job
+    submitted to the last one's end (the two overlap).
+    """
+    data_dir.mkdir(parents=True, exist_ok=True)
+    store_path = data_dir / "sensors.sqlite"
+    SensorStore(store_path).close()  # create the schema before the workers race to it
+    jobs = data_jobs(cfg, seed, 0)
+    groups: list[tuple[list[int], list[str]]] = []
+    for kinds in (("vision",), ("probe", "insert", "unscrew")):
+        idx = [i for i, j in enumerate(jobs) if j.kind in kinds]
+        models = [n for n in sorted(tcfg) if set(MODEL_SOURCES[n]) <= set(kinds)]
+        groups.append((idx, models))
+    covered = sorted(n for _, ms in groups for n in ms)
+    if covered != sorted(tcfg):
+        raise PretrainError(f"models without a data group: {sorted(set(tcfg) - set(covered))}")
+    t0 = time.perf_counter()
+    data_out: dict[int, list[dict[str, Any]]] = {}
+    train_out: dict[str, dict[str, Any]] = {}
+    t_train0: float | None = None
+    t_data = 0.0
+
+    def train_call(name: str) -> tuple[Callable[..., Any], tuple[Any, ...]]:
+        rows = [r for i in sorted(data_out) for r in data_out[i] if name in r["labels"]]
+        return run_train_job, (name, tcfg[name], seed, rows, str(store_path))
+
+    if cfg.workers == 1:
+        _worker_init()
+        for idx, models in groups:
+            for i in idx:
+                data_out[i] = run_data_job(jobs[i], str(store_path))
+                if progress:
+                    progress(jobs[i].kind, jobs[i].n)
+            t_data = time.perf_counter() - t0
+            t_train0 = t_train0 or time.perf_counter()
+            for name in models:
+                fn, args = train_call(name)
+                train_out[name] = fn(*args)
+                if progress:
+                    progress(f"train:{name}", 1)
+    else:
+        from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+
+        ctx = mp.get_context("spawn")
+        with ProcessPoolExecutor(cfg.workers, mp_context=ctx, initializer=_worker_init) as ex:
+            pending: dict[Any, tuple[str, Any]] = {}
+
+            def submit_data(g: int) -> None:
+                data_submitted[g] = True
+                for i in groups[g][0]:
+                    pending[ex.submit(run_data_job, jobs[i], str(store_path))] = ("data", i)
+
+            left = [set(idx) for idx, _ in groups]
+            started = [False] * len(groups)
+
+            def start_ready() -> None:
+                # A group's training starts once its data is in; the next group's data is
+                # queued behind it (the pool takes jobs in submission order).
+                nonlocal t_train0
+                for g, (_, models) in enumerate(groups):
+                    if started[g] or left[g] or (g > 0 and not data_submitted[g]):
+                        continue
+                    started[g] = True
+                    t_train0 = t_train0 or time.perf_counter()
+                    for name in models:
+                        fn, args = train_call(name)
+                        pending[ex.submit(fn, *args)] = ("train", name)
+                    if g + 1 < len(groups):
+                        submit_data(g + 1)
+
+            data_submitted = [False] * len(groups)
+            submit_data(0)
+            start_ready()
+            while pending:
+                done, _ = wait(list(pending), return_when=FIRST_COMPLETED)
+                for fut in done:
+                    what, key = pending.pop(fut)
+                    res = fut.result()  # a failed job raises here, naming its cause
+                    if what == "data":
+                        data_out[key] = res
+                        if progress:
+                            progress(jobs[key].kind, jobs[key].n)
+                        for g in range(len(groups)):
+                            left[g].discard(key)
+                        if not any(left):
+                            t_data = time.perf_counter() - t0
+                    else:
+                        train_out[key] = res
+                        if progress:
+                            progress(f"train:{key}", 1)
+                start_ready()
+    if not t_data:
+        t_data = time.perf_counter() - t0
+    rows = [row for i in range(len(jobs)) for row in data_out[i]]
+    tmp = data_dir / ".labels.jsonl.tmp"
+    with open(tmp, "w") as f:
+        for row in rows:
+            f.write(json.dumps(row, sort_keys=True) + "\n")
+        f.flush()
+        os.fsync(f.fileno())
+    os.replace(tmp, data_dir / "labels.jsonl")
+    results = [train_out[n] for n in sorted(train_out)]
+    return rows, results, t_data, time.perf_counter() - (t_train0 or t0)
+
+
 @dataclass(frozen=True)
 class PretrainResult:
     out: Path
@@ -392,17 +514,9 @@ def pretrain(
             )
         shutil.rmtree(data_dir)
     t_start = time.perf_counter()
-    rows, t_data = generate_data(data_dir, cfg, seed, 0, progress)
-    labels_path, store_path = data_dir / "labels.jsonl", data_dir / "sensors.sqlite"
     names = sorted(MODEL_SPECS)
     tcfg = {n: cfg.train.get(n, _default_train()[n]) for n in names}
-    # The vision CNNs dominate: start them first so the pool stays busy to the end.
-    order = sorted(names, key=lambda n: MODEL_SPECS[n].modality.value != "vision")
-    t1 = time.perf_counter()
-    calls = [(run_train_job, (n, tcfg[n], seed, str(labels_path), str(store_path))) for n in order]
-    done = (lambda i, _r: progress(f"train:{order[i]}", 1)) if progress else None
-    results = run_jobs(calls, cfg.workers, done)
-    t_train = time.perf_counter() - t1
+    rows, results, t_data, t_train = _data_and_training(data_dir, cfg, seed, tcfg, progress)
     registry = ModelRegistry(out / "models")
     versions, report = {}, {}
     for res in sorted(results, key=lambda r: r["name"]):
