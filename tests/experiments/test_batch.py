@@ -24,6 +24,7 @@ from nesytamp.experiments.batch import (
 )
 from nesytamp.experiments.closed_loop import RunConfig
 from nesytamp.experiments.scenarios import load_scenario
+from tests.procfs import LOOPBACK, descendants, listening
 
 WALL_FIELDS = ("wall_s", "wall_perception_s")
 
@@ -66,50 +67,6 @@ def test_plain_batch_runs_each_directory_once(tiny_pretrained: Path, tmp_path: P
         run_batch([spec, spec])
 
 
-def _descendants(pid: int) -> set[int]:
-    children: dict[int, list[int]] = {}
-    for stat in Path("/proc").glob("[0-9]*/stat"):
-        try:
-            fields = stat.read_text().rsplit(")", 1)[1].split()
-        except OSError:
-            continue
-        children.setdefault(int(fields[1]), []).append(int(stat.parent.name))
-    out, todo = set(), [pid]
-    while todo:
-        for c in children.get(todo.pop(), []):
-            if c not in out:
-                out.add(c)
-                todo.append(c)
-    return out
-
-
-def _listening_addresses(pids: set[int]) -> set[str]:
-    """Local addresses (hex, from /proc/net/tcp*) of the TCP sockets ``pids`` listen on."""
-    inodes: set[str] = set()
-    for pid in pids:
-        try:
-            for fd in Path(f"/proc/{pid}/fd").iterdir():
-                link = os.readlink(fd)
-                if link.startswith("socket:["):
-                    inodes.add(link[8:-1])
-        except OSError:
-            continue
-    out = set()
-    for table in ("/proc/net/tcp", "/proc/net/tcp6"):
-        for line in Path(table).read_text().splitlines()[1:]:
-            cols = line.split()
-            if cols[3] == "0A" and cols[9] in inodes:  # 0A: LISTEN
-                out.add(cols[1].split(":")[0])
-    return out
-
-
-LOOPBACK = {
-    "0100007F",  # 127.0.0.1
-    "0000000000000000FFFF00000100007F",  # ::ffff:127.0.0.1
-    "00000000000000000000000001000000",  # ::1
-}
-
-
 class _Killer(threading.Thread):
     """SIGKILLs the Ray worker running a run: for each run directory, at the listed attempts,
     once the attempt has written ``after_tasks`` task records (0 = as soon as it started).
@@ -124,7 +81,7 @@ class _Killer(threading.Thread):
 
     def run(self) -> None:
         while not self.stop.is_set():
-            self.listening |= _listening_addresses(_descendants(os.getpid()))
+            self.listening |= {addr for addr, _ in listening(descendants(os.getpid()))}
             for d, (attempts, after) in self.plan.items():
                 try:
                     info = json.loads((d / WORKER_FILE).read_text())

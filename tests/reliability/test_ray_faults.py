@@ -12,7 +12,8 @@ import sys
 import time
 from pathlib import Path
 
-from tests.reliability.ray_faults import _Monitor, _Planned, descendants, listening
+from tests.procfs import descendants, listening
+from tests.reliability.ray_faults import _Monitor, _Planned
 
 
 def _worker(run_dir: Path, attempt: int) -> subprocess.Popen:

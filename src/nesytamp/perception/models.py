@@ -11,6 +11,23 @@ import torch
 from torch import nn
 
 
+def _trunk(in_channels: int, width: int) -> nn.Sequential:
+    """Four stride-2 3x3 convolutions (width w, 2w, 2w, 4w) with ReLUs: an ``S x S`` crop becomes
+    ``4w`` maps of ``S/16 x S/16``. Its state-dict keys are ``N.weight`` / ``N.bias`` for
+    N = 0, 2, 4, 6 (``features.N.*`` in the models), which checkpoints depend on."""
+    w = width
+    return nn.Sequential(
+        nn.Conv2d(in_channels, w, 3, stride=2, padding=1),
+        nn.ReLU(),
+        nn.Conv2d(w, 2 * w, 3, stride=2, padding=1),
+        nn.ReLU(),
+        nn.Conv2d(2 * w, 2 * w, 3, stride=2, padding=1),
+        nn.ReLU(),
+        nn.Conv2d(2 * w, 4 * w, 3, stride=2, padding=1),
+        nn.ReLU(),
+    )
+
+
 class RGBDNet(nn.Module):
     """A 4-stage strided CNN over an RGB-D crop ``(B, C, S, S)`` -> ``(B, out_dim)``.
 
@@ -21,18 +38,8 @@ class RGBDNet(nn.Module):
         super().__init__()
         if size % 16:
             raise ValueError(f"RGBDNet: crop size must be a multiple of 16, got {size}")
-        w = width
-        self.features = nn.Sequential(
-            nn.Conv2d(in_channels, w, 3, stride=2, padding=1),
-            nn.ReLU(),
-            nn.Conv2d(w, 2 * w, 3, stride=2, padding=1),
-            nn.ReLU(),
-            nn.Conv2d(2 * w, 2 * w, 3, stride=2, padding=1),
-            nn.ReLU(),
-            nn.Conv2d(2 * w, 4 * w, 3, stride=2, padding=1),
-            nn.ReLU(),
-        )
-        flat = 4 * w * (size // 16) ** 2
+        self.features = _trunk(in_channels, width)
+        flat = 4 * width * (size // 16) ** 2
         self.head = nn.Sequential(
             nn.Flatten(), nn.Linear(flat, 64), nn.ReLU(), nn.Linear(64, out_dim)
         )
@@ -84,18 +91,8 @@ class GeometryClassifierNet(nn.Module):
         if len(tau) != n_tau:
             raise ValueError(f"GeometryClassifierNet: rule {rule!r} takes {n_tau} thresholds")
         self.rule = rule
-        w = width
-        self.features = nn.Sequential(
-            nn.Conv2d(in_channels + 2, w, 3, stride=2, padding=1),
-            nn.ReLU(),
-            nn.Conv2d(w, 2 * w, 3, stride=2, padding=1),
-            nn.ReLU(),
-            nn.Conv2d(2 * w, 2 * w, 3, stride=2, padding=1),
-            nn.ReLU(),
-            nn.Conv2d(2 * w, 4 * w, 3, stride=2, padding=1),
-            nn.ReLU(),
-        )
-        flat = 4 * w * (size // 16) ** 2
+        self.features = _trunk(in_channels + 2, width)  # + the two coordinate channels
+        flat = 4 * width * (size // 16) ** 2
         self.head = nn.Sequential(
             nn.Flatten(), nn.Linear(flat, hidden), nn.ReLU(), nn.Linear(hidden, 3)
         )
