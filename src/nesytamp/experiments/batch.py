@@ -39,6 +39,8 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
+from nesytamp.atomic import write_text_atomic
+
 if TYPE_CHECKING:
     from nesytamp.experiments.ablations import Ablation
     from nesytamp.experiments.scenarios import Scenario
@@ -158,12 +160,7 @@ def _from_disk(
 
 
 def _write_atomic(path: Path, data: dict[str, Any]) -> None:
-    tmp = path.with_suffix(".tmp")
-    with open(tmp, "w") as f:
-        f.write(json.dumps(data, indent=2))
-        f.flush()
-        os.fsync(f.fileno())
-    os.replace(tmp, path)
+    write_text_atomic(path, json.dumps(data, indent=2))
 
 
 def execute_run(spec: RunSpec, overwrite: bool = False) -> RunOutcome:

@@ -278,6 +278,26 @@ def neural_candidates(step: StepRecord, domain: Domain) -> tuple[list[PredicateV
     return usable, unusable
 
 
+def flip_sample(trace: Trace, step: StepRecord, pick: PredicateValue, rule: str) -> Sample:
+    """The flipped label of precondition ``pick`` of ``step``: its stored input, labelled with
+    the opposite of the value it was perceived as, for the model version that perceived it."""
+    assert pick.input_ref is not None  # callers pick among neural_candidates
+    return Sample(
+        model=pick.name,
+        input_ref=pick.input_ref,
+        label=(0.0 if pick.value else 1.0,),
+        source_rule=rule,
+        task_id=trace.task_id,
+        model_version=pick.model_version,
+        meta={
+            "step_index": step.index,
+            "primitive": step.primitive,
+            "p_true": pick.p_true,
+            "confidence": pick.confidence,
+        },
+    )
+
+
 def flip_lowest_confidence(
     trace: Trace, domain: Domain, rule: str = FLIP_LOWEST
 ) -> tuple[RuleDecision, list[Sample]]:
@@ -299,22 +319,8 @@ def flip_lowest_confidence(
         reason = f"first failed action {step.primitive} has no perceived neural precondition"
         return RuleDecision(rule, Verdict.NOT_APPLICABLE, reason, step.index, details=details), []
     pick = min(usable, key=lambda pv: pv.confidence)  # min keeps the first of equal ones
-    flipped = 0.0 if pick.value else 1.0
-    assert pick.input_ref is not None  # filtered by neural_candidates
-    sample = Sample(
-        model=pick.name,
-        input_ref=pick.input_ref,
-        label=(flipped,),
-        source_rule=rule,
-        task_id=trace.task_id,
-        model_version=pick.model_version,
-        meta={
-            "step_index": step.index,
-            "primitive": step.primitive,
-            "p_true": pick.p_true,
-            "confidence": pick.confidence,
-        },
-    )
+    sample = flip_sample(trace, step, pick, rule)
+    flipped = sample.label[0]
     reason = (
         f"first failed action {step.primitive} (#{step.index}): "
         f"{pick.name} had the lowest confidence {pick.confidence:.3f}; flipped to {int(flipped)}"

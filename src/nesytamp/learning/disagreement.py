@@ -141,20 +141,11 @@ def coarse_pose(trace: Trace) -> PoseEstimate | None:
 
 def verifying_step(trace: Trace) -> StepRecord | None:
     """The last executed Insert whose verified effects were all confirmed."""
-    for step in reversed(trace.steps):
-        check = step.effect_check
-        if (
-            step.primitive == VERIFYING_PRIMITIVE
-            and step.kind is StepKind.EXECUTED
-            and check is not None
-            and check.ok
-            and check.observed
-        ):
-            return step
-    return None
+    return _confirmed(trace, VERIFYING_PRIMITIVE)
 
 
 def _confirmed(trace: Trace, primitive: str) -> StepRecord | None:
+    """The last executed ``primitive`` step whose verified effects were all confirmed."""
     for step in reversed(trace.steps):
         check = step.effect_check
         if (

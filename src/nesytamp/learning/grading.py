@@ -21,13 +21,12 @@ from __future__ import annotations
 
 import json
 import math
-import os
-import tempfile
 from collections.abc import Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import NamedTuple
 
+from nesytamp.atomic import write_text_atomic
 from nesytamp.learning.buffer import StoredSample
 from nesytamp.learning.samples import POSE_MODELS, Sample
 
@@ -80,16 +79,7 @@ class TruthLog:
             "predicates": [[ref, name, v] for (ref, name), v in sorted(self.predicates.items())],
             "poses": {ref: list(p) for ref, p in sorted(self.poses.items())},
         }
-        fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name, suffix=".tmp")
-        try:
-            with os.fdopen(fd, "w") as f:
-                json.dump(doc, f, allow_nan=False)
-                f.flush()
-                os.fsync(f.fileno())
-            os.replace(tmp, path)
-        except BaseException:
-            Path(tmp).unlink(missing_ok=True)
-            raise
+        write_text_atomic(path, json.dumps(doc, allow_nan=False))
 
     @classmethod
     def load(cls, path: str | Path) -> TruthLog:

@@ -75,6 +75,7 @@ from nesytamp.learning.backward import (
     RuleSet,
     Verdict,
     admits_paper,
+    flip_sample,
     neural_candidates,
     register_rule_set,
 )
@@ -394,18 +395,9 @@ def fallback_flip(
         )
         return RuleDecision(rule, Verdict.WITHHELD, reason, step.index, details=details), []
     pick = min(left, key=lambda pv: pv.confidence)
-    assert pick.input_ref is not None
-    flipped = 0.0 if pick.value else 1.0
     details["confidences"] = {pv.name: pv.confidence for pv in left}
-    sample = Sample(
-        model=pick.name,
-        input_ref=pick.input_ref,
-        label=(flipped,),
-        source_rule=rule,
-        task_id=trace.task_id,
-        model_version=pick.model_version,
-        meta={"step_index": step.index, "primitive": step.primitive, "p_true": pick.p_true},
-    )
+    sample = flip_sample(trace, step, pick, rule)
+    flipped = sample.label[0]
     reason = (
         f"geometry could not decide {sorted(undecided)} at {step.primitive} (#{step.index}): "
         f"flipped the least confident, {pick.name} (c = {pick.confidence:.3f}), to {int(flipped)}"

@@ -71,13 +71,12 @@ from __future__ import annotations
 import itertools
 import json
 import math
-import os
-import tempfile
 from collections.abc import Mapping, Sequence
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
+from nesytamp.atomic import write_text_atomic
 from nesytamp.domain import Domain
 from nesytamp.execution.primitive import OutcomeStatus
 from nesytamp.learning.backward import (
@@ -429,16 +428,9 @@ class BlameModel:
     def save(self, path: str | Path) -> None:
         """Write the state as JSON, atomically (temp file + rename)."""
         path = Path(path)
-        fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name, suffix=".tmp")
-        try:
-            with os.fdopen(fd, "w") as f:
-                json.dump(self.to_dict(), f, indent=1, sort_keys=True, allow_nan=False)
-                f.flush()
-                os.fsync(f.fileno())
-            os.replace(tmp, path)
-        except BaseException:
-            Path(tmp).unlink(missing_ok=True)
-            raise
+        write_text_atomic(
+            path, json.dumps(self.to_dict(), indent=1, sort_keys=True, allow_nan=False)
+        )
 
     @classmethod
     def load(

@@ -43,6 +43,7 @@ from typing import Any
 import numpy as np
 import torch
 
+from nesytamp.atomic import write_text_atomic
 from nesytamp.perception.checkpoint import code_version, jsonable
 from nesytamp.perception.registry import Candidate, ModelRegistry
 from nesytamp.perception.specs import MODEL_SPECS, TaskType
@@ -53,6 +54,12 @@ from nesytamp.perception.training import (
     evaluate,
     train,
 )
+
+
+def _jsonl(rows: list[dict[str, Any]]) -> str:
+    """One JSON object per line, keys sorted (``labels.jsonl``)."""
+    return "".join(json.dumps(row, sort_keys=True) + "\n" for row in rows)
+
 
 KIND_CODES = {"vision": 1, "probe": 2, "insert": 3, "unscrew": 4}
 # Which generator's records train which models.
@@ -445,13 +452,7 @@ def _data_and_training(
     if not t_data:
         t_data = time.perf_counter() - t0
     rows = [row for i in range(len(jobs)) for row in data_out[i]]
-    tmp = data_dir / ".labels.jsonl.tmp"
-    with open(tmp, "w") as f:
-        for row in rows:
-            f.write(json.dumps(row, sort_keys=True) + "\n")
-        f.flush()
-        os.fsync(f.fileno())
-    os.replace(tmp, data_dir / "labels.jsonl")
+    write_text_atomic(data_dir / "labels.jsonl", _jsonl(rows))
     results = [train_out[n] for n in sorted(train_out)]
     return rows, results, t_data, time.perf_counter() - (t_train0 or t0)
 
@@ -483,13 +484,7 @@ def generate_data(
     done = (lambda i, _r: progress(jobs[i].kind, jobs[i].n)) if progress else None
     results = run_jobs(calls, cfg.workers, done)
     rows = [row for res in results for row in res]
-    tmp = out_dir / ".labels.jsonl.tmp"
-    with open(tmp, "w") as f:
-        for row in rows:
-            f.write(json.dumps(row, sort_keys=True) + "\n")
-        f.flush()
-        os.fsync(f.fileno())
-    os.replace(tmp, out_dir / "labels.jsonl")
+    write_text_atomic(out_dir / "labels.jsonl", _jsonl(rows))
     return rows, time.perf_counter() - t0
 
 

@@ -22,7 +22,6 @@ processes may read it.
 from __future__ import annotations
 
 import json
-import os
 import re
 import threading
 from collections.abc import Mapping
@@ -34,6 +33,7 @@ import numpy as np
 import torch
 from torch import nn
 
+from nesytamp.atomic import write_text_atomic
 from nesytamp.perception.checkpoint import (
     CheckpointError,
     ModelCard,
@@ -139,17 +139,7 @@ class Candidate:
 
 
 def _atomic_write_json(path: Path, data: Mapping[str, Any]) -> None:
-    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}-{threading.get_ident()}")
-    with open(tmp, "w") as f:
-        json.dump(dict(data), f, sort_keys=True)
-        f.flush()
-        os.fsync(f.fileno())
-    os.replace(tmp, path)
-    fd = os.open(path.parent, os.O_RDONLY)
-    try:
-        os.fsync(fd)
-    finally:
-        os.close(fd)
+    write_text_atomic(path, json.dumps(dict(data), sort_keys=True))
 
 
 class ModelRegistry:
