@@ -21,6 +21,8 @@ def small_pretrained(tmp_path_factory: pytest.TempPathFactory) -> Path:
     from nesytamp.perception.pretrain import PretrainConfig, pretrain
 
     out = tmp_path_factory.mktemp("pretrain_small")
-    cfg = PretrainConfig(n_vision=1500, n_probe=40, n_insert=60, n_unscrew=15, workers=2)
+    cfg = PretrainConfig(
+        n_vision=1500, n_probe=40, n_insert=60, n_unscrew=15, n_vision_mount=600, workers=2
+    )
     pretrain(out, cfg, seed=0, overwrite=True)
     return out

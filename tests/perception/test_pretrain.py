@@ -20,7 +20,8 @@ TINY = PretrainConfig(
     n_probe=2,
     n_insert=2,
     n_unscrew=1,
-    chunk={"vision": 8, "probe": 1, "insert": 1, "unscrew": 1},
+    n_vision_mount=8,
+    chunk={"vision": 8, "probe": 1, "insert": 1, "unscrew": 1, "vision_mount": 8},
     test_every=2,
     workers=1,
     train={n: TrainConfig(epochs=2, batch_size=8) for n in MODEL_SPECS},
@@ -42,7 +43,10 @@ def test_tiny_pretrain_is_complete_and_deterministic(tmp_path):
     rows_b = (tmp_path / "b/data/labels.jsonl").read_text()
     assert rows_b == (tmp_path / "a/data/labels.jsonl").read_text()  # same data, same refs
     manifest = json.loads((tmp_path / "a/data/manifest.json").read_text())
-    assert manifest["seed"] == 3 and manifest["counts"]["rgbd"]["train"] == 8
+    # rgbd train: one of the two vision chunks (the other is held out) + the mounting chunk.
+    assert manifest["seed"] == 3 and manifest["counts"]["rgbd"]["train"] == 16
+    mount = [r for r in rows if r["job"].startswith("vision_mount-")]
+    assert len(mount) == 8 and not any("vision_pose" in r["labels"] for r in mount)
     # The geometry classifiers were fitted to the frames' oracle geometry too.
     report = json.loads((tmp_path / "a/report.json").read_text())
     for name in ("target_aim", "above_screw"):

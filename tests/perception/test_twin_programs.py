@@ -83,3 +83,20 @@ def test_vision_sample_labels_follow_the_geometry(twin):
         assert s.labels["above_screw"] == (float(above),)
         assert s.record.frame.rgb.shape == (128, 128, 3)
         assert abs(t["wear_tool_x_m"]) < 1e-6  # a new tool: the socket is where the TCP says
+
+
+def test_vision_mount_frames_move_the_camera_for_that_frame_only(twin):
+    # The same pose sampled twice (same rng state): nominal, then with the camera off its
+    # mounting: the frame differs beyond the sensor noise, the classifier labels are the same,
+    # there is no pose label, and the next task has the camera back where it was.
+    nominal = datagen.vision_sample(twin, np.random.default_rng(9), 7)
+    mounted = datagen.vision_mount_sample(twin, np.random.default_rng(9), 7)
+    assert "vision_pose" in nominal.labels and "vision_pose" not in mounted.labels
+    assert mounted.labels == {k: v for k, v in nominal.labels.items() if k != "vision_pose"}
+    assert mounted.truth == nominal.truth
+    again = datagen.vision_sample(twin, np.random.default_rng(9), 7)
+
+    def moved(a) -> float:  # mean depth change from the nominal frame, m
+        return float(np.abs(a.record.frame.depth - nominal.record.frame.depth).mean())
+
+    assert moved(mounted) > 5 * moved(again), (moved(mounted), moved(again))

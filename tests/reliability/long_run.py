@@ -117,7 +117,9 @@ def _pretrained(pretrained: Path | None, tmp: Path, note: list[str]) -> Path:
     from nesytamp.perception.pretrain import PretrainConfig, pretrain
 
     out = tmp / "pretrain"
-    cfg = PretrainConfig(n_vision=1500, n_probe=40, n_insert=60, n_unscrew=15, workers=2)
+    cfg = PretrainConfig(
+        n_vision=1500, n_probe=40, n_insert=60, n_unscrew=15, n_vision_mount=600, workers=2
+    )
     pretrain(out, cfg, seed=0, overwrite=True)
     note.append("pretrained models from a small pretraining made for the run")
     return out

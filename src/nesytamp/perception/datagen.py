@@ -20,6 +20,15 @@ What the labels mean (ground truth, read from the simulation after the sensing):
 - ``socketed``: ``PackOracle.is_engaged`` after the Insert program and its push test;
 - ``disassembled``: ``PackOracle.is_removed`` at the end of the unscrew record.
 
+``vision_mount`` frames are vision frames taken with the wrist camera off its nominal mounting
+by a random offset within ``MOUNT_SHIFT_MAX_M`` / ``MOUNT_ROTATION_MAX_RAD`` (a bracket's
+tolerance), labelled for the two vision *classifiers* only. The classifiers judge a relation
+that the frame shows whatever the mounting — where the socket, which is in view, is relative to
+the screw head — so they are taught not to depend on the mounting. The pose estimator is not:
+its output is the screw relative to the TCP, which a frame gives only through the camera's
+extrinsics (as a calibrated hand-eye pose does on a real cell), so a displaced camera biases it;
+that is the disturbance cross-validation by force exists to catch.
+
 Vision frames are taken with the arm placed directly at the sampled pose (joint angles from the
 arm's inverse kinematics, at rest), which renders exactly what a move there would show and is
 some twenty times faster; frames of a socket resting on the head come from a real guarded
@@ -30,7 +39,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Any
 
 import mujoco
@@ -46,6 +55,7 @@ from nesytamp.execution.probes import (
     run_insert,
     run_unscrew,
 )
+from nesytamp.sim.disturbances import apply_disturbance
 from nesytamp.sim.geometry import socket_for
 from nesytamp.sim.twin import Twin
 
@@ -54,6 +64,10 @@ APPROACH_MAX_M = 0.050
 ABOVE_RADIUS_M = 0.005
 ABOVE_MIN_M = 0.008
 ABOVE_MAX_M = 0.060
+# The camera-mounting offsets of vision_mount frames: up to 2 mm and 1° (uniform magnitudes,
+# directions uniform on the sphere).
+MOUNT_SHIFT_MAX_M = 0.002
+MOUNT_ROTATION_MAX_RAD = math.radians(1.0)
 # Disassemble's turns and speed: the disassembled records must look like the loop's.
 UNSCREW_TURNS = PrimitiveConfig().unscrew_turns
 UNSCREW_STEP_RAD = math.pi / 2  # run_unscrew's default step, as Disassemble uses it
@@ -117,7 +131,14 @@ def _tip_truth(twin: Twin, sid: str) -> dict[str, float]:
     }
 
 
-def vision_sample(twin: Twin, rng: np.random.Generator, task_index: int) -> LabelledRecord:
+def _unit(rng: np.random.Generator) -> np.ndarray:
+    v = rng.normal(size=3)
+    return v / np.linalg.norm(v)
+
+
+def vision_sample(
+    twin: Twin, rng: np.random.Generator, task_index: int, mounting: bool = False
+) -> LabelledRecord:
     """One wrist frame from a pose sampled around the true screw, as the task loop meets them.
 
     Lateral offset of the TCP from the screw axis: 35 % aligned as after a Mate (2-D Gaussian,
@@ -127,6 +148,9 @@ def vision_sample(twin: Twin, rng: np.random.Generator, task_index: int) -> Labe
     (18 %), 50-90 mm (12 %), or resting on the head after a guarded descent (8 %). Tool yaw
     uniform in [-45°, 75°] (Move's 0, Mate's hex angle in ±30°, the probe's and Insert's
     θ - 15°, with margin).
+
+    ``mounting``: the camera sits off its nominal mounting for this frame (a ``vision_mount``
+    frame, see the module docstring; no ``vision_pose`` label). The next task restores it.
     """
     task = twin.new_task(task_index)
     sid = task.screw_id
@@ -156,6 +180,15 @@ def vision_sample(twin: Twin, rng: np.random.Generator, task_index: int) -> Labe
             else rng.uniform(0.010, 0.050)
         )
         place_tool(twin, TcpPose(x, y, sp[2] + h, yaw))
+    if mounting:  # drawn after the pose: the same rng state samples the same pose
+        shift = _unit(rng) * rng.uniform(0.0, MOUNT_SHIFT_MAX_M)
+        rotation = _unit(rng) * rng.uniform(0.0, MOUNT_ROTATION_MAX_RAD)
+        state = replace(
+            twin.disturbance,
+            camera_shift=tuple(float(v) for v in shift),
+            camera_rotation=tuple(float(v) for v in rotation),
+        )
+        apply_disturbance(twin.scene.model, state)
     frame = twin.backend.capture_rgbd()
     capture = VisionCapture(frame, twin.backend.tcp_pose())
     truth = _tip_truth(twin, sid)
@@ -165,11 +198,17 @@ def vision_sample(twin: Twin, rng: np.random.Generator, task_index: int) -> Labe
         and ABOVE_MIN_M <= truth["tip_height_m"] <= ABOVE_MAX_M
     )
     labels = {
-        "vision_pose": tuple(sp),
         "above_screw": (float(above),),
         "target_aim": (float(truth["tip_offset_m"] <= cap_tol),),
     }
+    if not mounting:
+        labels["vision_pose"] = tuple(sp)
     return LabelledRecord(capture, labels, truth, task_index, sid)
+
+
+def vision_mount_sample(twin: Twin, rng: np.random.Generator, task_index: int) -> LabelledRecord:
+    """A vision frame with the camera off its nominal mounting (``vision_sample``)."""
+    return vision_sample(twin, rng, task_index, mounting=True)
 
 
 def probe_sample(twin: Twin, rng: np.random.Generator, task_index: int) -> LabelledRecord:
@@ -272,6 +311,7 @@ def unscrew_samples(
 Generator = Callable[[Twin, np.random.Generator, int], LabelledRecord | list[LabelledRecord]]
 GENERATORS: dict[str, Generator] = {
     "vision": vision_sample,
+    "vision_mount": vision_mount_sample,
     "probe": probe_sample,
     "insert": insert_sample,
     "unscrew": unscrew_samples,

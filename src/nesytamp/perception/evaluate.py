@@ -65,7 +65,7 @@ class EvalConfig:
 
     n_vision: int = 600
     n_probe: int = 20
-    n_insert: int = 30
+    n_insert: int = 100  # with 30 (35 socketed records) one error moved accuracy by 3 points
     n_unscrew: int = 5
     workers: int = 2
 
@@ -151,6 +151,7 @@ def evaluate_perception(
             n_probe=cfg.n_probe,
             n_insert=cfg.n_insert,
             n_unscrew=cfg.n_unscrew if sc.name == "nominal" else 0,
+            n_vision_mount=0,  # evaluation frames are taken at the scenario's own mounting
             disturbance=sc.preset,
             workers=cfg.workers,
             test_every=2,

@@ -4,7 +4,10 @@ from scratch, register and promote the results.
 Pretraining condition: the twin's ``coarse`` scenario, i.e. nominal sensing (no lighting change,
 no camera displacement, no tool wear) with the task variation every scenario has (the pack off
 its drawing by a few mm, a fresh hex angle per screw per task). The disturbances are what the
-continual-learning loop later adapts to.
+continual-learning loop later adapts to. One exception: the ``vision_mount`` frames
+(``n_vision_mount``) are taken with the camera off its nominal mounting by up to 2 mm / 1°, and
+train only the two vision classifiers, which judge a relation the frame shows whatever the
+mounting (``perception.datagen``); the pose estimator sees the nominal mounting only.
 
 On-disk format of a pretraining run, under ``out`` (default ``runs/pretrain``)::
 
@@ -14,6 +17,8 @@ On-disk format of a pretraining run, under ``out`` (default ``runs/pretrain``)::
                           {"ref": store ref, "kind": store kind, "job": job id, "split":
                            "train" | "test", "task_index": int, "screw_id": str,
                            "labels": {model: [label...]}, "truth": {diagnostics}}
+                          (job ids name the generator: vision, vision_mount, probe,
+                          insert, unscrew)
                           labels follow learning.Sample: a world pose [x, y, z, θ] for a pose
                           model, [0.0] / [1.0] for a classifier (meanings: perception.datagen)
     data/manifest.json    seed, configuration, counts, timings, code version
@@ -61,12 +66,12 @@ def _jsonl(rows: list[dict[str, Any]]) -> str:
     return "".join(json.dumps(row, sort_keys=True) + "\n" for row in rows)
 
 
-KIND_CODES = {"vision": 1, "probe": 2, "insert": 3, "unscrew": 4}
+KIND_CODES = {"vision": 1, "probe": 2, "insert": 3, "unscrew": 4, "vision_mount": 5}
 # Which generator's records train which models.
 MODEL_SOURCES: Mapping[str, tuple[str, ...]] = {
     "vision_pose": ("vision",),
-    "above_screw": ("vision",),
-    "target_aim": ("vision",),
+    "above_screw": ("vision", "vision_mount"),
+    "target_aim": ("vision", "vision_mount"),
     "force_pose": ("probe",),
     "socketed": ("insert", "unscrew"),
     "disassembled": ("unscrew",),
@@ -108,8 +113,16 @@ class PretrainConfig:
     n_probe: int = 60  # f_F learns a near-linear map (the stops' midpoints): few probes suffice
     n_insert: int = 100
     n_unscrew: int = 25
+    # Frames with the camera off its mounting, for the vision classifiers (datagen).
+    n_vision_mount: int = 1500
     chunk: Mapping[str, int] = field(
-        default_factory=lambda: {"vision": 150, "probe": 10, "insert": 15, "unscrew": 5}
+        default_factory=lambda: {
+            "vision": 150,
+            "probe": 10,
+            "insert": 15,
+            "unscrew": 5,
+            "vision_mount": 150,
+        }
     )
     test_every: int = 5
     disturbance: str = "coarse"
@@ -117,7 +130,7 @@ class PretrainConfig:
     train: Mapping[str, TrainConfig] = field(default_factory=_default_train)
 
     def __post_init__(self) -> None:
-        for name in ("n_vision", "n_probe", "n_insert", "n_unscrew"):
+        for name in ("n_vision", "n_probe", "n_insert", "n_unscrew", "n_vision_mount"):
             if getattr(self, name) < 0:
                 raise ValueError(f"PretrainConfig.{name}: must be >= 0")
         if sorted(self.chunk) != sorted(KIND_CODES) or min(self.chunk.values()) < 1:
@@ -136,19 +149,21 @@ class PretrainConfig:
             "probe": self.n_probe,
             "insert": self.n_insert,
             "unscrew": self.n_unscrew,
+            "vision_mount": self.n_vision_mount,
         }
 
     def scaled(self, factor: float) -> PretrainConfig:
         """The same run with every sample count times ``factor`` (at least one chunk each)."""
         from dataclasses import replace
 
-        n = {k: max(self.chunk[k], round(v * factor)) for k, v in self.counts().items()}
+        n = {k: max(self.chunk[k], round(v * factor)) if v else 0 for k, v in self.counts().items()}
         return replace(
             self,
             n_vision=n["vision"],
             n_probe=n["probe"],
             n_insert=n["insert"],
             n_unscrew=n["unscrew"],
+            n_vision_mount=n["vision_mount"],
         )
 
 
@@ -367,7 +382,7 @@ def _data_and_training(
     SensorStore(store_path).close()  # create the schema before the workers race to it
     jobs = data_jobs(cfg, seed, 0)
     groups: list[tuple[list[int], list[str]]] = []
-    for kinds in (("vision",), ("probe", "insert", "unscrew")):
+    for kinds in (("vision", "vision_mount"), ("probe", "insert", "unscrew")):
         idx = [i for i, j in enumerate(jobs) if j.kind in kinds]
         models = [n for n in sorted(tcfg) if set(MODEL_SOURCES[n]) <= set(kinds)]
         groups.append((idx, models))
