@@ -203,6 +203,13 @@ class (`perception.training`): cross-entropy alone on 2,400 frames learnt target
 held out; regressing the 1-mm boundary's geometry first reaches ~98-99 %. Fine-tuning on
 relabelled predicates has no geometry and trains the same network by cross-entropy.
 
+The classifiers also train on 1,500 frames taken with the camera off its mounting (up to
+2 mm / 1°, `vision_mount` in `perception.datagen`): whether the socket, which is in view, is
+over the screw does not depend on where the camera sits, and without those frames a 0.5 mm /
+0.25° displacement made target_aim reject every correct alignment. The pose estimator sees the
+nominal mounting only: its output (the screw relative to the TCP) rests on the camera's
+extrinsics, so a displaced camera biases it, as it would a calibrated hand-eye pose.
+
 Inputs are stored (SQLite WAL, `.npy` blobs, content-addressed refs: `perception.store`) before
 any model reads them, so learning can relabel exactly what was seen; checkpoints are safetensors
 and a JSON card in an immutable version directory, swapped in atomically by the registry
