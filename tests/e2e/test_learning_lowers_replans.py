@@ -1,7 +1,7 @@
 """End to end on the twin (issue 5 item 7): one continual-learning update lowers n̄.
 
 The loop runs a dozen tasks under a vision bias it cannot see coming (the wrist camera displaced
-1.9 mm / 0.95° from the first task, as the default scenario has it from task 30), with the
+2.1 mm / 1.05° from the first task, as the default scenario has it from task 15), with the
 models of a real pretraining at half the default vision data (the session's
 ``small_pretrained``). The backward flow turns those tasks into samples; one update of every
 vision model that received samples (vision_pose and target_aim) is made; the same tasks (same
@@ -9,7 +9,8 @@ seed, same twin, same disturbances) then run again on the updated models. Nothin
 the oracles.
 
 The rule set is the improved mode's: since Insert seats by force, updating vision_pose alone
-(the paper's cross-modal rule) makes this run worse (n̄ 2.08 → 2.83, measured): the corrected
+(the paper's cross-modal rule) made this run worse (n̄ 2.08 → 2.83, measured with classifiers
+pretrained without camera-mounting offsets): the corrected
 alignments look off-centre through the displaced camera, and target_aim, which the paper's
 flips only ever label "not aimed" after a failed Insert, rejects them. Both models must move
 together, which the geometric relabelling gives (target_aim labelled from the verified pose).
@@ -37,8 +38,8 @@ BIAS = DisturbanceConfig(
     coarse_sigma_mm=3.0,
     coarse_sigma_deg=1.0,
     hex_angles_per_task=True,
-    camera_shift_mm=1.9,
-    camera_rotation_deg=0.95,
+    camera_shift_mm=2.1,
+    camera_rotation_deg=1.05,
     camera_onset_task=0,
 )
 

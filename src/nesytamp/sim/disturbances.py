@@ -162,17 +162,19 @@ PRESETS["tool_wear"] = DisturbanceConfig(**_COARSE, **_TOOL_WEAR)
 # "Calibration") so that iteration 0 on the pretrained models lands near the paper's: every
 # disturbance at once, each milder than its own preset, and stationary once it has set in, so
 # that what changes across iterations is the models, not the conditions: the camera displaced
-# 1.9 mm / 0.95° from task 30 (3 mm / 2° made vision's target_aim reject every correct
-# alignment: nothing to learn from), lighting jitter per task without regime switches (random
-# switches every ~20 tasks made each iteration face lighting its predecessor never saw), tool
-# wear growing to 0.5 mm by task 50 and staying there (a drift without bound outran the
-# paper's learner, which needs 75 samples per update and gets none from failed tasks).
+# 2.1 mm / 1.05° from task 15 (just past the 2 mm / 1° of mounting offsets the vision
+# classifiers are pretrained on: from ~2.5 mm / 1.25° target_aim rejects most correct
+# alignments and nothing is left to learn from), lighting jitter per task without regime
+# switches (random switches every ~20 tasks made each iteration face lighting its predecessor
+# never saw), tool wear growing to 0.5 mm by task 50 and staying there (a drift without bound
+# outran the paper's learner, which needs 75 samples per update and gets none from failed
+# tasks).
 _ALL = dict(
     _LIGHTING,
     light_switch_prob=0.0,
-    camera_shift_mm=1.9,
-    camera_rotation_deg=0.95,
-    camera_onset_task=30,
+    camera_shift_mm=2.1,
+    camera_rotation_deg=1.05,
+    camera_onset_task=15,
     tool_wear_mm_per_task=0.01,
     tool_wear_max_mm=0.5,
 )
