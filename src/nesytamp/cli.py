@@ -119,10 +119,13 @@ def task(
 ) -> None:
     """Run one screw removal on the twin through the forward flow and print the step trace.
 
-    The default (task 34 of the default scenario `all`, the camera displaced since task 30)
-    reproduces the paper's worked case with the models of `nesytamp pretrain` (seed 0): vision
-    is biased, Insert fails, force says not socketed, the flow replans with Mate_force and the
-    screw comes out (n = 1). Task 39 is another; most others replan more or not at all.
+    The default (task 34 of the default scenario `all`, the camera displaced since task 15),
+    with the models of `nesytamp pretrain` (seed 0): vision's pose estimate is off force's by
+    3 mm laterally and 8 mm in height (the displaced camera), vision's target_aim sees the
+    socket off the screw and Insert is refused, the flow replans with Mate_force (the paper's
+    S0') and the screw comes out (n = 1). The paper's own sequence, Insert run on the biased
+    estimate and force saying not socketed, has become rare since the vision classifiers were
+    pretrained not to depend on the camera mounting (0 of 106 tasks of `all`, frozen).
     """
     from rich.console import Console
 

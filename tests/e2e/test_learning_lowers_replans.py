@@ -13,7 +13,8 @@ The rule set is the improved mode's: since Insert seats by force, updating visio
 pretrained without camera-mounting offsets): the corrected
 alignments look off-centre through the displaced camera, and target_aim, which the paper's
 flips only ever label "not aimed" after a failed Insert, rejects them. Both models must move
-together, which the geometric relabelling gives (target_aim labelled from the verified pose).
+together, which the geometric relabelling gives (target_aim labelled from the verified pose),
+and the update replays pretraining data beside the new samples, as the improved mode does.
 """
 
 from __future__ import annotations
@@ -28,6 +29,7 @@ from pathlib import Path
 import pytest
 
 from nesytamp.experiments.closed_loop import ClosedLoopRun, RunConfig
+from nesytamp.learning.modes import learning_mode, make_replay
 from nesytamp.learning.updater import perception_updater
 from nesytamp.sim.disturbances import DisturbanceConfig
 
@@ -73,6 +75,11 @@ def test_one_update_lowers_mean_replans(small_pretrained: Path, tmp_path: Path) 
     before = _run(small_pretrained, tmp_path / "before", learning=True)
     counts = {m: before.buffer.count_pending(m) for m in UPDATED}
     assert min(counts.values()) >= 5, f"too few samples from {TASKS} tasks: {counts}"
+    # The improved mode's replay (a slice of the pretraining data beside the new samples), as
+    # its runs have it: a dozen tasks label target_aim "not aimed" at hover height and "aimed"
+    # only on the head, and fine-tuned on those alone it learnt to reject every hover frame.
+    improved = learning_mode("improved")
+    replay = make_replay(improved, before.buffer, before.store, small_pretrained, 0)
     for model in UPDATED:
         updater = perception_updater(
             before.buffer,
@@ -82,6 +89,7 @@ def test_one_update_lowers_mean_replans(small_pretrained: Path, tmp_path: Path) 
             gate=False,
             seed=0,
             models=(model,),
+            replay=replay,
         )
         updater.on_task_end()
         assert updater.wait_idle(timeout=300)
