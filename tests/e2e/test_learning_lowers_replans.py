@@ -3,18 +3,17 @@
 The loop runs a dozen tasks under a vision bias it cannot see coming (the wrist camera displaced
 2.1 mm / 1.05° from the first task, as the default scenario has it from task 15), with the
 models of a real pretraining at half the default vision data (the session's
-``small_pretrained``). The backward flow turns those tasks into samples; one update of every
-vision model that received samples (vision_pose and target_aim) is made; the same tasks (same
-seed, same twin, same disturbances) then run again on the updated models. Nothing here reads
-the oracles.
+``small_pretrained``), in the paper's mode. The backward flow turns those tasks into samples
+(the paper's cross-modal rule: the force pose that finally worked labels the frames vision
+estimated from); one update of vision_pose on them is made; the same tasks (same seed, same
+twin, same disturbances) then run again on the updated model. Nothing here reads the oracles.
 
-The rule set is the improved mode's: since Insert seats by force, updating vision_pose alone
-(the paper's cross-modal rule) made this run worse (n̄ 2.08 → 2.83, measured with classifiers
-pretrained without camera-mounting offsets): the corrected
-alignments look off-centre through the displaced camera, and target_aim, which the paper's
-flips only ever label "not aimed" after a failed Insert, rejects them. Both models must move
-together, which the geometric relabelling gives (target_aim labelled from the verified pose),
-and the update replays pretraining data beside the new samples, as the improved mode does.
+Only vision_pose is updated: the vision classifiers are pretrained not to depend on the camera
+mounting, so target_aim already refuses Inserts at vision's biased alignments and accepts the
+force-verified ones; what the bias costs is the replan, and correcting the pose estimator is
+what removes it. (Fine-tuned on a dozen tasks' labels, nearly all "not aimed" at hover
+height, target_aim itself became more hesitant and n̄ rose: 1.58 → 2.25 with replay, → 9.25
+without, measured with the improved mode's geometric labels.)
 """
 
 from __future__ import annotations
@@ -29,12 +28,11 @@ from pathlib import Path
 import pytest
 
 from nesytamp.experiments.closed_loop import ClosedLoopRun, RunConfig
-from nesytamp.learning.modes import learning_mode, make_replay
 from nesytamp.learning.updater import perception_updater
 from nesytamp.sim.disturbances import DisturbanceConfig
 
 TASKS = 12
-UPDATED = ("vision_pose", "target_aim")
+UPDATED = ("vision_pose",)
 # The default scenario's camera displacement, from the first task, with its coarse-pose noise.
 BIAS = DisturbanceConfig(
     coarse_sigma_mm=3.0,
@@ -54,7 +52,7 @@ def _run(pretrained: Path, out: Path, learning: bool) -> ClosedLoopRun:
         max_tasks=TASKS,
         threshold=10_000,  # no update during the run: the one update is made below
         learning=learning,
-        mode="improved",
+        mode="paper",
         pretrained=str(pretrained),
     )
     run = ClosedLoopRun(config, out)
@@ -75,11 +73,6 @@ def test_one_update_lowers_mean_replans(small_pretrained: Path, tmp_path: Path) 
     before = _run(small_pretrained, tmp_path / "before", learning=True)
     counts = {m: before.buffer.count_pending(m) for m in UPDATED}
     assert min(counts.values()) >= 5, f"too few samples from {TASKS} tasks: {counts}"
-    # The improved mode's replay (a slice of the pretraining data beside the new samples), as
-    # its runs have it: a dozen tasks label target_aim "not aimed" at hover height and "aimed"
-    # only on the head, and fine-tuned on those alone it learnt to reject every hover frame.
-    improved = learning_mode("improved")
-    replay = make_replay(improved, before.buffer, before.store, small_pretrained, 0)
     for model in UPDATED:
         updater = perception_updater(
             before.buffer,
@@ -89,7 +82,6 @@ def test_one_update_lowers_mean_replans(small_pretrained: Path, tmp_path: Path) 
             gate=False,
             seed=0,
             models=(model,),
-            replay=replay,
         )
         updater.on_task_end()
         assert updater.wait_idle(timeout=300)
