@@ -140,7 +140,8 @@ def _pretrain() -> str:
     total = s["total"]
     counts = cfg.counts()
     return (
-        f"| {scale:g} | {counts['vision']} / {counts['probe']} / {counts['insert']} / "
+        f"| {scale:g} | {counts['vision']} + {counts['vision_mount']} / {counts['probe']} / "
+        f"{counts['insert']} / "
         f"{counts['unscrew']} | {s['data']:.0f} | {s['train']:.0f} | {total:.0f} | {cpu:.0f} | "
         f"{load:.1f} | {'yes' if total <= 300 else '**no**'} |"
     )
@@ -176,7 +177,8 @@ def run() -> str:
             "processes; CPU = user + system seconds of the workers; load = 1-min load average "
             "at the start). Budget ≤ 5 min.",
             "",
-            "| scale | frames / probes / inserts / unscrew tasks | data s | train s | total s | "
+            "| scale | frames (+ mounting-offset frames) / probes / inserts / unscrew tasks | "
+            "data s | train s | total s | "
             "CPU s | load | ≤ 300 s |",
             "|---|---|---|---|---|---|---|---|",
             pre,
