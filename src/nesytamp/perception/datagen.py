@@ -55,7 +55,7 @@ from nesytamp.execution.probes import (
     run_insert,
     run_unscrew,
 )
-from nesytamp.sim.disturbances import apply_disturbance
+from nesytamp.sim.disturbances import apply_disturbance, random_unit
 from nesytamp.sim.geometry import socket_for
 from nesytamp.sim.twin import Twin
 
@@ -131,11 +131,6 @@ def _tip_truth(twin: Twin, sid: str) -> dict[str, float]:
     }
 
 
-def _unit(rng: np.random.Generator) -> np.ndarray:
-    v = rng.normal(size=3)
-    return v / np.linalg.norm(v)
-
-
 def vision_sample(
     twin: Twin, rng: np.random.Generator, task_index: int, mounting: bool = False
 ) -> LabelledRecord:
@@ -181,8 +176,8 @@ def vision_sample(
         )
         place_tool(twin, TcpPose(x, y, sp[2] + h, yaw))
     if mounting:  # drawn after the pose: the same rng state samples the same pose
-        shift = _unit(rng) * rng.uniform(0.0, MOUNT_SHIFT_MAX_M)
-        rotation = _unit(rng) * rng.uniform(0.0, MOUNT_ROTATION_MAX_RAD)
+        shift = random_unit(rng, 3) * rng.uniform(0.0, MOUNT_SHIFT_MAX_M)
+        rotation = random_unit(rng, 3) * rng.uniform(0.0, MOUNT_ROTATION_MAX_RAD)
         state = replace(
             twin.disturbance,
             camera_shift=tuple(float(v) for v in shift),

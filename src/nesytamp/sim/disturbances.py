@@ -254,7 +254,8 @@ def _rng(seed: int, stream: int, index: int | None = None) -> np.random.Generato
     return np.random.default_rng(np.random.SeedSequence(key))
 
 
-def _random_unit(rng: np.random.Generator, dim: int) -> np.ndarray:
+def random_unit(rng: np.random.Generator, dim: int) -> np.ndarray:
+    """A direction uniform on the unit sphere in ``dim`` dimensions (one normal draw per axis)."""
     v = rng.normal(size=dim)
     return v / np.linalg.norm(v)
 
@@ -264,7 +265,7 @@ def _tilt(rng: np.random.Generator, max_deg: float) -> np.ndarray:
     if max_deg <= 0.0:
         return np.zeros(2)
     angle = math.radians(max_deg) * rng.uniform()
-    return _random_unit(rng, 2) * angle
+    return random_unit(rng, 2) * angle
 
 
 def _tint(rng: np.random.Generator, c: float) -> np.ndarray:
@@ -284,11 +285,11 @@ class DisturbanceSchedule:
         c = config
         # Per-run draws: where the camera goes, which way the tool wears.
         rng = _rng(self.seed, _CAMERA_S)
-        shift_dir = _random_unit(rng, 3)
-        rot_axis = _random_unit(rng, 3)
+        shift_dir = random_unit(rng, 3)
+        rot_axis = random_unit(rng, 3)
         self._camera_shift = tuple(float(v) for v in shift_dir * c.camera_shift_mm * 1e-3)
         self._camera_rot = tuple(float(v) for v in rot_axis * math.radians(c.camera_rotation_deg))
-        wear_dir = _random_unit(_rng(self.seed, _WEAR_S), 2)
+        wear_dir = random_unit(_rng(self.seed, _WEAR_S), 2)
         self._wear_dir = (float(wear_dir[0]), float(wear_dir[1]))
 
     def _regime_start(self, index: int) -> int:
