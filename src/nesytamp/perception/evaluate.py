@@ -63,10 +63,13 @@ class EvalConfig:
     Unscrew records are sensed identically under every disturbance here (no lighting or camera
     enters them), so they are generated for the nominal scenario only."""
 
-    n_vision: int = 600
-    n_probe: int = 20
-    n_insert: int = 100  # with 30 (35 socketed records) one error moved accuracy by 3 points
-    n_unscrew: int = 5
+    # Sizes set by the binomial error of the accuracy they measure: at 98 %, 600 frames give a
+    # standard error of 0.57 points (97.8 % and 98.5 % are then the same result), 1,800 give
+    # 0.33; 300 Inserts (~315 socketed records) 0.8 points, where 30 moved it by 3 per error.
+    n_vision: int = 1800
+    n_probe: int = 60
+    n_insert: int = 300
+    n_unscrew: int = 15
     workers: int = 2
 
 
@@ -218,6 +221,19 @@ data on the twin under nominal sensing and trains all six (`perception.pretrain`
 format in its docstring; label meanings in `perception.datagen`)."""
 
 
+def wilson_interval(accuracy: float, n: int, z: float = 1.96) -> tuple[float, float]:
+    """The Wilson score interval (95 % by default) of a proportion ``accuracy`` seen in ``n``
+    trials: how well an accuracy on ``n`` held-out samples pins the model's true accuracy."""
+    if n <= 0:
+        raise ValueError(f"wilson_interval: n must be > 0, got {n}")
+    if not 0.0 <= accuracy <= 1.0:
+        raise ValueError(f"wilson_interval: accuracy must be in [0, 1], got {accuracy}")
+    z2 = z * z
+    centre = (accuracy + z2 / (2 * n)) / (1 + z2 / n)
+    half = z * math.sqrt(accuracy * (1 - accuracy) / n + z2 / (4 * n * n)) / (1 + z2 / n)
+    return max(0.0, centre - half), min(1.0, centre + half)
+
+
 def _fmt(v: float | None, digits: int = 2) -> str:
     return "—" if v is None else f"{v:.{digits}f}"
 
@@ -261,19 +277,23 @@ def markdown_report(results: Mapping[str, Any], figure: str | None, seed: int) -
         "",
         "### Neural predicate classifiers",
         "",
-        "Accuracy (target on nominal data ≥ 98 %) and expected calibration error (ECE, 10 bins).",
+        "Accuracy (target on nominal data ≥ 98 %) with its 95 % Wilson interval (how far the "
+        "true accuracy can be from the one measured on n samples), and expected calibration "
+        "error (ECE, 10 bins).",
         "",
-        "| scenario | model | n | positives | accuracy | ECE |",
-        "|---|---|---|---|---|---|",
+        "| scenario | model | n | positives | accuracy | 95 % interval | ECE |",
+        "|---|---|---|---|---|---|---|",
     ]
     for sc in names:
         for m in ("above_screw", "target_aim", "socketed", "disassembled"):
             r = results[sc][m]
             if not r.get("n"):
                 continue
+            lo, hi = wilson_interval(r["accuracy"], int(r["n"]))
             lines.append(
                 f"| {sc} | {m} | {int(r['n'])} | {_fmt(100 * r['positive_rate'], 0)} % | "
-                f"{_fmt(100 * r['accuracy'], 1)} % | {_fmt(r['ece'], 3)} |"
+                f"{_fmt(100 * r['accuracy'], 1)} % | {_fmt(100 * lo, 1)}-{_fmt(100 * hi, 1)} % | "
+                f"{_fmt(r['ece'], 3)} |"
             )
     if figure:
         lines += ["", f"![pose error per scenario]({figure})", ""]
