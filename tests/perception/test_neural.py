@@ -78,7 +78,9 @@ def test_force_pose_estimate_is_in_the_world_frame(perception):
     out = perception.registry.current("force_pose").forward(
         spec.featurise(stored.arrays, stored.meta)
     )
-    np.testing.assert_allclose(est.pose[:3], np.array(probe.center[:3]) + out / 1000.0)
+    # Relative to the probe's reference: the centre's x, y and the top touch's stop height.
+    assert probe.reference[:2] == probe.center[:2] and probe.reference[2] != probe.center[2]
+    np.testing.assert_allclose(est.pose[:3], np.array(probe.reference[:3]) + out / 1000.0)
     assert est.theta == probe.center[3]
     with pytest.raises(PerceptionInputError, match="needs a ForceProbe"):
         perception.estimate_pose_force(synth.insert_record(np.random.default_rng(0)), _ctx())

@@ -74,3 +74,23 @@ def test_push_test_rule_follows_resistance():
     loose = synth.insert_record(rng, engaged=False).push
     assert (engaged.resistance_n() > 10).all() and engaged.paper_rule_engaged()
     assert not loose.paper_rule_engaged()
+
+
+def test_force_probe_reference_is_the_top_touch_stop():
+    from dataclasses import replace
+
+    from nesytamp.perception.features import force_pose_target, probe_features
+
+    p = synth.force_probe(np.random.default_rng(3))
+    top = int(np.flatnonzero(p.touch_kind == 0)[0])
+    assert p.reference == (p.center[0], p.center[1], float(p.contact_tcp[top, 2]), p.center[3])
+    # The same touches around a centre 10 mm too high (vision's height off under camera
+    # displacement): features and target do not change, so the model does not extrapolate.
+    high = replace(p, center=(p.center[0], p.center[1], p.center[2] + 0.010, p.center[3]))
+    (a1, m1), (a2, m2) = p.to_arrays(), high.to_arrays()
+    np.testing.assert_array_equal(probe_features(a1, m1), probe_features(a2, m2))
+    screw = (0.5, 0.1, 0.08, 0.0)
+    np.testing.assert_array_equal(force_pose_target(screw, m1), force_pose_target(screw, m2))
+    # No top touch in contact: the centre's height is all there is.
+    missed = replace(p, contacted=np.where(p.touch_kind == 0, False, p.contacted))
+    assert missed.reference[2] == p.center[2]

@@ -39,11 +39,14 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--json", type=Path, help="also save the rows as JSON here")
     parser.add_argument("--splice-json", type=Path, help="splice saved rows; run nothing")
     parser.add_argument("--long-run-tasks", type=int, help="tasks of the long run")
+    parser.add_argument("--long-run-mode", help="learning mode of the long run (improved)")
     args = parser.parse_args(argv)
     if args.splice_json is not None:
         return _splice_saved(args.splice_json)
     if args.long_run_tasks is not None:
         os.environ["NESYTAMP_LONG_RUN_TASKS"] = str(args.long_run_tasks)
+    if args.long_run_mode is not None:
+        os.environ["NESYTAMP_LONG_RUN_MODE"] = args.long_run_mode
     # Sizes are read when tests.reliability.common is first imported: choose them first.
     os.environ["NESYTAMP_RELIABILITY"] = "fast" if args.fast else "full"
     os.environ.setdefault("MUJOCO_GL", "egl")

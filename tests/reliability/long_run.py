@@ -2,11 +2,16 @@
 nothing stalls, no acknowledged sample is lost.
 
 One ``ClosedLoopRun`` (``nesytamp.experiments.closed_loop``) with learning on, scenario ``all``
-(every disturbance), the paper's mode, background updates at the paper's threshold (75 samples),
-on real pretrained models, for ``tasks`` tasks. ``RunConfig`` ends a run after ``iterations``
-promoted updates (and a last iteration of ``tasks_last_iteration`` tasks on held models); the
-family sets ``iterations`` above any count a run of ``tasks`` tasks can reach, so only
-``max_tasks = tasks`` ends it and learning stays on to the last task.
+(every disturbance), the improved mode (``MODE``), background updates at the paper's threshold
+(75 samples), on real pretrained models, for ``tasks`` tasks. The improved mode because it keeps
+learning: in the paper's mode, seed 0, the third update (target_aim, on 75 flips that all say
+"not aimed", fine-tuned without replay) made every later task fail at n_th from task 505 on,
+and failed tasks add no labels, so the rest of a 2,000-task run would repeat one failure
+(docs/experiments.md). ``NESYTAMP_LONG_RUN_MODE=paper`` runs the paper's mode.
+``RunConfig`` ends a run after ``iterations`` promoted updates (and a last iteration of
+``tasks_last_iteration`` tasks on held models); the family sets ``iterations`` above any count a
+run of ``tasks`` tasks can reach, so only ``max_tasks = tasks`` ends it and learning stays on to
+the last task.
 
 Measured, in the run's own process:
 
@@ -35,7 +40,8 @@ above the growth limit, fewer tasks recorded than run, a task record missing fro
 Environment: ``NESYTAMP_LONG_RUN_TASKS`` (size override), ``NESYTAMP_LONG_RUN_PRETRAINED``
 (a pretraining output directory with ``models/``; default ``runs/pretrain``, else a small
 pretraining made here), ``NESYTAMP_LONG_RUN_OUT`` (keep the run there; default a temporary
-directory, removed), ``NESYTAMP_LONG_RUN_LOG`` (progress lines: tasks done, RSS, updates).
+directory, removed), ``NESYTAMP_LONG_RUN_LOG`` (progress lines: tasks done, RSS, updates),
+``NESYTAMP_LONG_RUN_MODE`` (learning mode, default ``improved``).
 """
 
 from __future__ import annotations
@@ -56,6 +62,7 @@ ROOT = Path(__file__).resolve().parents[2]
 FAMILY = "long run (tasks with continual learning, one process)"
 
 TASKS = int(os.environ.get("NESYTAMP_LONG_RUN_TASKS", "2000" if FULL else "4"))
+MODE = os.environ.get("NESYTAMP_LONG_RUN_MODE", "improved")
 STALL_S = 60.0  # a gap between two task ends above this is a stall
 GROWTH_LIMIT_MB_PER_1000 = 25.0  # RSS slope after warm-up above this is not stable memory
 JUDGE_GROWTH_MIN_TASKS = 500
@@ -141,7 +148,7 @@ def long_run_family(
     log: Path | None = None,
     threshold: int = 75,
     sample_every: int | None = None,
-    mode: str = "paper",
+    mode: str = MODE,
 ) -> FamilyResult:
     """Run the long run (module docstring) and count what it measured."""
     from nesytamp.experiments.closed_loop import ClosedLoopRun, RunConfig

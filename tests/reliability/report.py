@@ -78,11 +78,11 @@ CHECKS = {
     "attempt = kills + 1, its records equal to an unkilled re-run) or failed (retries spent), "
     "reported once, each task recorded once; the Ray processes' listening TCP sockets on "
     "loopback only, no dashboard web UI",
-    "long run": "one closed-loop run (scenario `all`, the paper's mode, learning on, background "
-    "updates at 75 samples, real pretrained models) on one process; RSS sampled through the "
-    "run, the gap between task ends timed (a stall: above 60 s), acknowledged sample ids "
-    "checked against `buffer.sqlite` at the end; memory is stable when RSS grows at most "
-    "25 MB per 1,000 tasks after the warm-up (the first 10 %)",
+    "long run": "one closed-loop run (scenario `all`, the improved mode, learning on, "
+    "background updates at 75 samples, real pretrained models) on one process; RSS sampled "
+    "through the run, the gap between task ends timed (a stall: above 60 s), acknowledged "
+    "sample ids checked against `buffer.sqlite` at the end; memory is stable when RSS grows "
+    "at most 25 MB per 1,000 tasks after the warm-up (the first 10 %)",
 }
 
 

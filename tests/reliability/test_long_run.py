@@ -21,7 +21,13 @@ def test_a_short_run_learns_and_loses_no_sample(small_pretrained: Path, tmp_path
     # so that updates run within the few tasks.
     log = tmp_path / "progress.log"
     result = long_run.long_run_family(
-        4, seed=0, pretrained=small_pretrained, out=tmp_path / "run", log=log, threshold=3
+        4,
+        seed=0,
+        pretrained=small_pretrained,
+        out=tmp_path / "run",
+        log=log,
+        threshold=3,
+        mode="paper",
     )
     assert result.clean, result.summary()
     f = result.figures

@@ -231,6 +231,18 @@ class ForceProbe:
     def n_touches(self) -> int:
         return int(self.touch_kind.shape[0])
 
+    @property
+    def reference(self) -> tuple[float, float, float, float]:
+        """The point the force model measures from, [x, y, z, θ] world: the centre's x, y and
+        θ, and the height where the first top touch stopped on the head (the centre's z if no
+        top touch made contact). The stop is a direct measurement of the head top (within
+        ~0.1 mm on the twin) whatever the centre's error in z, so the model only learns the
+        small residual; relative to the centre it had to extrapolate once vision's height was
+        off by more than the ±8 mm it was trained on (+0.9 mm bias at 10 mm off)."""
+        tops = np.flatnonzero((self.touch_kind == TOUCH_TOP) & self.contacted)
+        z = float(self.contact_tcp[tops[0], 2]) if tops.size else self.center[2]
+        return (self.center[0], self.center[1], z, self.center[3])
+
     def to_arrays(self) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
         arrays = {
             "touch_kind": np.asarray(self.touch_kind),
@@ -241,7 +253,11 @@ class ForceProbe:
             "contacted": np.asarray(self.contacted),
             "wrench_window": np.asarray(self.wrench_window),
         }
-        meta = {"center": list(self.center), "force_threshold_n": self.force_threshold_n}
+        meta = {
+            "center": list(self.center),
+            "reference": list(self.reference),
+            "force_threshold_n": self.force_threshold_n,
+        }
         return arrays, meta
 
     @classmethod

@@ -194,8 +194,8 @@ thresholds) | [p0, p1] |
 | target_aim | vision | `rgbd` | same crop | as above_screw; class = k(τ − r), τ from the 1 mm \
 capture tolerance | [p0, p1] |
 | force_pose | force | `ForceProbe`: top touch + 3 pairs of side touches (`force_probe`) | \
-8×18 touch table (start, direction, stop relative to the probe centre, wrench) | MLP | head \
-top minus probe centre, mm (θ kept from the centre) |
+8×18 touch table (start, direction, stop relative to the probe reference: centre x, y, top \
+touch's stop height) | MLP | head top minus the reference, mm (θ kept from the centre) |
 | socketed | force | `InsertRecord`: touch, find-angle turn, seat, lateral push test \
 (`insert`) | 76 (push reactions, depths, turn stall, resampled F/T trace) | MLP | [p0, p1] |
 | disassembled | force | `UnscrewRecord`: per-step angle, torque, axial travel (`unscrew`) | \

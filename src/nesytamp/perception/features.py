@@ -11,8 +11,8 @@ Pose targets (what a pose model regresses):
   frame: ``d = R(-yaw_tcp) (p_screw - p_tcp)`` in millimetres, and the hex angle difference
   ``Δθ = θ_screw - yaw_tcp`` as ``(cos 6Δθ, sin 6Δθ)`` (6Δθ makes the target continuous over
   the head's 60° symmetry): 5 numbers ``[dx, dy, dz (mm), cos 6Δθ, sin 6Δθ]``.
-- ``force_pose``: the screw's head-top position relative to the probe centre, world axes, mm:
-  ``[dx, dy, dz]``. The touches locate the head's axis and top; they say little about its hex
+- ``force_pose``: the screw's head-top position relative to the probe's reference (the centre's
+  x, y; the top touch's stop height: ``ForceProbe.reference``), world axes, mm: ``[dx, dy, dz]``. The touches locate the head's axis and top; they say little about its hex
   angle, and Insert finds the angle by spinning, so the force estimate keeps the centre's θ.
 """
 
@@ -202,11 +202,13 @@ def probe_features(arrays: Mapping[str, np.ndarray], meta: Mapping[str, Any]) ->
     touch in the probing program's order (rows beyond the record's touches are zero, mask 0;
     more than 8 touches is an error).
 
-    Row = [touch kind (0 top, 1 side); start - centre (mm, x y z); direction (unit, x y z);
-    stop - centre (mm, x y z); contacted (0/1); Fx, Fy, Fz / 10 N and Tx, Ty, Tz / 0.1 N·m
-    rotated into world axes; mask = 1]. Positions are relative to the probe's centre, so the
-    target (screw minus centre) is translation-free; the order matters because a side touch
-    is only meaningful with its opposite partner (their stops bracket the head).
+    Row = [touch kind (0 top, 1 side); start - reference (mm, x y z); direction (unit, x y z);
+    stop - reference (mm, x y z); contacted (0/1); Fx, Fy, Fz / 10 N and Tx, Ty, Tz / 0.1 N·m
+    rotated into world axes; mask = 1]. Positions are relative to the probe's reference
+    (``ForceProbe.reference``: the centre's x, y, the top touch's stop height), so the target
+    (screw minus reference) is translation-free and its z a small residual; the order matters
+    because a side touch is only meaningful with its opposite partner (their stops bracket
+    the head).
     """
     kind = "force_probe"
     kinds = _get(arrays, "touch_kind", kind).astype(float)
@@ -215,7 +217,7 @@ def probe_features(arrays: Mapping[str, np.ndarray], meta: Mapping[str, Any]) ->
     tcp = _get(arrays, "contact_tcp", kind).astype(float)
     wrench = _get(arrays, "contact_wrench", kind).astype(float)
     contacted = _get(arrays, "contacted", kind).astype(float)
-    center = np.asarray(_meta(meta, "center", kind), dtype=float)
+    center = np.asarray(_meta(meta, "reference", kind), dtype=float)
     k = kinds.shape[0]
     if not 1 <= k <= PROBE_MAX_TOUCHES:
         raise FeatureError(f"force_probe record: {k} touches; supported 1..{PROBE_MAX_TOUCHES}")
@@ -242,14 +244,16 @@ def probe_features(arrays: Mapping[str, np.ndarray], meta: Mapping[str, Any]) ->
 
 
 def force_pose_target(label: tuple[float, ...], meta: Mapping[str, Any]) -> np.ndarray:
-    """World screw pose ``label`` -> force_pose target: head top minus probe centre, mm."""
-    center = np.asarray(_meta(meta, "center", "force_probe"), dtype=float)
-    return ((np.asarray(label[:3], dtype=float) - center[:3]) * 1e3).astype(np.float32)
+    """World screw pose ``label`` -> force_pose target: head top minus the probe's reference
+    (``ForceProbe.reference``), mm."""
+    ref = np.asarray(_meta(meta, "reference", "force_probe"), dtype=float)
+    return ((np.asarray(label[:3], dtype=float) - ref[:3]) * 1e3).astype(np.float32)
 
 
 def force_pose_decode(out: np.ndarray, meta: Mapping[str, Any]) -> tuple[float, ...]:
-    """force_pose output (3,) mm -> world pose [x, y, z, θ] with the centre's θ."""
-    c = [float(v) for v in _meta(meta, "center", "force_probe")]
+    """force_pose output (3,) mm -> world pose [x, y, z, θ]: the probe's reference plus the
+    output, with the centre's θ."""
+    c = [float(v) for v in _meta(meta, "reference", "force_probe")]
     out = np.asarray(out, dtype=float) * 1e-3
     return (c[0] + out[0], c[1] + out[1], c[2] + out[2], c[3])
 

@@ -307,14 +307,14 @@ def _specs() -> dict[str, ModelSpec]:
             record_kind=ForceProbe.KIND,
             input_shape=(fx.PROBE_FEATURES,),
             output_dim=3,
-            featuriser="probe_touch_table_v2",
+            featuriser="probe_touch_table_v3",
             featuriser_config=MappingProxyType(
                 {"max_touches": fx.PROBE_MAX_TOUCHES, "touch_features": fx.PROBE_TOUCH_FEATURES}
             ),
             architecture=MappingProxyType(
                 {"class": "VectorMLP", "in_dim": fx.PROBE_FEATURES, "hidden": 64, "out_dim": 3}
             ),
-            doc="f_F: exploratory touches -> head-top position relative to the probe centre (mm).",
+            doc="f_F: exploratory touches -> head top relative to the probe reference (mm).",
             build_fn=lambda: VectorMLP(fx.PROBE_FEATURES, 3, hidden=64),
             featurise_fn=fx.probe_features,
             target_fn=fx.force_pose_target,
