@@ -110,7 +110,7 @@ class PretrainConfig:
     """
 
     n_vision: int = 4000
-    n_probe: int = 60  # f_F learns a near-linear map (the stops' midpoints): few probes suffice
+    n_probe: int = 150  # f_F: 0.18 mm median, 0.49 p95 on 100 fresh probes (60: 0.31 / 0.81)
     n_insert: int = 100
     n_unscrew: int = 25
     # Frames with the camera off its mounting, for the vision classifiers (datagen).
