@@ -21,13 +21,14 @@ $(STAMP): pyproject.toml constraints.txt
 
 venv: $(STAMP)
 
-# The main job: pretrain perception on the twin if runs/pretrain has no models (~3 min), then the
-# paper's closed-loop experiment on the calibrated default scenario ("all"), bounded to 220 tasks
-# (2.3 s each on this machine: 515 s for 220) so install + pretrain + run stay near 15 min; the
-# unbounded protocol (4 iterations, up to 600 tasks) is `nesytamp experiment`.
+# The main job: pretrain perception on the twin if runs/pretrain has no models (~4 min), then the
+# paper's closed-loop experiment on the calibrated default scenario ("all") for its 4 iterations.
+# Updates at 40 new samples, not the paper's example 75: at 75 the four iterations take ~550
+# tasks (docs/experiments.md), past the 15-minute budget; at 40 they take ~200. The paper's
+# threshold: `nesytamp experiment --threshold 75 --max-tasks 700`.
 run: $(STAMP)
 	$(BIN)/nesytamp plan
-	$(BIN)/nesytamp experiment --max-tasks 220 --out runs/experiment
+	$(BIN)/nesytamp experiment --threshold 40 --max-tasks 330 --out runs/experiment
 	$(BIN)/nesytamp report runs/experiment
 
 # Beyond the paper, measured against it (issue 7): paper vs improved mode, same seed, on the
