@@ -12,8 +12,9 @@ Pose targets (what a pose model regresses):
   ``Δθ = θ_screw - yaw_tcp`` as ``(cos 6Δθ, sin 6Δθ)`` (6Δθ makes the target continuous over
   the head's 60° symmetry): 5 numbers ``[dx, dy, dz (mm), cos 6Δθ, sin 6Δθ]``.
 - ``force_pose``: the screw's head-top position relative to the probe's reference (the centre's
-  x, y; the top touch's stop height: ``ForceProbe.reference``), world axes, mm: ``[dx, dy, dz]``. The touches locate the head's axis and top; they say little about its hex
-  angle, and Insert finds the angle by spinning, so the force estimate keeps the centre's θ.
+  x, y; the top touch's stop height: ``ForceProbe.reference``), world axes, mm: ``[dx, dy, dz]``.
+  The touches locate the head's axis and top; they say little about its hex angle, and Insert
+  finds the angle by spinning, so the force estimate keeps the centre's θ.
 """
 
 from __future__ import annotations
