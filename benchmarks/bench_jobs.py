@@ -7,7 +7,10 @@ process. Issue 6's budgets: ``make run`` ≤ 15 min with peak memory ≤ 2 GB, `
 Each command runs under a small Python parent that reports ``getrusage(RUSAGE_CHILDREN)``:
 ``ru_maxrss`` is the largest resident set of any process it waited for, directly or through
 make. The host's load average is recorded at start and end: on a shared machine the wall
-times scale with it. This section takes as long as the two commands (~20 min).
+times scale with it. This section takes as long as the two commands (~20 min). Each command's
+output goes to ``run.log`` / ``test.log`` in the clone; ``NESYTAMP_BENCH_JOBS_KEEP=DIR``
+clones into ``DIR`` (which must not exist) and keeps it, with what ``make run`` printed and
+wrote.
 """
 
 from __future__ import annotations
@@ -26,7 +29,8 @@ RSS_BUDGET_MB = 2048
 
 _PARENT = (
     "import json, resource, subprocess, sys\n"
-    "rc = subprocess.call(sys.argv[1:], stdout=subprocess.DEVNULL, stderr=subprocess.STDOUT)\n"
+    "log = open(sys.argv[1], 'w')\n"
+    "rc = subprocess.call(sys.argv[2:], stdout=log, stderr=subprocess.STDOUT)\n"
     "print(json.dumps({'rc': rc, 'maxrss_kb': resource.getrusage(resource.RUSAGE_CHILDREN)"
     ".ru_maxrss}))\n"
 )
@@ -37,7 +41,7 @@ def _timed(cmd: list[str], cwd: Path) -> dict[str, float]:
     load0 = os.getloadavg()[0]
     t0 = time.perf_counter()
     out = subprocess.run(
-        [sys.executable, "-c", _PARENT, *cmd],
+        [sys.executable, "-c", _PARENT, str(cwd / (cmd[-1] + ".log")), *cmd],
         cwd=cwd,
         env=env,
         capture_output=True,
@@ -60,8 +64,9 @@ def run() -> str:
     commit = subprocess.run(
         ["git", "rev-parse", "--short", "HEAD"], cwd=ROOT, capture_output=True, text=True
     ).stdout.strip()
+    keep = os.environ.get("NESYTAMP_BENCH_JOBS_KEEP")
     with tempfile.TemporaryDirectory() as tmp:
-        clone = Path(tmp) / "clone"
+        clone = Path(keep) if keep else Path(tmp) / "clone"
         subprocess.run(["git", "clone", "-q", str(ROOT), str(clone)], check=True)
         rows = {name: _timed(name.split(), clone) for name in ("make run", "make test")}
     lines = [

@@ -58,7 +58,6 @@ from typing import Any, Protocol
 
 from nesytamp.learning.buffer import SampleBuffer, StoredSample, UpdateRecord
 from nesytamp.learning.samples import Sample
-from nesytamp.memory import limit_malloc_arenas
 from nesytamp.perception.training import (
     FinetuneConfig,
     FinetunePolicy,
@@ -206,9 +205,6 @@ class ContinualUpdater:
             raise ValueError(f"updater: max_parallel must be >= 1, got {max_parallel}")
         if on_failure not in ("raise", "record"):
             raise ValueError(f"updater: on_failure is 'raise' or 'record', got {on_failure!r}")
-        # Every update runs on a new thread: without a cap each could leave a glibc arena at
-        # its peak behind (nesytamp.memory).
-        limit_malloc_arenas()
         self.buffer = buffer
         self.registry = registry
         self.trainer = trainer
