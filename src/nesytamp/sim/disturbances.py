@@ -162,7 +162,7 @@ PRESETS["tool_wear"] = DisturbanceConfig(**_COARSE, **_TOOL_WEAR)
 # "Calibration") so that iteration 0 on the pretrained models lands near the paper's: every
 # disturbance at once, each milder than its own preset, and stationary once it has set in, so
 # that what changes across iterations is the models, not the conditions: the camera displaced
-# 2.05 mm / 1.025° from task 15 (just past the 2 mm / 1° of mounting offsets the vision
+# 2.075 mm / 1.0375° from task 15 (just past the 2 mm / 1° of mounting offsets the vision
 # classifiers are pretrained on: from ~2.5 mm / 1.25° target_aim rejects most correct
 # alignments and nothing is left to learn from), lighting jitter per task without regime
 # switches (random switches every ~20 tasks made each iteration face lighting its predecessor
@@ -172,8 +172,8 @@ PRESETS["tool_wear"] = DisturbanceConfig(**_COARSE, **_TOOL_WEAR)
 _ALL = dict(
     _LIGHTING,
     light_switch_prob=0.0,
-    camera_shift_mm=2.05,
-    camera_rotation_deg=1.025,
+    camera_shift_mm=2.075,
+    camera_rotation_deg=1.0375,
     camera_onset_task=15,
     tool_wear_mm_per_task=0.01,
     tool_wear_max_mm=0.5,
