@@ -116,6 +116,11 @@ def test_task_loop_is_not_blocked_and_the_swap_is_atomic(world: World) -> None:
             if i > 74 and not up.running():
                 break
         assert up.wait_idle(60.0)
+        # Give the reader the chance to see the promoted version: on a loaded machine it may
+        # not have been scheduled between the promotion and here.
+        deadline = time.perf_counter() + 30.0
+        while (not seen or seen[-1] != "v0002") and time.perf_counter() < deadline:
+            time.sleep(0.01)
     finally:
         stop.set()
         reader.join()
