@@ -218,7 +218,7 @@ def probe_features(arrays: Mapping[str, np.ndarray], meta: Mapping[str, Any]) ->
     tcp = _get(arrays, "contact_tcp", kind).astype(float)
     wrench = _get(arrays, "contact_wrench", kind).astype(float)
     contacted = _get(arrays, "contacted", kind).astype(float)
-    center = np.asarray(_meta(meta, "reference", kind), dtype=float)
+    ref = np.asarray(_meta(meta, "reference", kind), dtype=float)
     k = kinds.shape[0]
     if not 1 <= k <= PROBE_MAX_TOUCHES:
         raise FeatureError(f"force_probe record: {k} touches; supported 1..{PROBE_MAX_TOUCHES}")
@@ -229,9 +229,9 @@ def probe_features(arrays: Mapping[str, np.ndarray], meta: Mapping[str, Any]) ->
     rows = np.concatenate(
         [
             kinds[:, None],
-            (start[:, :3] - center[:3]) * 1e3,
+            (start[:, :3] - ref[:3]) * 1e3,
             direction,
-            (tcp[:, :3] - center[:3]) * 1e3,
+            (tcp[:, :3] - ref[:3]) * 1e3,
             contacted[:, None],
             w[:, :3] / _FORCE_N,
             w[:, 3:] / _TORQUE_NM,
