@@ -109,8 +109,10 @@ def _run_config(seed: int, scenario: str, pretrained: Path, **kw):
 def task(
     index: Annotated[
         int, typer.Option("--index", "-i", help="Task index (sets screw and disturbances).")
-    ] = 34,
-    scenario: Annotated[str, typer.Option(help="Disturbance scenario (preset name).")] = "all",
+    ] = 0,
+    scenario: Annotated[
+        str, typer.Option(help="Disturbance scenario (preset, packaged name or TOML file).")
+    ] = "camera_up",
     seed: Annotated[int, typer.Option(help="Seed of the twin and the task.")] = 0,
     pretrained: Annotated[
         Path, typer.Option(help="Pretraining output (from `nesytamp pretrain`).")
@@ -119,20 +121,31 @@ def task(
 ) -> None:
     """Run one screw removal on the twin through the forward flow and print the step trace.
 
-    The default (task 34 of the default scenario `all`, the camera displaced since task 15),
-    with the models of `nesytamp pretrain` (seed 0): vision's pose estimate is off force's by
-    3 mm laterally and 8 mm in height (the displaced camera), vision's target_aim sees the
-    socket off the screw and Insert is refused, the flow replans with Mate_force (the paper's
-    S0') and the screw comes out (n = 1). The paper's own sequence, Insert run on the biased
-    estimate and force saying not socketed, has become rare since the vision classifiers were
-    pretrained not to depend on the camera mounting (0 of 106 tasks of `all`, frozen).
+    The default is the paper's worked case (§IV-A): task 3 of scenario `camera_up` (the wrist
+    camera knocked 3 mm up the tool axis) with the models of `nesytamp pretrain` (seed 0).
+    Vision's pose estimate is 10 mm low (0.7 mm laterally off force's), target_aim sees the
+    socket over the head and lets Insert go, force perception says not socketed (the
+    cross-validation), the flow replans with Mate_force (the paper's S0') and the screw comes
+    out: n = 1. With a lateral bias instead (e.g. task 34 of `all`), vision's target_aim sees
+    the socket off the head and refuses Insert before it runs; the replan is the same.
     """
     from rich.console import Console
 
     from nesytamp.experiments.closed_loop import RunError
     from nesytamp.experiments.commands import run_task
+    from nesytamp.experiments.scenarios import ScenarioError, load_scenario
 
-    config = _run_config(seed, scenario, pretrained, learning=False, max_tasks=1)
+    try:
+        sc = load_scenario(scenario)
+    except ScenarioError as exc:
+        raise _fail(str(exc)) from exc
+    except KeyError as exc:
+        raise _fail(str(exc.args[0])) from exc
+    # A packaged or file scenario carries its own disturbance; a preset is found by name.
+    disturbance = None if sc.source.startswith("preset:") else sc.disturbance
+    config = _run_config(
+        seed, sc.name, pretrained, disturbance=disturbance, learning=False, max_tasks=1
+    )
     try:
         run_task(config, out, index, Console())
     except RunError as exc:

@@ -16,7 +16,9 @@ One task removes one screw. The flow owns the task loop; everything else hangs o
 The belief is the flow's symbolic state: it starts at S0 and advances by each executed
 primitive's PDDL effects, overwritten by whatever was perceived. A task succeeds when its plan
 runs to the end and the goal holds in the belief (every verified effect having been confirmed),
-with n < n_th replans. A task that reaches n_th replans fails and is recorded with n = n_th, as
+with n < n_th replans. A value perceived stands until the next motion (the next primitive
+executed); so does the retraction of a failed primitive's neural preconditions after a mismatch.
+A task that reaches n_th replans fails and is recorded with n = n_th, as
 the paper counts it. A primitive reporting a fault stops the task at once (status FAULTED), and
 so does a sensor that gives no valid data while perception reads it for a check (a
 ``SensorFault``: no camera frame, no F/T reading); the trace's message names the cause.
@@ -249,6 +251,17 @@ class ForwardFlow:
                 a: PredicateValue.symbolic(a, belief[a]) if a in recovery.overridden else v
                 for a, v in observed.items()
             }
+            # The failed primitive's neural preconditions, retracted because its outcome
+            # contradicted them: nothing has re-aligned the tool since, so the retraction stands
+            # until the next motion too. Asking the modality that erred again, from where it
+            # erred, would only repeat the error (the paper's S0' goes on to Mate_force).
+            fresh.update(
+                {
+                    a: PredicateValue.symbolic(a, False)
+                    for a in suspects
+                    if a not in observed and not belief[a]
+                }
+            )
             plan = recovery.plan
             plans.append(plan.steps)
             cursor = 0

@@ -14,6 +14,7 @@ from nesytamp.learning.hook import LearningHook
 from nesytamp.learning.samples import Sample, model_kinds
 from nesytamp.planning.planner import UPPlanner
 from nesytamp.trace import TaskStatus
+from nesytamp.values import Modality
 from tests.flow.scripted import ScriptedPerception, context, primitives
 
 DOMAIN = load_domain()
@@ -27,8 +28,10 @@ def run_task(perception: ScriptedPerception, hook: LearningHook, n_th: int = 10)
 def test_worked_case_recorded_by_the_forward_flow(tmp_path: Path) -> None:
     hook = LearningHook(BackwardFlow(DOMAIN), None)
     # Insert's preconditions: target_aim at 0.62 (the least sure), above_screw at 0.9; the
-    # first Insert is not socketed (force says 0.2), the second is.
-    aim = iter([0.1, 0.62, 0.1, 0.9])
+    # first Insert is not socketed (force says 0.2), the second is. Mate_force's check takes
+    # the retracted target_aim as it stands (nothing re-aligned the tool): vision is asked
+    # only before Mate_vision, the first Insert and the second.
+    aim = iter([0.1, 0.62, 0.9])
     perception = ScriptedPerception(
         {
             "target_aim": lambda k, ctx: next(aim),
@@ -37,6 +40,11 @@ def test_worked_case_recorded_by_the_forward_flow(tmp_path: Path) -> None:
     )
     trace = run_task(perception, hook)
     assert trace.status is TaskStatus.SUCCESS and trace.replans == 1
+    assert [s.primitive for s in trace.steps] == [
+        "Move", "Mate_vision", "Insert", "Mate_force", "Insert", "Disassemble"
+    ]  # fmt: skip
+    held = trace.steps[3].preconditions["target_aim"]
+    assert held.value is False and held.modality is Modality.SYMBOLIC
     (c,) = hook.corrections
     pose, flip = c.samples
     assert (pose.model, pose.source_rule) == ("vision_pose", CROSS_MODAL)

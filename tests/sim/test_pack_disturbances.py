@@ -42,6 +42,9 @@ from nesytamp.sim.testing import SocketRig
         (dict(coarse_sigma_mm="3"), "coarse_sigma_mm"),
         (dict(coarse_sigma_deg=45.0), "coarse_sigma_deg"),
         (dict(hex_angles_per_task=1), "hex_angles_per_task"),
+        (dict(camera_shift_direction=(0.0, 1.0)), "camera_shift_direction"),
+        (dict(camera_shift_direction=(0.0, float("nan"), 1.0)), "camera_shift_direction"),
+        (dict(camera_shift_direction=(0.0, True, 1.0)), "camera_shift_direction"),
     ],
 )
 def test_config_validation_names_the_field(kwargs, field):
@@ -100,6 +103,17 @@ def test_camera_displacement_appears_at_onset_and_persists():
     assert on[0].camera_shift == on[1].camera_shift == on[2].camera_shift
     assert np.linalg.norm(on[0].camera_shift) == pytest.approx(0.003)
     assert np.linalg.norm(on[0].camera_rotation) == pytest.approx(math.radians(2.0))
+
+
+def test_camera_shift_goes_the_given_way_rotation_stays_the_seeds():
+    drawn = DisturbanceSchedule(DisturbanceConfig(camera_shift_mm=3.0, camera_rotation_deg=2.0), 5)
+    cfg = DisturbanceConfig(
+        camera_shift_mm=3.0, camera_rotation_deg=2.0, camera_shift_direction=(0.0, 0.0, -2.0)
+    )
+    given = DisturbanceSchedule(cfg, 5).at(0)
+    assert given.camera_shift == pytest.approx((0.0, 0.0, -0.003))  # normalised, then scaled
+    assert given.camera_rotation == drawn.at(0).camera_rotation
+    assert drawn.at(0).camera_shift != given.camera_shift
 
 
 def test_tool_wear_grows_then_saturates():

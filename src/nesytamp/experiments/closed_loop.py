@@ -36,6 +36,7 @@ from typing import Any
 
 import numpy as np
 
+from nesytamp.allocator import fix_mmap_threshold
 from nesytamp.execution.primitive import TaskContext
 from nesytamp.execution.primitives import PrimitiveConfig, make_primitives
 from nesytamp.experiments.grading import GradingHook
@@ -172,6 +173,9 @@ class ClosedLoopRun:
     """Builds every part of one run and runs its tasks (see the module docstring)."""
 
     def __init__(self, config: RunConfig, out: Path | str, overwrite: bool = False) -> None:
+        # A run lives for thousands of tasks and dozens of updates: keep freed tensor memory
+        # returnable to the system (see ``nesytamp.allocator``).
+        fix_mmap_threshold()
         self.config = config
         self.out = Path(out)
         if (self.out / "tasks.jsonl").exists() and not overwrite:

@@ -9,7 +9,8 @@ twin):
   or moved): new intensity scales, directions and tints, and possibly the fill light off. Regime
   0 (before the first switch) is the nominal lighting.
 - **camera displacement**: from task ``camera_onset_task`` on, the wrist camera ``wrist_cam`` sits
-  ``camera_shift_mm`` off its nominal mounting (in a direction drawn once per seed) and is turned
+  ``camera_shift_mm`` off its nominal mounting (in ``camera_shift_direction``, in the mount's
+  frame, or a direction drawn once per seed when that is zero) and is turned
   by ``camera_rotation_deg`` (about an axis drawn once per seed), and stays so: the paper's layout
   change. The framework still believes the nominal extrinsics.
 - **tool wear**: the socket's axis drifts laterally from the nominal TCP, by
@@ -73,6 +74,9 @@ class DisturbanceConfig:
     camera_shift_mm: float = 0.0
     camera_rotation_deg: float = 0.0
     camera_onset_task: int = 0
+    # Direction of the shift in the frame of ``wrist_cam_mount`` (the tool frame: z up the tool
+    # axis, x from the tool axis towards the camera); (0, 0, 0) = drawn once per seed.
+    camera_shift_direction: tuple[float, float, float] = (0.0, 0.0, 0.0)
     # --- tool wear (TCP drift growing with the task index) ------------------------------------
     tool_wear_mm_per_task: float = 0.0
     tool_wear_max_mm: float = 0.0
@@ -94,6 +98,18 @@ class DisturbanceConfig:
             if f.name in ("camera_onset_task", "ft_noise_onset_task"):
                 if isinstance(v, bool) or not isinstance(v, int) or v < 0:
                     raise DisturbanceConfigError(f"{f.name} must be an int >= 0, got {v!r}")
+                continue
+            if f.name == "camera_shift_direction":
+                if not (
+                    isinstance(v, tuple)
+                    and len(v) == 3
+                    and all(isinstance(x, int | float) and not isinstance(x, bool) for x in v)
+                    and all(math.isfinite(x) for x in v)
+                ):
+                    raise DisturbanceConfigError(
+                        f"{f.name} must be 3 finite numbers (a direction, or 0, 0, 0 for one "
+                        f"drawn per seed), got {v!r}"
+                    )
                 continue
             # Only light_switch_intensity is a pair; a tuple anywhere else is not a number.
             pair = f.name == "light_switch_intensity"
@@ -287,6 +303,9 @@ class DisturbanceSchedule:
         rng = _rng(self.seed, _CAMERA_S)
         shift_dir = random_unit(rng, 3)
         rot_axis = random_unit(rng, 3)
+        given = np.asarray(c.camera_shift_direction, dtype=float)
+        if np.any(given != 0.0):  # drawn all the same, so the rotation axis stays the seed's
+            shift_dir = given / np.linalg.norm(given)
         self._camera_shift = tuple(float(v) for v in shift_dir * c.camera_shift_mm * 1e-3)
         self._camera_rot = tuple(float(v) for v in rot_axis * math.radians(c.camera_rotation_deg))
         wear_dir = random_unit(_rng(self.seed, _WEAR_S), 2)

@@ -155,6 +155,12 @@ class ForceTorqueSensor:
         np.multiply(step, gain[1], out=step)
         np.add(self._filtered, step, out=self._filtered)
 
+    def reseed(self, rng: np.random.Generator) -> None:
+        """Draw the noise from ``rng`` from now on (the twin gives every task its own stream)."""
+        self._rng = rng
+        self._noise = np.zeros((0, 6))
+        self._next = 0
+
     def reset_filter(self) -> None:
         """Start the filter from the current physics wrench (after a reset or teleport)."""
         self._filtered = self.exact()

@@ -12,7 +12,9 @@ methods and nothing else) and the ``TaskSpec``. What it must never receive: ``tw
 twin's own tools), and the twin itself.
 
 Randomness: one ``seed`` drives everything of a run through independent streams: the F/T noise,
-the camera noise, and the disturbance schedule (``DisturbanceSchedule(config, seed)``). The pack
+the camera noise (both drawn afresh for every task from the seed and the task index, so a task
+senses the same whatever ran before it), and the disturbance schedule
+(``DisturbanceSchedule(config, seed)``). The pack
 itself (hex angles, placement jitter) is seeded by ``PackLayout.pack_seed``. Same seed, same
 layout, same commands → bit-identical trajectories, wrenches and images.
 
@@ -197,6 +199,11 @@ class Twin:
         clock = self.scene.time
         self.reset()
         self.scene.data.time = clock
+        # Sensor noise from streams of this task alone: task i senses the same whatever ran
+        # before it, so one task of a run can be replayed on its own (``nesytamp task``).
+        streams = np.random.SeedSequence([self.seed, 0xCE11, task_index]).spawn(3)
+        self._ft.reseed(np.random.default_rng(streams[_FT_STREAM]))
+        self.backend.rng = np.random.default_rng(streams[_CAMERA_STREAM])
         self.disturbance = self.schedule.at(task_index)
         apply_disturbance(self.scene.model, self.disturbance)
         self._ft.set_noise_scale(self.disturbance.ft_noise_scale)
