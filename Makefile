@@ -7,10 +7,6 @@ BIN     := $(VENV)/bin
 STAMP   := $(VENV)/.installed
 export MUJOCO_GL ?= egl
 export PYOPENGL_PLATFORM ?= egl
-# glibc malloc: at most 2 arenas. Each background model update runs on a new thread, and with
-# the default arenas (8 per core) each could keep its peak: a 160-task improved-mode run grew
-# 125 MB over 9 updates with them, 19 MB with 2 (docs/reliability.md).
-export MALLOC_ARENA_MAX ?= 2
 # Ray: no usage stats, no dashboard, nothing leaves loopback.
 export RAY_USAGE_STATS_ENABLED := 0
 
@@ -26,13 +22,14 @@ $(STAMP): pyproject.toml constraints.txt
 venv: $(STAMP)
 
 # The main job: pretrain perception on the twin if runs/pretrain has no models (~4 min), then the
-# paper's closed-loop experiment on the calibrated default scenario ("all"), updates at the
-# paper's 75 samples, bounded to 300 tasks (~1.4 s each) so install + pretrain + run stay within
-# 15 min. The paper's four iterations take ~550 tasks on the twin (docs/experiments.md):
-# `nesytamp experiment --max-tasks 700`.
+# paper's closed-loop experiment on the calibrated default scenario ("all") until its four
+# iterations (0 on the pretrained models, then each update), and the report. Updates start at
+# 25 new samples, not the paper's 75, so that the four iterations fit in 15 min with install
+# and pretraining (~250 tasks at ~1.4 s); at 75 they take ~550 tasks (docs/experiments.md:
+# `nesytamp experiment --max-tasks 700`).
 run: $(STAMP)
 	$(BIN)/nesytamp plan
-	$(BIN)/nesytamp experiment --max-tasks 300 --out runs/experiment
+	$(BIN)/nesytamp experiment --threshold 25 --max-tasks 400 --out runs/experiment
 	$(BIN)/nesytamp report runs/experiment
 
 # Beyond the paper, measured against it (issue 7): paper vs improved mode, same seed, on the
