@@ -76,12 +76,14 @@ def test_sleeping_screws_follow_a_moved_pack(twin):
 
 
 def test_sleeping_leaves_a_removal_as_it_was(monkeypatch):
-    """The same scripted removal with and without sleeping: same outcome, robot time and
-    breakaway torque; the turned angle, the thread travel and the unscrew's torque peak agree
-    to within the spread of the same removal on the other screws. Sleeping changes the
-    arithmetic (fewer rows in the solver), and the rattling of a loose screw in the turning
-    socket amplifies rounding-level differences to tens of micrometres, as any change of
-    summation order would."""
+    """The same scripted removal with and without sleeping: same outcome and robot time; the
+    breakaway and unscrew torque peaks, the turned angle, the thread travel and the freed
+    screw's lift agree to within the spread of the same removal on the other screws. Sleeping
+    changes the arithmetic (fewer rows in the solver), and the rattling of a loose screw in the
+    turning socket amplifies rounding-level differences to tens of micrometres, as any change
+    of summation order would; how far depends on the CPU's floating-point paths too (on an
+    AVX2-only EPYC the breakaway peaks differed by 0.02 N·m and the travels by 26 µm, against
+    4.81-4.84 N·m and 3.99-4.03 mm over screws s2, s3, s6)."""
 
     def removal(sleep_bit: int) -> tuple:
         monkeypatch.setattr(scene_module, "_SLEEP", sleep_bit)
@@ -107,11 +109,11 @@ def test_sleeping_leaves_a_removal_as_it_was(monkeypatch):
     slept, plain = removal(_SLEEP), removal(0)
     assert slept[0] and plain[0]
     assert slept[1] == pytest.approx(plain[1], abs=0.01)  # s: a settle check may end a tick apart
-    assert slept[2] == pytest.approx(plain[2], abs=1e-4)  # breakaway peak, N·m
+    assert slept[2] == pytest.approx(plain[2], abs=0.05)  # breakaway peak, N·m (~1 %)
     assert slept[3] == pytest.approx(plain[3], abs=0.1)  # unscrew peak (1.39-1.46 over screws)
     assert slept[4] == pytest.approx(plain[4], abs=1e-3)  # rad turned
-    assert slept[5] == pytest.approx(plain[5], abs=2e-5)  # thread travel while turning, m
-    assert slept[6] == pytest.approx(plain[6], abs=3e-4)  # final lift of the freed screw, m
+    assert slept[5] == pytest.approx(plain[5], abs=5e-5)  # thread travel while turning, m
+    assert slept[6] == pytest.approx(plain[6], abs=1e-3)  # final lift of the freed screw, m
     assert plain[7] == 9 and slept[7] == 2  # sleeping did happen: only arm and worked screw
 
 
