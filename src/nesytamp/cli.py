@@ -121,13 +121,14 @@ def task(
 ) -> None:
     """Run one screw removal on the twin through the forward flow and print the step trace.
 
-    The default is the paper's worked case (§IV-A): task 3 of scenario `camera_up` (the wrist
+    The default is the paper's worked case (§IV-A): task 0 of scenario `camera_up` (the wrist
     camera knocked 3 mm up the tool axis) with the models of `nesytamp pretrain` (seed 0).
-    Vision's pose estimate is 10 mm low (0.7 mm laterally off force's), target_aim sees the
-    socket over the head and lets Insert go, force perception says not socketed (the
-    cross-validation), the flow replans with Mate_force (the paper's S0') and the screw comes
-    out: n = 1. With a lateral bias instead (e.g. task 34 of `all`), vision's target_aim sees
-    the socket off the head and refuses Insert before it runs; the replan is the same.
+    Vision's pose estimate is 5-10 mm low (5.2 mm, 2 mm laterally off force's, with the models
+    pretrained on an AVX2-only EPYC), target_aim sees the socket over the head and lets Insert
+    go, force perception says not socketed (the cross-validation), the flow replans with
+    Mate_force (the paper's S0') and the screw comes out: n = 1. With a lateral bias instead
+    (e.g. task 34 of `all`), vision's target_aim sees the socket off the head and refuses
+    Insert before it runs; the replan is the same.
     """
     from rich.console import Console
 

@@ -2,9 +2,9 @@
 
 The loop runs a dozen tasks under a vision bias it cannot see coming (the wrist camera displaced
 2.1 mm / 1.05° from the first task, as the default scenario has it from task 15), with the
-models of a real pretraining at half the default vision data (the session's
-``small_pretrained``), in the paper's mode. The backward flow turns those tasks into samples
-(the paper's cross-modal rule: the force pose that finally worked labels the frames vision
+models of a real pretraining with the default vision data and less contact data (the
+session's ``small_pretrained``), in the paper's mode. The backward flow turns those tasks into
+samples (the paper's cross-modal rule: the force pose that finally worked labels the frames vision
 estimated from); one update of vision_pose on them is made; the same tasks (same seed, same
 twin, same disturbances) then run again on the updated model. Nothing here reads the oracles.
 

@@ -149,9 +149,17 @@ def long_run_family(
     threshold: int = 75,
     sample_every: int | None = None,
     mode: str = MODE,
+    scenario: str = "all",
 ) -> FamilyResult:
-    """Run the long run (module docstring) and count what it measured."""
+    """Run the long run (module docstring) and count what it measured. ``scenario``: a preset
+    or packaged scenario name (``nesytamp.experiments.scenarios.load_scenario``); the fast
+    subset runs ``camera_up``, whose every task replans once, so that a few tasks learn."""
     from nesytamp.experiments.closed_loop import ClosedLoopRun, RunConfig
+    from nesytamp.experiments.scenarios import load_scenario
+
+    sc = load_scenario(scenario)
+    # A packaged scenario carries its own disturbance; a preset is found by name.
+    disturbance = None if sc.source.startswith("preset:") else sc.disturbance
 
     result = FamilyResult(FAMILY)
     t_start = time.perf_counter()
@@ -175,7 +183,8 @@ def long_run_family(
         rss_before = rss_mb()
         config = RunConfig(
             seed=seed,
-            scenario="all",
+            scenario=sc.name,
+            disturbance=disturbance,
             mode=mode,
             learning=True,
             threshold=threshold,
@@ -190,7 +199,7 @@ def long_run_family(
         run.learning_hook.updater = acks
         rss_ready = rss_mb()
         say(
-            f"start: {tasks} tasks, seed {seed}, scenario all, mode {mode}, threshold "
+            f"start: {tasks} tasks, seed {seed}, scenario {sc.name}, mode {mode}, threshold "
             f"{threshold}, out {run_dir}, RSS {rss_before:.0f} MB before the run is built, "
             f"{rss_ready:.0f} MB ready"
         )
@@ -323,7 +332,8 @@ def _measure(
         f"{k.removeprefix('task ')} {v}" for k, v in sorted(result.outcomes.items())
     )
     result.notes.append(
-        f"{done} tasks (scenario all, mode {run.config.mode}, threshold {run.config.threshold}, "
+        f"{done} tasks (scenario {run.config.scenario}, mode {run.config.mode}, "
+        f"threshold {run.config.threshold}, "
         f"seed {run.config.seed}): {statuses}; {len(events)} background updates, "
         f"{by_status[UpdateStatus.PROMOTED]} applied (promoted), "
         f"{by_status[UpdateStatus.REJECTED]} rejected, {by_status[UpdateStatus.FAILED]} failed"

@@ -18,7 +18,9 @@ def test_rss_is_read_from_proc_and_the_slope_is_per_1000_tasks() -> None:
 @pytest.mark.slow
 def test_a_short_run_learns_and_loses_no_sample(small_pretrained: Path, tmp_path: Path) -> None:
     # The session's real pretraining (shared with the forward-flow faults test); threshold 3
-    # so that updates run within the few tasks.
+    # and the paper's worked case (camera_up: each task replans once, giving a cross-modal
+    # sample) so that updates run within the few tasks. (Under `all` the first 15 tasks have
+    # no camera displacement and good models replan in none of the first four.)
     log = tmp_path / "progress.log"
     result = long_run.long_run_family(
         4,
@@ -28,6 +30,7 @@ def test_a_short_run_learns_and_loses_no_sample(small_pretrained: Path, tmp_path
         log=log,
         threshold=3,
         mode="paper",
+        scenario="camera_up",
     )
     assert result.clean, result.summary()
     f = result.figures
