@@ -166,3 +166,22 @@ def test_held_out_evaluator_and_lineage(served):
     v = reg.register(cand, lineage)
     card = reg.card("socketed", v)
     assert card.lineage == {"train_sample_ids": [1, 2], "metrics": {"holdout": None}}
+
+
+def test_a_classifier_with_nan_outputs_scores_zero_not_class_zero():
+    """argmax over NaNs names class 0; a broken candidate must not score on the 0 labels."""
+    import warnings
+
+    from nesytamp.perception.training import evaluate
+
+    data = _socketed_data(20, seed=5)
+    data = ArrayDataset(data.x, np.zeros(len(data.y), dtype=np.int64))  # every label class 0
+    module, _ = train("socketed", data, TrainConfig(epochs=1, batch_size=8), seed=0)
+    with torch.no_grad():
+        for p in module.parameters():
+            p.fill_(float("nan"))
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # no "invalid value encountered in cast"
+        m = evaluate(MODEL_SPECS["socketed"], module, data)
+    assert m["accuracy"] == 0.0
+    assert m["ece"] == 0.0  # no finite row falls in a bin

@@ -264,10 +264,13 @@ def evaluate(spec: ModelSpec, module: nn.Module, data: ArrayDataset) -> dict[str
         metrics["err_h_mm_median"] = float(np.median(np.abs(geo[:, 2] - t[:, 2])))
     if spec.task is TaskType.CLASSIFIER:
         p = torch.softmax(out.double(), dim=1).numpy()
+        # A row with a non-finite output (a broken candidate) is wrong and falls in no bin:
+        # argmax of NaNs would otherwise name class 0 and count as right where y is 0.
+        finite = np.isfinite(p).all(axis=1)
         pred = p.argmax(axis=1)
-        conf = p.max(axis=1)
-        correct = pred == y.numpy()
-        bins = np.minimum((conf - 0.5) / 0.05, 9).astype(int)  # conf in [0.5, 1]: 10 bins
+        conf = np.where(finite, p.max(axis=1), 0.0)
+        correct = (pred == y.numpy()) & finite
+        bins = np.where(finite, np.minimum((conf - 0.5) / 0.05, 9), -1).astype(int)  # 10 bins
         ece = sum(
             abs(correct[bins == b].mean() - conf[bins == b].mean()) * (bins == b).mean()
             for b in range(10)
