@@ -142,10 +142,8 @@ def task(
         raise _fail(str(exc)) from exc
     except KeyError as exc:
         raise _fail(str(exc.args[0])) from exc
-    # A packaged or file scenario carries its own disturbance; a preset is found by name.
-    disturbance = None if sc.source.startswith("preset:") else sc.disturbance
     config = _run_config(
-        seed, sc.name, pretrained, disturbance=disturbance, learning=False, max_tasks=1
+        seed, sc.name, pretrained, disturbance=sc.run_disturbance, learning=False, max_tasks=1
     )
     try:
         run_task(config, out, index, Console())

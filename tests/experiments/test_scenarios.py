@@ -19,6 +19,7 @@ def test_every_preset_resolves_by_name_to_its_config():
         s = load_scenario(name)
         assert s.name == name and s.disturbance == cfg and dict(s.run) == {}
         assert s.source == f"preset:{name}"
+        assert s.run_disturbance is None  # RunConfig builds a preset from its name
 
 
 def test_packaged_scenarios_load_and_do_not_shadow_presets():
@@ -28,6 +29,7 @@ def test_packaged_scenarios_load_and_do_not_shadow_presets():
     for name in files:
         s = load_scenario(name)
         assert s.name == name and s.description
+        assert s.run_disturbance == s.disturbance
     assert scenario_names()[: len(PRESETS)] == sorted(PRESETS)
 
 

@@ -158,8 +158,6 @@ def long_run_family(
     from nesytamp.experiments.scenarios import load_scenario
 
     sc = load_scenario(scenario)
-    # A packaged scenario carries its own disturbance; a preset is found by name.
-    disturbance = None if sc.source.startswith("preset:") else sc.disturbance
 
     result = FamilyResult(FAMILY)
     t_start = time.perf_counter()
@@ -184,7 +182,7 @@ def long_run_family(
         config = RunConfig(
             seed=seed,
             scenario=sc.name,
-            disturbance=disturbance,
+            disturbance=sc.run_disturbance,
             mode=mode,
             learning=True,
             threshold=threshold,

@@ -119,7 +119,7 @@ def plan_runs(
                     base,
                     seed=seed,
                     scenario=sc.name,
-                    disturbance=None if sc.source.startswith("preset:") else sc.disturbance,
+                    disturbance=sc.run_disturbance,
                 )
                 extra = {k: v for k, v in sc.run.items() if k not in keep}
                 cfg = dataclasses.replace(cfg, **extra)

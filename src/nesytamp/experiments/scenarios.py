@@ -73,6 +73,12 @@ class Scenario:
     description: str = ""
     source: str = ""
 
+    @property
+    def run_disturbance(self) -> DisturbanceConfig | None:
+        """What ``RunConfig.disturbance`` takes: None for a preset (``RunConfig`` then builds
+        it from the scenario's name), else the file's own disturbance."""
+        return None if self.source.startswith("preset:") else self.disturbance
+
 
 def _packaged_dir() -> Path:
     return Path(str(resources.files("nesytamp.experiments") / "scenarios"))
