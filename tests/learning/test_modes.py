@@ -13,11 +13,13 @@ from nesytamp.learning.modes import (
     MODES,
     capture_tolerance,
     learning_mode,
+    make_mode_anchor,
     make_replay,
     primitive_config,
     rule_options,
 )
 from nesytamp.learning.samples import model_kinds
+from nesytamp.perception.registry import ModelRegistry
 from nesytamp.perception.store import SensorStore
 
 from .test_replay import _pretrain_run
@@ -63,5 +65,27 @@ def test_make_replay_copies_the_pretraining_slice_into_the_run_store(tmp_path: P
             replayed = res("socketed")
             assert len(replayed) == len(refs) - 1  # all train rows (fewer than 75)
             assert all(s.input_ref in store for s in replayed)
+    finally:
+        buf.close()
+
+
+def test_make_mode_anchor_draws_apart_from_the_replay_slice(tmp_path: Path) -> None:
+    _pretrain_run(tmp_path / "pre", n=100)
+    kinds = {"socketed": model_kinds(DOMAIN.neural())["socketed"]}
+    buf = SampleBuffer(tmp_path / "b.sqlite", kinds)
+    registry = ModelRegistry(tmp_path / "models")
+    try:
+        with SensorStore(tmp_path / "run.sqlite") as store:
+            paper, improved = learning_mode("paper"), learning_mode("improved")
+            assert make_mode_anchor(paper, registry, buf, store, tmp_path / "pre", 0) is None
+            replay = make_replay(improved, buf, store, tmp_path / "pre", 0)
+            assert replay is not None
+            anchor = make_mode_anchor(improved, registry, buf, store, tmp_path / "pre", 0, replay)
+            assert anchor is not None and anchor.tolerance_points == 1.0
+            replayed = {s.input_ref for s in replay.pretrain["socketed"]}
+            anchored = {s.input_ref for s in anchor.samples["socketed"]}
+            # 99 train rows: 75 replayed, the other 24 (fewer than the 300 asked) anchor.
+            assert len(replayed) == 75 and len(anchored) == 24 and not replayed & anchored
+            assert all(ref in store for ref in anchored)
     finally:
         buf.close()

@@ -50,6 +50,7 @@ from nesytamp.learning.hook import LearningHook
 from nesytamp.learning.modes import (
     capture_tolerance,
     learning_mode,
+    make_mode_anchor,
     make_replay,
     primitive_config,
     rule_options,
@@ -203,6 +204,15 @@ class ClosedLoopRun:
         self.updater = None
         if config.learning:
             replay = make_replay(self.mode, self.buffer, self.store, config.pretrained, config.seed)
+            anchor = make_mode_anchor(
+                self.mode,
+                self.registry,
+                self.buffer,
+                self.store,
+                config.pretrained,
+                config.seed,
+                replay,
+            )
             self.updater = perception_updater(
                 self.buffer,
                 self.registry,
@@ -211,6 +221,7 @@ class ClosedLoopRun:
                 gate=self.mode.gate,
                 seed=config.seed,
                 replay=replay,
+                anchor=anchor,
             )
         options = rule_options(
             self.mode,

@@ -29,6 +29,7 @@ from pathlib import Path
 from typing import Any
 
 from nesytamp.execution.primitives import PrimitiveConfig
+from nesytamp.learning.anchor import NominalAnchor, make_anchor
 from nesytamp.learning.buffer import SampleBuffer
 from nesytamp.learning.replay import ReplayReservoir, copy_inputs, pretrain_slice
 
@@ -39,7 +40,10 @@ class LearningMode:
     candidate only if it is not worse on held-out buffer samples; ``replay``: mix earlier
     samples (a reservoir of ``replay_capacity`` consumed samples + ``replay_pretrain``
     pretraining samples per model) into each update; ``explore_after_failed_alignments``: k >= 1
-    switches Mate_force to the exploratory program after k failed alignments (0 = off)."""
+    switches Mate_force to the exploratory program after k failed alignments (0 = off);
+    ``anchor_per_model`` > 0: reject a candidate classifier that loses more than
+    ``anchor_tolerance_points`` of the pretrained version's accuracy on that many nominal
+    pretraining samples per model (``learning.anchor``; 0 = no anchor)."""
 
     name: str
     rules: str
@@ -49,6 +53,8 @@ class LearningMode:
     doc: str
     replay_capacity: int = 75
     replay_pretrain: int = 75
+    anchor_per_model: int = 0
+    anchor_tolerance_points: float = 1.0
 
 
 MODES: dict[str, LearningMode] = {
@@ -68,7 +74,8 @@ MODES: dict[str, LearningMode] = {
             True,
             2,
             "geometry + probabilistic blame + explained pose correction + abstention, "
-            "validation gate, replay, exploratory fallback",
+            "validation gate, replay, nominal anchor, exploratory fallback",
+            anchor_per_model=300,
         ),
     )
 }
@@ -133,6 +140,32 @@ def make_replay(
     )
 
 
+def make_mode_anchor(
+    mode: LearningMode,
+    registry: Any,
+    buffer: SampleBuffer,
+    store: Any,
+    pretrain_dir: str | Path,
+    seed: int,
+    replay: ReplayReservoir | None = None,
+) -> NominalAnchor | None:
+    """The updater's nominal anchor for ``mode`` (None when the mode has none), drawn apart
+    from ``replay``'s pretraining slice and checked against the versions served now."""
+    if mode.anchor_per_model <= 0:
+        return None
+    exclude = [s.input_ref for v in (replay.pretrain if replay else {}).values() for s in v]
+    return make_anchor(
+        registry,
+        store,
+        pretrain_dir,
+        buffer.models,
+        mode.anchor_per_model,
+        seed,
+        exclude,
+        mode.anchor_tolerance_points,
+    )
+
+
 def primitive_config(mode: LearningMode, base: PrimitiveConfig | None = None) -> PrimitiveConfig:
     """``base`` (default ``PrimitiveConfig()``) with the mode's exploratory fallback."""
     base = base or PrimitiveConfig()
@@ -144,6 +177,7 @@ __all__ = [
     "LearningMode",
     "capture_tolerance",
     "learning_mode",
+    "make_mode_anchor",
     "make_replay",
     "primitive_config",
     "rule_options",

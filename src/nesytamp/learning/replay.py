@@ -53,7 +53,8 @@ class Store(Protocol):
     def __contains__(self, ref: object) -> bool: ...
 
 
-def _seed(seed: int, model: str) -> np.random.SeedSequence:
+def seed_sequence(seed: int, model: str) -> np.random.SeedSequence:
+    """The seeded stream of ``model``'s draws (replay; the anchor salts ``model``)."""
     return np.random.SeedSequence([seed, zlib.crc32(model.encode())])
 
 
@@ -78,7 +79,7 @@ def pretrain_slice(
         mine = [r for r in rows if r.get("split") == split and model in r.get("labels", {})]
         if not mine:
             raise ReplayError(f"replay: {path} has no {split!r} rows labelling {model!r}")
-        rng = np.random.default_rng(_seed(seed, model))
+        rng = np.random.default_rng(seed_sequence(seed, model))
         pick = sorted(rng.choice(len(mine), size=min(per_model, len(mine)), replace=False))
         out[model] = [
             Sample(
@@ -146,7 +147,9 @@ class ReplayReservoir:
         if n < self.capacity:
             res.append(sample)
         else:
-            rng = self._rng.setdefault(model, np.random.default_rng(_seed(self.seed, model)))
+            rng = self._rng.setdefault(
+                model, np.random.default_rng(seed_sequence(self.seed, model))
+            )
             j = int(rng.integers(0, n + 1))
             if j < self.capacity:
                 res[j] = sample

@@ -27,6 +27,9 @@ Procedure of one update of model M (paper §IV-B "Continual Learning Trigger", t
    cross-entropy, on the held-out inputs) is not worse than the served model's
    (``candidate <= served``); with no held-out sample it is rejected, since nothing shows it
    is not worse, and so it is when either loss is NaN or the candidate's is infinite.
+   With an ``anchor`` (improved mode: ``learning.anchor.NominalAnchor``), a candidate the gate
+   accepts must also keep the pretrained version's figures on a fixed slice of nominal
+   pretraining data, or it is rejected as forgetting.
 5. Register and promote — the candidate is registered whatever the gate decided (every version
    is kept), with its lineage: parent version, the sample ids used for training and for
    validation, the rule mix, metrics and the gate decision. If accepted, the registry promotes
@@ -99,6 +102,14 @@ class Evaluator(Protocol):
     def served_loss(self, model_name: str, samples: Sequence[Sample]) -> float: ...
 
     def candidate_loss(self, candidate: Any, samples: Sequence[Sample]) -> float: ...
+
+
+class Anchor(Protocol):
+    """A check of what a candidate kept of the nominal condition
+    (``nesytamp.learning.anchor.NominalAnchor``): ``check`` returns an object with ``accepted``,
+    ``reason`` and ``metrics``."""
+
+    def check(self, model: str, candidate: Any) -> Any: ...
 
 
 class UpdateStatus(enum.StrEnum):
@@ -191,6 +202,7 @@ class ContinualUpdater:
         evaluator: Evaluator | None = None,
         holdout_every: int = 5,
         replay: Callable[[str], Any] | None = None,
+        anchor: Anchor | None = None,
         models: Sequence[str] | None = None,
         max_parallel: int = 1,
         on_failure: str = "raise",
@@ -216,6 +228,7 @@ class ContinualUpdater:
         self.evaluator = evaluator
         self.holdout_every = holdout_every
         self.replay = replay
+        self.anchor = anchor
         self.models = tuple(models) if models is not None else tuple(buffer.models)
         unknown = sorted(set(self.models) - set(buffer.models))
         if unknown:
@@ -392,6 +405,11 @@ class ContinualUpdater:
             metrics.update(gate_metrics)
         else:
             accepted, reason = True, "gate off (paper mode): promoted"
+        if accepted and self.anchor is not None:
+            verdict = self.anchor.check(model, candidate)
+            metrics.update(_numeric(verdict.metrics))
+            accepted = bool(verdict.accepted)
+            reason = f"{reason}; {verdict.reason}"
         rule_mix = dict(sorted(Counter(s.sample.source_rule for s in train).items()))
         lineage = {
             "parent_version": parent,
@@ -399,7 +417,12 @@ class ContinualUpdater:
             "holdout_sample_ids": [s.id for s in held],
             "rule_mix": rule_mix,
             "metrics": metrics,
-            "gate": {"enabled": self.gate, "accepted": accepted, "reason": reason},
+            "gate": {
+                "enabled": self.gate,
+                "anchor": self.anchor is not None,
+                "accepted": accepted,
+                "reason": reason,
+            },
         }
         version = self.registry.register(candidate, lineage)
         if accepted:
