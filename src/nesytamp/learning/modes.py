@@ -3,14 +3,14 @@
 The experiment harness reads this table so that every mode is run the same way, in the same
 run, on the same seeds and scenarios:
 
-=============  ==============  =====  ======  ========================================
-mode           rules           gate   replay  exploratory Mate_force
-=============  ==============  =====  ======  ========================================
-paper          paper           off    off     off (the paper's loop)
-geometric      geometric       off    off     off (ablation: one mechanism)
-probabilistic  probabilistic   off    off     off (ablation: one mechanism)
-improved       improved        on     on      after 2 failed alignments of a task
-=============  ==============  =====  ======  ========================================
+=============  ==============  =====  ======  ======  ========================================
+mode           rules           gate   replay  anchor  exploratory Mate_force
+=============  ==============  =====  ======  ======  ========================================
+paper          paper           off    off     off     off (the paper's loop)
+geometric      geometric       off    off     off     off (ablation: one mechanism)
+probabilistic  probabilistic   off    off     off     off (ablation: one mechanism)
+improved       improved        on     on      300     after 2 failed alignments of a task
+=============  ==============  =====  ======  ======  ========================================
 
 What the harness passes in (``rule_options``): the run's ``SensorStore`` (the geometric rules
 read the TCP at capture and the engaged Insert's record from it) and the socket's capture
@@ -18,8 +18,9 @@ tolerance from the tool's CAD data (``capture_tolerance(layout)``: the pack layo
 gives the socket; never an oracle value). ``make_replay`` needs the pretraining run's directory
 (``runs/pretrain``: its ``data/labels.jsonl`` and ``data/sensors.sqlite``) and copies the
 replayed pretraining inputs into the run's store; its result goes to
-``perception_updater(..., gate=mode.gate, replay=...)``. ``primitive_config`` switches the
-exploratory fallback on in the primitives' configuration.
+``perception_updater(..., gate=mode.gate, replay=..., anchor=...)``; ``make_mode_anchor``
+draws the nominal anchor (``learning.anchor``) apart from the replay slice.
+``primitive_config`` switches the exploratory fallback on in the primitives' configuration.
 """
 
 from __future__ import annotations
