@@ -147,3 +147,63 @@ def test_exploration_probes_at_the_layout_height(twin) -> None:
     ctx.pose_estimate = PoseEstimate((x, y, z + 0.015, th), Modality.VISION)
     make_primitives(cfg)["Mate_force"].execute(ctx)
     assert [c[2] for c in force.centres] == pytest.approx([z + 0.015] * 3)
+
+
+class _Classifiers:
+    """Vision classifiers that always say "not aimed, not above" (a camera displaced beyond what
+    they learnt), force ones that say True; every question is logged."""
+
+    def __init__(self, inner: ScriptedForce) -> None:
+        self.inner = inner
+        self.asked: list[str] = []
+
+    def evaluate(self, predicate, ctx):
+        from nesytamp.values import PredicateValue
+
+        self.asked.append(predicate)
+        vision = predicate in ("target_aim", "above_screw")
+        modality = Modality.VISION if vision else Modality.FORCE
+        return PredicateValue(predicate, not vision, 0.1 if vision else 0.9, modality)
+
+    def estimate_pose_vision(self, frame, ctx):  # pragma: no cover - not used here
+        raise AssertionError("not used")
+
+    def estimate_pose_force(self, probe, ctx):
+        return self.inner.estimate_pose_force(probe, ctx)
+
+
+def test_after_an_exploratory_alignment_vision_is_not_asked_until_the_next_mate(twin) -> None:
+    """``ExplorationTrust``: while the tool stands where exploration aligned it, the vision
+    predicates are answered None (the flow's belief); force ones and every other moment pass."""
+    from nesytamp.domain import load_domain
+    from nesytamp.execution.exploration import (
+        EXPLORED_LOG,
+        ExplorationTrust,
+        aligned_by_exploration,
+    )
+
+    domain = load_domain()
+    force = ScriptedForce(twin.oracle, [(0.0, 0.0)] * 5)  # 1 + 3 exploratory + 1
+    inner = _Classifiers(force)
+    trust = ExplorationTrust(inner, domain)
+    assert trust.vision == {"target_aim", "above_screw"}
+    ctx = _ctx(twin, 5, trust, mates=0)
+    # A plain Mate_force (below k): vision is asked, and says "not aimed".
+    prims = make_primitives(PrimitiveConfig(explore_after_failed_alignments=2))
+    assert prims["Mate_force"].execute(ctx).status is OutcomeStatus.DONE
+    assert not aligned_by_exploration(ctx)
+    assert trust.evaluate("target_aim", ctx).value is False and trust.trusted == 0
+    # The exploratory one (k reached): vision is not asked; force is.
+    ctx.logs[MATE_COUNT_LOG] = 2
+    out = prims["Mate_force"].execute(ctx)
+    assert out.status is OutcomeStatus.DONE and "exploratory" in out.message
+    assert aligned_by_exploration(ctx) and ctx.logs[EXPLORED_LOG] is out.pose_estimate
+    asked = len(inner.asked)
+    assert trust.evaluate("target_aim", ctx) is None and trust.evaluate("above_screw", ctx) is None
+    assert trust.evaluate("socketed", ctx).value is True
+    assert inner.asked[asked:] == ["socketed"] and trust.trusted == 2
+    # Another Mate replaces the estimate: vision is asked again.
+    ctx.logs[MATE_COUNT_LOG] = 0
+    prims["Mate_force"].execute(ctx)
+    assert not aligned_by_exploration(ctx)
+    assert trust.evaluate("target_aim", ctx).value is False

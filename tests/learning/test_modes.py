@@ -34,6 +34,8 @@ def test_paper_and_improved_rows() -> None:
     )  # fmt: skip
     assert (improved.rules, improved.gate, improved.replay) == ("improved", True, True)
     assert improved.explore_after_failed_alignments >= 1
+    assert improved.trust_exploration and not paper.trust_exploration
+    assert improved.anchor_per_model > 0 and paper.anchor_per_model == 0
     with pytest.raises(KeyError, match="known"):
         learning_mode("better")
 

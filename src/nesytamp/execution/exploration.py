@@ -19,7 +19,17 @@ behaviour):
   cannot move the tool. It is the model's own output for one stored input, so the backward flow
   can relabel that input like any other force estimate.
 
-It costs ``probes`` times the touches and motions of one Mate_force. Failed alignments are
+It costs ``probes`` times the touches and motions of one Mate_force.
+
+**Trusting the consensus** (``ExplorationTrust``, improved mode): while the tool stands where
+an exploratory Mate_force aligned it, the vision classifiers are not asked about Insert's
+preconditions (``target_aim``, ``above_screw``); the flow takes its belief (the Mate's effects:
+above and aimed), so Insert runs and force verifies it. Two alignments of the task have failed
+by then, and the medoid of the probes is the robot's best estimate; a vision classifier that
+contradicts it is the likelier one to be wrong (a camera displaced beyond the mounting range the
+classifiers learnt rejects even correct alignments, and the task loops to n_th). Insert is
+guarded and force-capped, and ``socketed`` is verified by force after it, so a wrong consensus
+costs one Insert and a replan, as a vision rejection would. Failed alignments are
 counted per task in ``ctx.logs[MATE_COUNT_LOG]`` (by both Mates): when a Mate runs again, the
 previous alignment failed (its Insert missed, or Insert's preconditions did not hold there;
 the domain plans a Mate only then), so the Mates run before are the failed alignments.
@@ -30,16 +40,20 @@ from __future__ import annotations
 import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
+from nesytamp.domain.model import Domain
 from nesytamp.execution.backend import MotionResult
 from nesytamp.execution.primitive import TaskContext
 from nesytamp.execution.probes import ForceProbe, ProbeMotionError, run_force_probe
-from nesytamp.values import PoseEstimate
+from nesytamp.values import Modality, PoseEstimate
 
 MATE_COUNT_LOG = "Mate.count"
 """``ctx.logs`` key: how many Mates (vision or force) this task has run (an int)."""
+EXPLORED_LOG = "Mate_force.explored"
+"""``ctx.logs`` key: the estimate the last exploratory Mate_force aligned the tool to."""
 
 MAX_RADIUS_M = 0.005  # the force model was pretrained on probes centred up to 5 mm off the head
 
@@ -140,3 +154,35 @@ def explore_force(
     xy = np.array([e.pose[:2] for e in estimates])
     spread = float(np.linalg.norm(xy[:, None, :] - xy[None, :, :], axis=2).max())
     return Exploration(estimates[i], tuple(estimates), i, probes[i], spread)
+
+
+def aligned_by_exploration(ctx: TaskContext) -> bool:
+    """Whether the tool stands where an exploratory Mate_force aligned it (no Mate since: every
+    Mate replaces ``ctx.pose_estimate``)."""
+    est = ctx.logs.get(EXPLORED_LOG)
+    return est is not None and ctx.pose_estimate is est
+
+
+class ExplorationTrust:
+    """A ``Perception`` that answers ``None`` (the flow uses its belief) for the vision
+    predicates while ``aligned_by_exploration(ctx)``, and passes everything else to ``inner``
+    (module docstring: trusting the consensus). ``trusted`` counts the answers it withheld."""
+
+    def __init__(self, inner: Any, domain: Domain) -> None:
+        self.inner = inner
+        self.vision = frozenset(
+            p for p in domain.neural() if domain.info[p].modality is Modality.VISION
+        )
+        self.trusted = 0
+
+    def evaluate(self, predicate: str, ctx: TaskContext) -> Any:
+        if predicate in self.vision and aligned_by_exploration(ctx):
+            self.trusted += 1
+            return None
+        return self.inner.evaluate(predicate, ctx)
+
+    def estimate_pose_vision(self, frame: Any, ctx: TaskContext) -> PoseEstimate:
+        return self.inner.estimate_pose_vision(frame, ctx)
+
+    def estimate_pose_force(self, probe: Any, ctx: TaskContext) -> PoseEstimate:
+        return self.inner.estimate_pose_force(probe, ctx)

@@ -36,6 +36,7 @@ import numpy as np
 
 from nesytamp.execution.backend import MotionResult, MotionStatus, SensorFault, TcpPose
 from nesytamp.execution.exploration import (
+    EXPLORED_LOG,
     ExploreConfig,
     count_alignment,
     explore_force,
@@ -299,6 +300,7 @@ class MateForce:
         if failed := _outcome(res, "Mate_force align", ctx, t0, pose_estimate=estimate):
             return failed
         ctx.pose_estimate = estimate
+        ctx.logs[EXPLORED_LOG] = estimate
         refs = tuple(e.input_ref or "" for e in found.estimates)
         message = (
             f"exploratory: {len(refs)} probes, spread {found.spread_m * 1e3:.2f} mm, "

@@ -37,6 +37,7 @@ from typing import Any
 import numpy as np
 
 from nesytamp.allocator import fix_mmap_threshold
+from nesytamp.execution.exploration import ExplorationTrust
 from nesytamp.execution.primitive import TaskContext
 from nesytamp.execution.primitives import PrimitiveConfig, make_primitives
 from nesytamp.experiments.grading import GradingHook
@@ -201,6 +202,8 @@ class ClosedLoopRun:
         self.flow_perception = self.sensing.perception(self.perception, self.domain)
         self.buffer = SampleBuffer(self.out / "buffer.sqlite", model_kinds(self.domain.neural()))
         self.mode = learning_mode(config.mode)
+        if self.mode.trust_exploration:
+            self.flow_perception = ExplorationTrust(self.flow_perception, self.domain)
         self.updater = None
         if config.learning:
             replay = make_replay(self.mode, self.buffer, self.store, config.pretrained, config.seed)

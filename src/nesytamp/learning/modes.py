@@ -9,7 +9,8 @@ mode           rules           gate   replay  anchor  exploratory Mate_force
 paper          paper           off    off     off     off (the paper's loop)
 geometric      geometric       off    off     off     off (ablation: one mechanism)
 probabilistic  probabilistic   off    off     off     off (ablation: one mechanism)
-improved       improved        on     on      300     after 2 failed alignments of a task
+improved       improved        on     on      300     after 2 failed alignments of a task,
+                                                      then its consensus is trusted
 =============  ==============  =====  ======  ======  ========================================
 
 What the harness passes in (``rule_options``): the run's ``SensorStore`` (the geometric rules
@@ -44,7 +45,9 @@ class LearningMode:
     switches Mate_force to the exploratory program after k failed alignments (0 = off);
     ``anchor_per_model`` > 0: reject a candidate classifier that loses more than
     ``anchor_tolerance_points`` of the pretrained version's accuracy on that many nominal
-    pretraining samples per model (``learning.anchor``; 0 = no anchor)."""
+    pretraining samples per model (``learning.anchor``; 0 = no anchor);
+    ``trust_exploration``: after an exploratory Mate_force, Insert's vision preconditions take
+    the belief and force verifies the Insert (``execution.exploration.ExplorationTrust``)."""
 
     name: str
     rules: str
@@ -56,6 +59,7 @@ class LearningMode:
     replay_pretrain: int = 75
     anchor_per_model: int = 0
     anchor_tolerance_points: float = 1.0
+    trust_exploration: bool = False
 
 
 MODES: dict[str, LearningMode] = {
@@ -77,6 +81,7 @@ MODES: dict[str, LearningMode] = {
             "geometry + probabilistic blame + explained pose correction + abstention, "
             "validation gate, replay, nominal anchor, exploratory fallback",
             anchor_per_model=300,
+            trust_exploration=True,
         ),
     )
 }
