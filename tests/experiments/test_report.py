@@ -82,6 +82,18 @@ def test_report_reuses_its_film_and_compares_runs(reported: Path, tiny_run: Path
     assert md.count("## Run ") == 2
 
 
+def test_runs_with_the_same_name_are_named_by_their_path_below_the_common_directory(
+    tiny_run: Path, tmp_path: Path
+):
+    import shutil
+
+    a, b = tmp_path / "lighting" / "paper" / "seed0", tmp_path / "camera" / "paper" / "seed0"
+    for d in (a, b):
+        shutil.copytree(tiny_run, d)
+    md = write_report([a, b], out=tmp_path / "out", episode=False).markdown.read_text()
+    assert "|  | lighting/paper/seed0 | camera/paper/seed0 |" in md
+
+
 def test_tasks_until_full_sus_counts_the_tasks_before_the_first_perfect_iteration():
     rows = [{"tasks": 5, "sus": 0.8}, {"tasks": 7, "sus": 1.0}, {"tasks": 3, "sus": 1.0}]
     assert tasks_until_full_sus(rows) == 5

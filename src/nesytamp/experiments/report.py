@@ -539,9 +539,12 @@ def write_report(
         raise ValueError("give at least one run directory")
     runs = [RunResults.load(d) for d in run_dirs]
     labels = [r.label for r in runs]
-    if len(set(labels)) != len(labels):  # two runs from different batches, same key
+    if len(set(labels)) != len(labels):  # runs from different batches (or none), same key
+        # Name each by its path below the runs' common directory (all_then_nominal/paper/seed0).
+        common = default_out([r.path for r in runs])
         for r in runs:
-            r.complete = {**(r.complete or {}), "key": str(r.path)}
+            rel = Path(r.path).resolve().relative_to(common)
+            r.complete = {**(r.complete or {}), "key": str(rel) if rel.parts else str(r.path)}
     out = Path(out) if out is not None else default_out([r.path for r in runs])
     out.mkdir(parents=True, exist_ok=True)
     blocks: list[Block] = []
