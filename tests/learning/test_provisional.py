@@ -116,3 +116,43 @@ def test_inconsistent_force_withholds_and_success_is_not_provisional(store) -> N
     assert not [s for s in c.samples if s.source_rule.startswith("geometric.provisional")]
     off = BackwardFlow(DOMAIN, "improved", capture_tolerance_m=TOL, store=store, provisional=False)
     assert off.process(deadlock(store)[0]).samples == ()
+
+
+def test_nothing_sensed_before_a_turn_of_the_screw_is_labelled_by_what_came_after(store) -> None:
+    """A Disassemble whose effect was not confirmed may still have loosened the screw 6 mm up
+    its thread: a force consensus found after it (head 6 mm higher) must not label the vision
+    pose sensed before it (the twin's improved-mode run had 3 such labels, 6 mm off in z)."""
+    from nesytamp.learning.disagreement import since_last_turn, turned_after
+
+    b = TraceBuilder(DOMAIN, "moved")
+    before = PoseEstimate((0.1001, 0.2000, HEAD_Z, 0.1), Modality.VISION, "v@0", "vis/0")
+    b.plan("Mate_vision", "Insert", "Disassemble")
+    b.step("Mate_vision", {}, pose=before)
+    b.step("Insert", {}, pose=before, effect={"socketed": pv("socketed", 0.9, "ins/0")})
+    b.step("Disassemble", {}, effect={"disassembled": pv("disassembled", 0.2, "uns/0")})
+    risen = HEAD_Z + 0.006
+    for k in range(2):  # two force estimates after the turn agree: a consensus, 6 mm higher
+        force = PoseEstimate((0.1000, 0.2001, risen, 0.1), Modality.FORCE, "f@0", f"ft/{k}")
+        b.plan("Mate_force", "Insert", "Disassemble")
+        b.step("Mate_force", {}, pose=force)
+        ref = geo_cases.rgbd(store, hover(force.pose))
+        pre = {
+            "above_screw": pv("above_screw", 0.02, ref),
+            "target_aim": pv("target_aim", 0.4, ref),
+        }
+        b.step("Insert", pre, pose=force, precondition_failed=("above_screw",))
+    trace = replace(b.build(TaskStatus.FAILED, None), replans=10)
+    assert turned_after(trace, 0) == 2 and turned_after(trace, 2) is None
+    assert turned_after(trace, 0, until=2) is None
+    assert [s.index for s in since_last_turn(trace).steps] == [3, 4, 5, 6]
+    c = BackwardFlow(DOMAIN, "improved", capture_tolerance_m=TOL, store=store).process(trace)
+    poses = [s for s in c.samples if s.source_rule == PROVISIONAL_POSE_RULE]
+    assert poses == []  # vis/0 was sensed before the turn; nothing after it is a vision pose
+    preds = [s for s in c.samples if s.source_rule == PROVISIONAL_PREDICATE_RULE]
+    assert preds and all(s.input_ref != "vis/0" for s in preds)
+    # Without the turn the same consensus labels vis/0 with the risen head: the error fixed.
+    steps = tuple(s for s in trace.steps if s.primitive != "Disassemble")
+    unturned = replace(trace, steps=tuple(replace(s, index=i) for i, s in enumerate(steps)))
+    c = BackwardFlow(DOMAIN, "improved", capture_tolerance_m=TOL, store=store).process(unturned)
+    (pose,) = [s for s in c.samples if s.source_rule == PROVISIONAL_POSE_RULE]
+    assert pose.input_ref == "vis/0" and pose.label[2] == pytest.approx(risen)

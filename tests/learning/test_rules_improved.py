@@ -148,3 +148,38 @@ def test_same_traces_give_the_same_corrections(store) -> None:
     first = [one.process(t) for t in traces]
     assert [two.process(t) for t in traces] == first
     assert one.rule_set.model.to_dict() == two.rule_set.model.to_dict()
+
+
+def test_an_estimate_sensed_before_an_unconfirmed_turn_of_the_screw_is_withheld(store) -> None:
+    """A Disassemble after the first Insert whose effect was not confirmed may have moved the
+    screw: the vision estimate sensed before it is not labelled by the later verified axis."""
+    from nesytamp.execution.primitive import OutcomeStatus, PrimitiveOutcome
+    from nesytamp.trace import EffectCheck, StepKind, StepRecord
+
+    trace, refs = worked_case(DOMAIN, store)
+    c = flow(store).process(trace)
+    assert refs["vision"] in {s.input_ref for s in c.samples if s.source_rule == POSE_RULE}
+    first_insert = trace.steps[2]
+    check = EffectCheck(
+        DOMAIN.verified_expectations("Disassemble"),
+        {"disassembled": geo_cases.pv("disassembled", 0.2, "uns/0")},
+        False,
+    )
+    turn = StepRecord(
+        index=3,
+        primitive="Disassemble",
+        kind=StepKind.EXECUTED,
+        state_before=first_insert.state_before,
+        preconditions={},
+        plan=first_insert.plan,
+        plan_index=3,
+        replans_before=0,
+        outcome=PrimitiveOutcome(OutcomeStatus.DONE),
+        effect_check=check,
+    )
+    steps = (*trace.steps[:3], turn, *trace.steps[3:])
+    turned = replace(trace, steps=tuple(replace(s, index=i) for i, s in enumerate(steps)))
+    c = flow(store).process(turned)
+    assert refs["vision"] not in {s.input_ref for s in c.samples if s.source_rule == POSE_RULE}
+    (withheld,) = [d for d in c.decisions if d.rule == POSE_RULE and d.verdict is Verdict.WITHHELD]
+    assert "Disassemble #3 turned the screw" in withheld.reason

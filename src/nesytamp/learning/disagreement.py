@@ -54,7 +54,7 @@ spread that large means at least one of them would have missed), ``disagree_tol_
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any, Protocol
 
 import numpy as np
@@ -64,6 +64,7 @@ from nesytamp.values import Modality, PoseEstimate
 
 POSE_PRODUCERS = ("Mate_vision", "Mate_force")
 VERIFYING_PRIMITIVE = "Insert"  # its verified effect (socketed) confirms the pose it aligned to
+TURNING_PRIMITIVE = "Disassemble"  # turns the screw: it may move up its thread
 
 
 class RecordStore(Protocol):
@@ -99,6 +100,48 @@ def planar(a: PoseEstimate | tuple[float, ...], b: PoseEstimate | tuple[float, .
     pa = a.pose if isinstance(a, PoseEstimate) else a
     pb = b.pose if isinstance(b, PoseEstimate) else b
     return math.hypot(pa[0] - pb[0], pa[1] - pb[1])
+
+
+def turned_after(trace: Trace, index: int, until: int | None = None) -> int | None:
+    """The first executed Disassemble after step ``index`` (and before step ``until``), or None.
+
+    Turning the screw may move it. A Disassemble that loosened the screw although its effect
+    was not confirmed (the screw rose 6 mm up its thread, ``disassembled`` read false, the flow
+    replanned) leaves every pose sensed before it describing a head that is no longer there:
+    on the twin, 3 force-consensus labels of a 300-task improved-mode run were 6 mm off in z so.
+    A pose or a verified axis found after such a turn must not label what was sensed before."""
+    for s in trace.steps:
+        if s.index <= index:
+            continue
+        if until is not None and s.index >= until:
+            break
+        if s.primitive == TURNING_PRIMITIVE and s.kind is StepKind.EXECUTED:
+            return s.index
+    return None
+
+
+def verified_state_start(trace: Trace) -> int | None:
+    """The step a successful trace's verified axis holds back to: ``turned_after`` bound of the
+    verifying Insert (the last confirmed Insert; else the last executed Disassemble), None if
+    the trace has neither."""
+    verify = verifying_step(trace)
+    if verify is not None:
+        return verify.index
+    turns = [s.index for s in trace.steps if s.primitive == TURNING_PRIMITIVE]
+    return turns[-1] if turns else None
+
+
+def since_last_turn(trace: Trace) -> Trace:
+    """``trace`` with only the steps after its last executed Disassemble (all of them if none
+    ran): what still describes the screw as the task ended (see ``turned_after``)."""
+    turns = [
+        s.index
+        for s in trace.steps
+        if s.primitive == TURNING_PRIMITIVE and s.kind is StepKind.EXECUTED
+    ]
+    if not turns:
+        return trace
+    return replace(trace, steps=tuple(s for s in trace.steps if s.index > turns[-1]))
 
 
 def mate_estimates(trace: Trace) -> list[tuple[StepRecord, PoseEstimate]]:

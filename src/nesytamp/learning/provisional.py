@@ -18,6 +18,10 @@ Under tool wear the force estimates are in the believed-TCP frame (the touches a
 worn socket), like the verified axis of ``rules_geometric``. Inconsistent force (e.g. under
 raised F/T noise) gives no axis and no label.
 
+Only the steps after the task's last executed Disassemble count (``since_last_turn``): a
+Disassemble whose effect was not confirmed may still have loosened the screw and moved it up
+its thread, so a consensus found after it does not describe what was sensed before it.
+
 Rules (only for a task that FAILED, i.e. reached n_th; a successful task has its verified axis):
 
 - ``geometric.provisional_predicate`` — the vision preconditions of the failed steps, judged by
@@ -39,7 +43,7 @@ import numpy as np
 
 from nesytamp.domain import Domain
 from nesytamp.learning.backward import RuleDecision, Verdict
-from nesytamp.learning.disagreement import mate_estimates
+from nesytamp.learning.disagreement import mate_estimates, since_last_turn
 from nesytamp.learning.rules_geometric import (
     GeometryConfig,
     MetaStore,
@@ -131,6 +135,8 @@ def provisional_labels(
     if trace.status is not TaskStatus.FAILED:
         reason = f"task ended {trace.status}: provisional labels come from failed tasks only"
         return [RuleDecision(r, Verdict.NOT_APPLICABLE, reason) for r in rules], []
+    # Only what was sensed after the last turn of the screw describes the same screw state.
+    trace = since_last_turn(trace)
     axis, figures = provisional_axis(trace, cfg)
     if axis is None:
         reason = (

@@ -87,6 +87,8 @@ from nesytamp.learning.disagreement import (
     is_final,
     mate_estimates,
     planar,
+    turned_after,
+    verified_state_start,
 )
 from nesytamp.learning.samples import Sample, pose_model
 from nesytamp.perception.datagen import ABOVE_MAX_M, ABOVE_MIN_M, ABOVE_RADIUS_M
@@ -447,14 +449,23 @@ def pose_labels(
     label = axis_pose(trace, axis)
     samples: list[Sample] = []
     no_input: list[int] = []
+    moved: list[int] = []
+    until = verified_state_start(trace)
     for step, est in mate_estimates(trace):
         if is_final(est, trace.final_pose):
+            continue
+        if turned_after(trace, step.index, until) is not None:
+            moved.append(step.index)  # sensed before a turn of the screw: it may have moved
             continue
         if est.input_ref is None:
             no_input.append(step.index)
             continue
         samples.append(pose_sample(trace, step, est, label, rule, axis))
-    details = {"axis_source": axis.source, "estimates_without_input": no_input}
+    details = {
+        "axis_source": axis.source,
+        "estimates_without_input": no_input,
+        "estimates_before_a_turn": moved,
+    }
     if not samples:
         reason = "no earlier pose estimate with a stored input"
         return RuleDecision(rule, Verdict.NOT_APPLICABLE, reason, details=details), []

@@ -60,7 +60,15 @@ from nesytamp.learning.backward import (
     admits_paper,
     register_rule_set,
 )
-from nesytamp.learning.disagreement import TrustConfig, assess, is_final, mate_estimates, planar
+from nesytamp.learning.disagreement import (
+    TrustConfig,
+    assess,
+    is_final,
+    mate_estimates,
+    planar,
+    turned_after,
+    verified_state_start,
+)
 from nesytamp.learning.provisional import ProvisionalConfig, provisional_labels
 from nesytamp.learning.rules_geometric import (
     PREDICATE_RULE,
@@ -106,8 +114,17 @@ def explained_pose_labels(
     decisions: list[RuleDecision] = []
     samples: list[Sample] = []
     limit = tolerance_m + axis.lateral_uncertainty_m
+    until = verified_state_start(trace)
     for step, est in mate_estimates(trace):
         if is_final(est, trace.final_pose):
+            continue
+        turn = turned_after(trace, step.index, until)
+        if turn is not None:
+            reason = (
+                f"Disassemble #{turn} turned the screw after the estimate of #{step.index} was "
+                "sensed: the screw may have moved since"
+            )
+            decisions.append(RuleDecision(rule, Verdict.WITHHELD, reason, step.index))
             continue
         offset = planar(est, label)
         failed_inserts = [
