@@ -158,6 +158,7 @@ def test_lineage_is_registered_and_written_with_consumption(tmp_path: Path) -> N
     assert lineage["rule_mix"] == {"paper.flip_lowest_confidence": 3, "x.other": 1}
     assert lineage["gate"] == {
         "enabled": False,
+        "anchor": False,
         "accepted": True,
         "reason": lineage["gate"]["reason"],
     }
