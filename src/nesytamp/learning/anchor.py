@@ -28,7 +28,6 @@ truth; the task loop and the backward flow never read it.
 
 from __future__ import annotations
 
-import json
 import threading
 from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass
@@ -37,7 +36,7 @@ from typing import Any
 
 import numpy as np
 
-from nesytamp.learning.replay import ReplayError, Store, copy_inputs, seed_sequence
+from nesytamp.learning.replay import ReplayError, Store, copy_inputs, pretrain_slice
 from nesytamp.learning.samples import Sample
 
 ANCHOR_RULE = "anchor.pretrain"
@@ -70,35 +69,13 @@ def anchor_slice(
     replay slice's refs); fewer if fewer remain."""
     if isinstance(per_model, bool) or not isinstance(per_model, int) or per_model < 1:
         raise AnchorError(f"anchor: per_model must be an int >= 1, got {per_model!r}")
-    path = Path(pretrain_dir) / "data" / "labels.jsonl"
-    if not path.is_file():
-        raise AnchorError(f"anchor: no pretraining labels at {path}")
-    rows = [json.loads(line) for line in path.read_text().splitlines() if line.strip()]
-    skip = set(exclude)
-    out: dict[str, list[Sample]] = {}
-    for model in sorted(set(models)):
-        mine = [
-            r
-            for r in rows
-            if r.get("split") == split and model in r.get("labels", {}) and r["ref"] not in skip
-        ]
-        if not mine:
-            raise AnchorError(f"anchor: {path} has no {split!r} rows labelling {model!r}")
-        # A stream of its own (salted): the replay slice draws from the same rows.
-        rng = np.random.default_rng(seed_sequence(seed, "anchor/" + model))
-        pick = sorted(rng.choice(len(mine), size=min(per_model, len(mine)), replace=False))
-        out[model] = [
-            Sample(
-                model=model,
-                input_ref=mine[i]["ref"],
-                label=tuple(mine[i]["labels"][model]),
-                source_rule=ANCHOR_RULE,
-                task_id=f"pretrain/{mine[i]['job']}/{mine[i]['task_index']}",
-                meta={"split": split},
-            )
-            for i in pick
-        ]
-    return out
+    try:
+        # A stream of its own ("anchor/"): the replay slice draws from the same rows.
+        return pretrain_slice(
+            pretrain_dir, models, per_model, seed, split, exclude, ANCHOR_RULE, "anchor/"
+        )
+    except ReplayError as exc:
+        raise AnchorError(str(exc).replace("replay:", "anchor:", 1)) from exc
 
 
 class NominalAnchor:

@@ -64,29 +64,39 @@ def pretrain_slice(
     per_model: int,
     seed: int = 0,
     split: str = "train",
+    exclude: Iterable[str] = (),
+    rule: str = PRETRAIN_RULE,
+    stream: str = "",
 ) -> dict[str, list[Sample]]:
     """``per_model`` samples of each model drawn (seeded, without replacement) from the
-    ``split`` rows of a pretraining run's ``data/labels.jsonl`` (``perception.pretrain``);
-    fewer if the run has fewer. Inputs are refs into that run's ``data/sensors.sqlite``."""
+    ``split`` rows of a pretraining run's ``data/labels.jsonl`` (``perception.pretrain``),
+    leaving out the inputs in ``exclude``; fewer if the run has fewer. Inputs are refs into
+    that run's ``data/sensors.sqlite``. ``rule`` is the samples' ``source_rule``; ``stream``
+    salts the draw (the nominal anchor draws its own slice, ``learning.anchor``)."""
     if per_model < 0:
         raise ReplayError(f"replay: per_model must be >= 0, got {per_model}")
     path = Path(pretrain_dir) / "data" / "labels.jsonl"
     if not path.is_file():
         raise ReplayError(f"replay: no pretraining labels at {path}")
     rows = [json.loads(line) for line in path.read_text().splitlines() if line.strip()]
+    skip = set(exclude)
     out: dict[str, list[Sample]] = {}
     for model in sorted(set(models)):
-        mine = [r for r in rows if r.get("split") == split and model in r.get("labels", {})]
+        mine = [
+            r
+            for r in rows
+            if r.get("split") == split and model in r.get("labels", {}) and r["ref"] not in skip
+        ]
         if not mine:
             raise ReplayError(f"replay: {path} has no {split!r} rows labelling {model!r}")
-        rng = np.random.default_rng(seed_sequence(seed, model))
+        rng = np.random.default_rng(seed_sequence(seed, stream + model))
         pick = sorted(rng.choice(len(mine), size=min(per_model, len(mine)), replace=False))
         out[model] = [
             Sample(
                 model=model,
                 input_ref=mine[i]["ref"],
                 label=tuple(mine[i]["labels"][model]),
-                source_rule=PRETRAIN_RULE,
+                source_rule=rule,
                 task_id=f"pretrain/{mine[i]['job']}/{mine[i]['task_index']}",
                 meta={"split": split},
             )
