@@ -10,7 +10,7 @@ export PYOPENGL_PLATFORM ?= egl
 # Ray: no usage stats, no dashboard, nothing leaves loopback.
 export RAY_USAGE_STATS_ENABLED := 0
 
-.PHONY: run compare test lint format bench reliability venv clean chromium
+.PHONY: run compare test lint format bench reliability venv clean chromium shipped-models
 
 $(STAMP): pyproject.toml constraints.txt
 	test -d $(VENV) || $(PY) -m venv $(VENV)
@@ -21,12 +21,13 @@ $(STAMP): pyproject.toml constraints.txt
 
 venv: $(STAMP)
 
-# The main job: pretrain perception on the twin if runs/pretrain has no models (~4 min), then the
-# paper's closed-loop experiment on the calibrated default scenario ("all") until its four
-# iterations (0 on the pretrained models, then each update), and the report. Updates start at
-# 25 new samples, not the paper's 75, so that the four iterations fit in 15 min with install
-# and pretraining (~250 tasks at ~1.4 s); at 75 they take ~550 tasks (docs/experiments.md:
-# `nesytamp experiment --max-tasks 700`).
+# The main job: the paper's closed-loop experiment on the calibrated default scenario ("all")
+# until its four iterations (0 on the pretrained models, then each update), and the report.
+# The pretrained models are the ones shipped in the package (what `nesytamp pretrain` makes,
+# to the bit; `make shipped-models` re-makes them), installed into runs/pretrain when it has
+# none. Updates start at 25 new samples, not the paper's 75, so that the four iterations fit
+# the 15 min budget with the install (~250 tasks); at 75 they take ~550 tasks
+# (docs/experiments.md: `nesytamp experiment --max-tasks 700`).
 run: $(STAMP)
 	$(BIN)/nesytamp plan
 	$(BIN)/nesytamp experiment --threshold 25 --max-tasks 400 --out runs/experiment
@@ -38,6 +39,17 @@ run: $(STAMP)
 compare: $(STAMP)
 	$(BIN)/nesytamp experiment --scenario all_then_nominal,both_disturbed \
 		--ablations paper,improved --workers 2 --out runs/compare
+
+# Re-make the shipped pretrained models (after a change to a model spec, the pretraining data
+# or its training; a test fails until then): pretrain from scratch with seed 0 (~5-11 min),
+# then copy the models, their report and the run's manifest into the package.
+SHIPPED := src/nesytamp/perception/pretrained
+shipped-models: $(STAMP)
+	rm -rf runs/pretrain-shipped
+	$(BIN)/nesytamp pretrain --out runs/pretrain-shipped --seed 0
+	rm -rf $(SHIPPED) && mkdir -p $(SHIPPED)
+	cp -r runs/pretrain-shipped/models runs/pretrain-shipped/report.json $(SHIPPED)/
+	cp runs/pretrain-shipped/data/manifest.json $(SHIPPED)/
 
 # Headless Chromium (Debian's package) checks the HTML report in tests/experiments; installed
 # once, only when missing (needs root and the Debian mirrors, as in CI).

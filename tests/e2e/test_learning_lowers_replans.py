@@ -2,8 +2,8 @@
 
 The loop runs a dozen tasks under a vision bias it cannot see coming (the wrist camera displaced
 2.1 mm / 1.05° from the first task, as the default scenario has it from task 15), with the
-models of a real pretraining with the default vision data and less contact data (the
-session's ``small_pretrained``), in the paper's mode. The backward flow turns those tasks into
+shipped pretrained models (the session's ``pretrained``: a full seed-0 pretraining), in the
+paper's mode. The backward flow turns those tasks into
 samples (the paper's cross-modal rule: the force pose that finally worked labels the frames vision
 estimated from); one update of vision_pose on them is made; the same tasks (same seed, same
 twin, same disturbances) then run again on the updated model. Nothing here reads the oracles.
@@ -69,8 +69,8 @@ def _nbar(run: ClosedLoopRun) -> float:
 
 
 @pytest.mark.slow
-def test_one_update_lowers_mean_replans(small_pretrained: Path, tmp_path: Path) -> None:
-    before = _run(small_pretrained, tmp_path / "before", learning=True)
+def test_one_update_lowers_mean_replans(pretrained: Path, tmp_path: Path) -> None:
+    before = _run(pretrained, tmp_path / "before", learning=True)
     counts = {m: before.buffer.count_pending(m) for m in UPDATED}
     assert min(counts.values()) >= 5, f"too few samples from {TASKS} tasks: {counts}"
     for model in UPDATED:

@@ -3,8 +3,8 @@ success, with a message naming the cause.
 
 Each case runs one task of the twin (``coarse`` scenario: the pack off its drawing) through the
 real forward flow — planner, the five primitives, neural perception from the pretrained models
-in ``runs/pretrain/models`` (copied; the family is skipped, with the reason, when there are
-none) — with one fault of ``nesytamp.sim.faults`` struck at a seeded random moment:
+in ``runs/pretrain/models``, else the models shipped in the package (copied) — with one fault
+of ``nesytamp.sim.faults`` struck at a seeded random moment:
 
 - ``seized_screw``: breakaway torque 11-14.5 N·m, above Disassemble's 10 N·m tool limit;
 - ``cam_out``: the socket loses its grip after 0.5-5 turns of unscrewing;
@@ -32,9 +32,12 @@ from typing import Any
 import numpy as np
 
 import nesytamp.sim  # noqa: F401  (chooses the GL platform before mujoco is imported)
+from nesytamp.perception.shipped import SHIPPED_DIR
 from tests.reliability.common import FamilyResult, describe_exception
 
-PRETRAINED = Path(__file__).resolve().parents[2] / "runs" / "pretrain" / "models"
+_LOCAL = Path(__file__).resolve().parents[2] / "runs" / "pretrain" / "models"
+# This checkout's own pretraining if it has one, else the models shipped in the package.
+PRETRAINED = _LOCAL if _LOCAL.is_dir() else SHIPPED_DIR / "models"
 KINDS = ("seized_screw", "cam_out", "ft_dropout", "camera_dropout", "sudden_contact")
 CAUSE = {
     "seized_screw": "seized",

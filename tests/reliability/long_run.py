@@ -38,10 +38,10 @@ above the growth limit, fewer tasks recorded than run, a task record missing fro
 ``tasks.jsonl``, a lost sample or a failed integrity check (unsafe / lost).
 
 Environment: ``NESYTAMP_LONG_RUN_TASKS`` (size override), ``NESYTAMP_LONG_RUN_PRETRAINED``
-(a pretraining output directory with ``models/``; default ``runs/pretrain``, else a small
-pretraining made here), ``NESYTAMP_LONG_RUN_OUT`` (keep the run there; default a temporary
-directory, removed), ``NESYTAMP_LONG_RUN_LOG`` (progress lines: tasks done, RSS, updates),
-``NESYTAMP_LONG_RUN_MODE`` (learning mode, default ``improved``).
+(a pretraining output directory with ``models/``; default ``runs/pretrain``, else the shipped
+models with their data regenerated here), ``NESYTAMP_LONG_RUN_OUT`` (keep the run there;
+default a temporary directory, removed), ``NESYTAMP_LONG_RUN_LOG`` (progress lines: tasks
+done, RSS, updates), ``NESYTAMP_LONG_RUN_MODE`` (learning mode, default ``improved``).
 """
 
 from __future__ import annotations
@@ -121,14 +121,16 @@ def _pretrained(pretrained: Path | None, tmp: Path, note: list[str]) -> Path:
     if pretrained is not None:
         note.append(f"pretrained models from {pretrained}")
         return pretrained
-    from nesytamp.perception.pretrain import PretrainConfig, pretrain
+    from nesytamp.perception.pretrain import PretrainConfig, regenerate_data
+    from nesytamp.perception.shipped import install_shipped
 
     out = tmp / "pretrain"
-    cfg = PretrainConfig(
-        n_vision=1500, n_probe=40, n_insert=60, n_unscrew=15, n_vision_mount=600, workers=2
+    install_shipped(out)
+    match = regenerate_data(out, PretrainConfig(), seed=0)  # the improved mode replays it
+    note.append(
+        "pretrained models: the shipped set, with its data regenerated "
+        + ("(hashes match)" if all(match.values()) else f"(hash differs for {match})")
     )
-    pretrain(out, cfg, seed=0, overwrite=True)
-    note.append("pretrained models from a small pretraining made for the run")
     return out
 
 

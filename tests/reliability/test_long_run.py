@@ -16,7 +16,7 @@ def test_rss_is_read_from_proc_and_the_slope_is_per_1000_tasks() -> None:
 
 
 @pytest.mark.slow
-def test_a_short_run_learns_and_loses_no_sample(small_pretrained: Path, tmp_path: Path) -> None:
+def test_a_short_run_learns_and_loses_no_sample(pretrained: Path, tmp_path: Path) -> None:
     # The session's real pretraining (shared with the forward-flow faults test); threshold 3
     # and the paper's worked case (camera_up: each task replans once, giving a cross-modal
     # sample) so that updates run within the few tasks. (Under `all` the first 15 tasks have
@@ -25,7 +25,7 @@ def test_a_short_run_learns_and_loses_no_sample(small_pretrained: Path, tmp_path
     result = long_run.long_run_family(
         4,
         seed=0,
-        pretrained=small_pretrained,
+        pretrained=pretrained,
         out=tmp_path / "run",
         log=log,
         threshold=3,

@@ -106,12 +106,13 @@ def run_specs(
 ) -> list[RunOutcome]:
     """Pretrain if needed, run ``specs``, print the outcome table; Exit(1) if any failed."""
     from nesytamp.experiments.batch import BatchError, format_outcomes, run_batch
-    from nesytamp.experiments.commands import ensure_pretrained
+    from nesytamp.experiments.commands import ensure_pretrained, needs_pretraining_data
 
     if workers is not None and workers < 1:
         raise fail(f"--workers must be >= 1, got {workers}")
     for pre in sorted({s.config.pretrained for s in specs}):
-        ensure_pretrained(Path(pre), specs[0].config.seed, console)
+        data = any(needs_pretraining_data(s.config) for s in specs if s.config.pretrained == pre)
+        ensure_pretrained(Path(pre), specs[0].config.seed, console, data)
     where = (
         f"on the Ray cluster at {ray_address}"
         if ray_address

@@ -15,13 +15,60 @@ from nesytamp.experiments.metrics import IterationRow, format_table
 from nesytamp.trace import StepKind, Trace, trace_from_dict
 
 
-def ensure_pretrained(path: Path, seed: int, console: Console) -> None:
-    """Pretrain the perception models into ``path`` unless a registry is already there."""
-    if (path / "models").is_dir():
+def needs_pretraining_data(config: RunConfig) -> bool:
+    """Whether a run reads the pretraining *data* as well as its models: replay and the nominal
+    anchor draw from it, the return-to-nominal measurement tests on its held-out split."""
+    from nesytamp.learning.modes import learning_mode
+
+    mode = learning_mode(config.mode)
+    learning = config.learning and (mode.replay or mode.anchor_per_model > 0)
+    return learning or config.return_nominal > 0
+
+
+def ensure_pretrained(path: Path, seed: int, console: Console, needs_data: bool = False) -> None:
+    """Make ``path`` a pretraining directory with models (and data, if ``needs_data``).
+
+    In order: a registry already at ``path/models`` is used as it is; for the shipped seed,
+    the models shipped with the package are installed (``perception.shipped``: what
+    ``nesytamp pretrain`` makes, to the bit, in seconds instead of minutes) and, if the run
+    needs the data, it is regenerated beside them; otherwise everything is pretrained."""
+    from nesytamp.perception.pretrain import PretrainConfig, pretrain, regenerate_data
+    from nesytamp.perception.shipped import (
+        SHIPPED_DIR,
+        install_shipped,
+        shipped_available,
+        shipped_seed,
+    )
+
+    has_models = (path / "models").is_dir()
+    has_data = (path / "data" / "labels.jsonl").is_file()
+    if has_models and (has_data or not needs_data):
         console.print(f"pretrained models: {path / 'models'}")
         return
-    from nesytamp.perception.pretrain import PretrainConfig, pretrain
-
+    if not has_models and shipped_available() and shipped_seed() == seed:
+        install_shipped(path)
+        console.print(
+            f"pretrained models: installed the shipped set (seed {seed}, {SHIPPED_DIR}) "
+            f"into {path / 'models'}; `nesytamp pretrain` re-makes them"
+        )
+        has_models = True
+    if has_models and needs_data and not has_data:
+        console.print(f"no pretraining data at {path / 'data'}: regenerating it (seed {seed}) ...")
+        t0 = time.perf_counter()
+        match = regenerate_data(path, PretrainConfig(), seed)
+        differ = sorted(n for n, ok in match.items() if not ok)
+        console.print(
+            f"pretraining data regenerated in {time.perf_counter() - t0:.0f} s; "
+            + (
+                "every model's train split hashes to its card"
+                if not differ
+                else f"the train split of {differ} differs from what they were trained on "
+                "(a different renderer or physics build): a fresh draw of the same data"
+            )
+        )
+        return
+    if has_models:
+        return
     console.print(f"no pretrained models at {path}: pretraining (seed {seed}) ...")
     t0 = time.perf_counter()
     result = pretrain(path, PretrainConfig(), seed=seed, overwrite=True)
@@ -82,7 +129,7 @@ def run_task(config: RunConfig, out: Path, task_index: int, console: Console) ->
 def run_experiment(config: RunConfig, out: Path, console: Console) -> list[IterationRow]:
     """The paper's protocol: tasks with continual learning until ``config.iterations``
     iterations, a rich progress bar, and Table IV beside the paper's."""
-    ensure_pretrained(Path(config.pretrained), config.seed, console)
+    ensure_pretrained(Path(config.pretrained), config.seed, console, needs_pretraining_data(config))
     run = ClosedLoopRun(config, out, overwrite=True)
     t0 = time.perf_counter()
     with Progress(

@@ -503,6 +503,56 @@ def generate_data(
     return rows, time.perf_counter() - t0
 
 
+def regenerate_data(
+    out: Path | str,
+    cfg: PretrainConfig,
+    seed: int,
+    progress: Callable[[str, int], None] | None = None,
+) -> dict[str, bool]:
+    """Generate the pretraining data of ``(cfg, seed)`` into ``out/data`` for the models already
+    served from ``out/models`` (an installed shipped set, ``perception.shipped``), with no
+    training. Returns, per model, whether its train split hashes to the served card's
+    ``training_data_hash``: True for every model when the twin renders and simulates as it did
+    when the models were trained (the data is then the very data they were trained on).
+
+    The data is built in ``out/.data-partial`` and renamed to ``out/data`` when complete, so an
+    interrupted run leaves no half-written data where a run would read it."""
+    out = Path(out)
+    data_dir, partial = out / "data", out / ".data-partial"
+    if data_dir.exists():
+        raise PretrainError(f"{data_dir} exists: not regenerating over it")
+    registry = ModelRegistry(out / "models")
+    versions = {n: registry.current_version(n) for n in sorted(MODEL_SPECS)}
+    missing = sorted(n for n, v in versions.items() if v is None)
+    if missing:
+        raise PretrainError(f"{out / 'models'}: no served version of {missing}")
+    shutil.rmtree(partial, ignore_errors=True)
+    t0 = time.perf_counter()
+    rows, t_data = generate_data(partial, cfg, seed, progress=progress)
+    match = {}
+    with SensorStore(partial / "sensors.sqlite") as store:
+        for name, version in versions.items():
+            data = _dataset(name, model_rows(name, rows, "train"), store)
+            want = registry.card(name, version).training_data_hash
+            match[name] = data is not None and data.digest() == want
+    counts: dict[str, dict[str, int]] = {}
+    for row in rows:
+        c = counts.setdefault(row["kind"], {"train": 0, "test": 0})
+        c[row["split"]] += 1
+    manifest = {
+        "seed": seed,
+        "config": jsonable(asdict(cfg)),
+        "counts": counts,
+        "seconds": {"data": t_data, "train": 0.0, "total": time.perf_counter() - t0},
+        "code_version": code_version(),
+        "versions": versions,
+        "regenerated_for_models": match,
+    }
+    (partial / "manifest.json").write_text(json.dumps(manifest, indent=2, sort_keys=True))
+    os.replace(partial, data_dir)
+    return match
+
+
 def pretrain(
     out: Path | str,
     cfg: PretrainConfig,
