@@ -16,8 +16,8 @@ from nesytamp.values import Modality, PoseEstimate
 
 
 class OracleVision:
-    def __init__(self, oracle, bias_m=(0.0, 0.0)):
-        self.oracle, self.bias = oracle, bias_m
+    def __init__(self, oracle, bias_m=(0.0, 0.0), bias_z_m=0.0):
+        self.oracle, self.bias, self.bias_z = oracle, bias_m, bias_z_m
 
     def evaluate(self, predicate, ctx):
         return None
@@ -25,7 +25,9 @@ class OracleVision:
     def estimate_pose_vision(self, frame, ctx):
         assert frame.rgb.shape[2] == 3 and frame.depth.shape == frame.rgb.shape[:2]
         x, y, z, t = self.oracle.screw_pose(ctx.task.screw_id)
-        return PoseEstimate((x + self.bias[0], y + self.bias[1], z, t), Modality.VISION)
+        return PoseEstimate(
+            (x + self.bias[0], y + self.bias[1], z + self.bias_z, t), Modality.VISION
+        )
 
     def estimate_pose_force(self, probe, ctx):  # pragma: no cover - not used here
         raise AssertionError("not used")
@@ -41,11 +43,10 @@ def twin():
     t.close()
 
 
-def _ctx(twin, task_index, bias=(0.0, 0.0)):
+def _ctx(twin, task_index, bias=(0.0, 0.0), bias_z=0.0):
     task = twin.new_task(task_index)
-    return TaskContext(
-        task, twin.backend, OracleVision(twin.oracle, bias), np.random.default_rng(task_index)
-    )
+    vision = OracleVision(twin.oracle, bias, bias_z)
+    return TaskContext(task, twin.backend, vision, np.random.default_rng(task_index))
 
 
 def test_registry_has_every_pddl_action():
@@ -142,3 +143,30 @@ def test_unscrew_monitoring_passes_a_normal_removal_and_a_socket_that_never_grip
     slipped = UnscrewRecord(quarter, torque, np.r_[travel[:8], np.full(20, travel[7])],
                             ("reached",) * 28)  # fmt: skip
     assert unscrew_fault(slipped, cfg).startswith("socket cam-out")
+
+
+def test_insert_floored_at_the_cad_height_seats_an_estimate_8_mm_too_high(twin):
+    from nesytamp.perception.registry import ModelRegistry
+    from nesytamp.perception.shipped import SHIPPED_DIR
+
+    disassembled = ModelRegistry(SHIPPED_DIR / "models").current("disassembled")
+    depth, p_out = {}, {}
+    for k, (bias_z, floor) in enumerate([(0.0, False), (0.008, False), (0.008, True)]):
+        ctx = _ctx(twin, 10 + k, bias_z=bias_z)
+        prims = make_primitives(PrimitiveConfig(insert_floor_from_coarse=floor))
+        for name in ("Move", "Mate_vision", "Insert", "Disassemble"):
+            assert prims[name].execute(ctx).status is OutcomeStatus.DONE, name
+            if name == "Insert":
+                top = twin.oracle.screw_pose(ctx.task.screw_id)[2]
+                depth[bias_z, floor] = top - ctx.logs["Insert"].final_tcp[2]
+        assert twin.oracle.is_removed(ctx.task.screw_id)
+        arrays, meta = ctx.logs["Disassemble"].to_arrays()
+        x = disassembled.spec.featurise(arrays, meta)
+        p_out[bias_z, floor] = float(np.asarray(disassembled.proba(x)).reshape(-1)[-1])
+    # 8 mm too high, as is: the descent ends short (the socket grips the head's top only),
+    # and the unscrew, although it frees the screw, is not the record the classifier learnt.
+    assert depth[0.008, False] < depth[0.0, False] - 5e-3
+    assert p_out[0.008, False] < p_out[0.0, False] - 0.2
+    # Floored at the CAD head height: seated as deep as with an exact estimate, read as out.
+    assert depth[0.008, True] == pytest.approx(depth[0.0, False], abs=5e-4)
+    assert p_out[0.008, True] > 0.99

@@ -20,9 +20,10 @@ Heights are relative to the screw pose the tool is aligned to (``ctx.pose_estima
 of the head): *hover* = the socket tip ``hover_m`` above it, where the wrist camera sees the
 head and where Move and the Mate primitives leave the tool (the state ``above_screw``).
 
-Option (off by default, the paper's behaviour): ``explore_after_failed_alignments = k`` makes
+Options (off by default, the paper's behaviour): ``explore_after_failed_alignments = k`` makes
 ``Mate_force`` run the slower exploratory program of ``nesytamp.execution.exploration`` (several
-probes, the medoid estimate) once k alignments of the task have failed (k Mates ran before it).
+probes, the medoid estimate) once k alignments of the task have failed (k Mates ran before it);
+``insert_floor_from_coarse`` makes Insert descend at least to the pack's CAD head height.
 """
 
 from __future__ import annotations
@@ -96,8 +97,17 @@ class PrimitiveConfig:
     min_rise_per_turn_m: float = 0.0002
     explore_after_failed_alignments: int = 0
     explore: ExploreConfig = field(default_factory=ExploreConfig)
+    # Insert's descent reaches at least the pack's CAD head height (the task's coarse pose z:
+    # coarse-pose errors are lateral, the pack's height is fixed), see ``Insert``. Off = the
+    # paper's behaviour (insert at the estimate as it is).
+    insert_floor_from_coarse: bool = False
 
     def __post_init__(self) -> None:
+        if not isinstance(self.insert_floor_from_coarse, bool):
+            raise ValueError(
+                "PrimitiveConfig.insert_floor_from_coarse must be a bool, got "
+                f"{self.insert_floor_from_coarse!r}"
+            )
         k = self.explore_after_failed_alignments
         if isinstance(k, bool) or not isinstance(k, int) or k < 0:
             raise ValueError(
@@ -313,7 +323,18 @@ class MateForce:
 class Insert:
     """Lower the socket along its axis onto the estimated pose while rotating, so the hex
     drops in at a matching angle; then the lateral push test. Whether it engaged is not decided
-    here: the flow's effect check asks force perception (``socketed``) — the cross-validation."""
+    here: the flow's effect check asks force perception (``socketed``) — the cross-validation.
+
+    With ``insert_floor_from_coarse`` (improved mode) the insertion height is the lower of the
+    estimate's z and the pack's CAD head height. Why: Insert aims ``depth_m`` below the height
+    it is given and lets the seat force end the descent, which seats an estimate up to ~4 mm
+    too high; a displaced camera puts vision's z higher than that (6.5-10.6 mm in the six
+    improved-mode tasks of the session-9 long run that failed this way). The socket then
+    grips the head by its top 1-2 mm only: enough for ``socketed`` and to turn the screw out,
+    but the unscrew record (the tool sinking onto the head at breakaway, then back down once
+    the thread is out) is unlike any the ``disassembled`` classifier learnt, it reads false
+    with the screw out, and the task loops to n_th. Both descents are guarded, so aiming lower
+    costs time, not force; a lower estimate is kept."""
 
     config: PrimitiveConfig
     name: str = "Insert"
@@ -323,8 +344,11 @@ class Insert:
         t0 = ctx.backend.time_s()
         if ctx.pose_estimate is None:
             return PrimitiveOutcome(OutcomeStatus.FAILED, "Insert: no pose estimate to insert at")
+        x, y, z, th = ctx.pose_estimate.pose
+        if self.config.insert_floor_from_coarse:
+            z = min(z, ctx.task.coarse_pose[2])
         try:
-            record = run_insert(ctx.backend, ctx.pose_estimate.pose)
+            record = run_insert(ctx.backend, (x, y, z, th))
         except ProbeMotionError as exc:
             return _probe_failure(exc, ctx, t0)
         ctx.logs[self.name] = record

@@ -4,13 +4,15 @@ The experiment harness reads this table so that every mode is run the same way, 
 run, on the same seeds and scenarios:
 
 =============  ==============  =====  ======  ======  ========================================
-mode           rules           gate   replay  anchor  exploratory Mate_force
+mode           rules           gate   replay  anchor  primitives
 =============  ==============  =====  ======  ======  ========================================
-paper          paper           off    off     off     off (the paper's loop)
-geometric      geometric       off    off     off     off (ablation: one mechanism)
-probabilistic  probabilistic   off    off     off     off (ablation: one mechanism)
-improved       improved        on     on      300     after 2 failed alignments of a task,
-                                                      then its consensus is trusted
+paper          paper           off    off     off     the paper's
+geometric      geometric       off    off     off     the paper's (ablation: one mechanism)
+probabilistic  probabilistic   off    off     off     the paper's (ablation: one mechanism)
+improved       improved        on     on      300     exploratory Mate_force after 2 failed
+                                                      alignments of a task, then its consensus
+                                                      trusted; Insert reaches at least the
+                                                      pack's CAD head height
 =============  ==============  =====  ======  ======  ========================================
 
 What the harness passes in (``rule_options``): the run's ``SensorStore`` (the geometric rules
@@ -47,7 +49,9 @@ class LearningMode:
     ``anchor_tolerance_points`` of the pretrained version's accuracy on that many nominal
     pretraining samples per model (``learning.anchor``; 0 = no anchor);
     ``trust_exploration``: after an exploratory Mate_force, Insert's vision preconditions take
-    the belief and force verifies the Insert (``execution.exploration.ExplorationTrust``)."""
+    the belief and force verifies the Insert (``execution.exploration.ExplorationTrust``);
+    ``insert_floor_from_coarse``: Insert descends at least to the pack's CAD head height
+    (``execution.primitives.Insert``)."""
 
     name: str
     rules: str
@@ -60,6 +64,7 @@ class LearningMode:
     anchor_per_model: int = 0
     anchor_tolerance_points: float = 1.0
     trust_exploration: bool = False
+    insert_floor_from_coarse: bool = False
 
 
 MODES: dict[str, LearningMode] = {
@@ -82,6 +87,7 @@ MODES: dict[str, LearningMode] = {
             "validation gate, replay, nominal anchor, exploratory fallback",
             anchor_per_model=300,
             trust_exploration=True,
+            insert_floor_from_coarse=True,
         ),
     )
 }
@@ -173,9 +179,14 @@ def make_mode_anchor(
 
 
 def primitive_config(mode: LearningMode, base: PrimitiveConfig | None = None) -> PrimitiveConfig:
-    """``base`` (default ``PrimitiveConfig()``) with the mode's exploratory fallback."""
+    """``base`` (default ``PrimitiveConfig()``) with the mode's exploratory fallback and
+    Insert height floor."""
     base = base or PrimitiveConfig()
-    return replace(base, explore_after_failed_alignments=mode.explore_after_failed_alignments)
+    return replace(
+        base,
+        explore_after_failed_alignments=mode.explore_after_failed_alignments,
+        insert_floor_from_coarse=mode.insert_floor_from_coarse,
+    )
 
 
 __all__ = [
