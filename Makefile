@@ -23,8 +23,8 @@ venv: $(STAMP)
 
 # The main job: the paper's closed-loop experiment on the calibrated default scenario ("all")
 # until its four iterations (0 on the pretrained models, then each update), and the report.
-# The pretrained models are the ones shipped in the package (what `nesytamp pretrain` makes,
-# to the bit; `make shipped-models` re-makes them), installed into runs/pretrain when it has
+# The pretrained models are the ones shipped in the package (what `nesytamp pretrain` makes
+# with seed 0; `make shipped-models` re-makes them), installed into runs/pretrain when it has
 # none. Updates start at 25 new samples, not the paper's 75, so that the four iterations fit
 # the 15 min budget with the install (~250 tasks); at 75 they take ~550 tasks
 # (docs/experiments.md: `nesytamp experiment --max-tasks 700`).

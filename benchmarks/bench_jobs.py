@@ -1,6 +1,7 @@
 """The two commands a newcomer runs, on a fresh clone of this repository's HEAD: ``make run``
-(install, pretraining and the bounded experiment included) and then ``make test`` (the venv now
-exists, so without the install), each timed by the wall clock with the peak RSS of its largest
+(install, the shipped pretrained models and the bounded experiment included) and then
+``make test`` (the venv now exists, so without the install), each timed by the wall clock with
+the peak RSS of its largest
 process. Issue 6's budgets: ``make run`` ≤ 15 min with peak memory ≤ 2 GB, ``make test``
 ≤ 10 min.
 
@@ -73,7 +74,8 @@ def run() -> str:
         "## The main job and the test suite on a fresh clone",
         "",
         f"`make run` then `make test` in a fresh clone of HEAD ({commit}); `make run` includes "
-        "creating the venv and installing everything, pretraining and the bounded experiment; "
+        "creating the venv and installing everything, installing the shipped pretrained models "
+        "(pretraining before b28f301) and the bounded experiment; "
         "`make test` then finds the venv in place. Peak RSS: the largest single process. "
         "`python -m benchmarks.run jobs`.",
         "",

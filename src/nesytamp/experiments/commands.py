@@ -30,7 +30,7 @@ def ensure_pretrained(path: Path, seed: int, console: Console, needs_data: bool 
 
     In order: a registry already at ``path/models`` is used as it is; for the shipped seed,
     the models shipped with the package are installed (``perception.shipped``: what
-    ``nesytamp pretrain`` makes, to the bit, in seconds instead of minutes) and, if the run
+    ``nesytamp pretrain`` makes with that seed, in seconds instead of minutes) and, if the run
     needs the data, it is regenerated beside them; otherwise everything is pretrained."""
     from nesytamp.perception.pretrain import PretrainConfig, pretrain, regenerate_data
     from nesytamp.perception.shipped import (

@@ -1,10 +1,13 @@
 """The pretrained models shipped with the package, so that a fresh clone need not pretrain.
 
-``nesytamp pretrain`` (seed 0, the default ``PretrainConfig``) is deterministic to the bit: the
-same data and the same weights on every machine the project has run on (the cards'
-``training_data_hash`` and the tensors agree between runs months and CPUs apart). Its models
-(1.4 MB of safetensors) are therefore shipped in ``nesytamp/perception/pretrained/``, laid out
-as a pretraining run without its 600 MB of data::
+``nesytamp pretrain`` (seed 0, the default ``PretrainConfig``) is deterministic: the same data
+and the same weights for the same seed, with any number of workers, and across machines of
+one floating-point path (the cards' ``training_data_hash`` and every tensor agreed between the
+AVX2 EPYCs of 2026-12-19 and 2026-12-20; the machine of the first six sessions, with other
+floating-point paths, made other models). Shipping one set makes every clone start from the
+same models, in seconds instead of minutes. The models (1.4 MB of safetensors) are shipped in
+``nesytamp/perception/pretrained/``, laid out as a pretraining run without its 600 MB of
+data::
 
     pretrained/models/        ModelRegistry: <model>/v0001/{card.json, weights.safetensors}
     pretrained/report.json    per model: training and held-out test metrics
