@@ -170,3 +170,9 @@ def test_insert_floored_at_the_cad_height_seats_an_estimate_8_mm_too_high(twin):
     # Floored at the CAD head height: seated as deep as with an exact estimate, read as out.
     assert depth[0.008, True] == pytest.approx(depth[0.0, False], abs=5e-4)
     assert p_out[0.008, True] > 0.99
+
+
+def test_the_insert_floor_option_must_be_a_bool():
+    assert not PrimitiveConfig().insert_floor_from_coarse  # the paper's Insert by default
+    with pytest.raises(ValueError, match="insert_floor_from_coarse"):
+        PrimitiveConfig(insert_floor_from_coarse=1)
