@@ -26,7 +26,7 @@ from nesytamp.perception.shipped import (
     verify_shipped,
 )
 from nesytamp.perception.specs import MODEL_SPECS
-from nesytamp.perception.training import TrainConfig
+from tests.perception.test_pretrain import TINY
 
 
 def test_every_model_is_shipped_and_loads_against_the_current_spec() -> None:
@@ -83,19 +83,6 @@ def test_a_corrupt_shipped_set_installs_nothing(tmp_path: Path) -> None:
     shutil.rmtree(root / "models/vision_pose")
     with pytest.raises(ShippedModelsError, match="vision_pose"):
         verify_shipped(root)
-
-
-TINY = PretrainConfig(
-    n_vision=16,
-    n_probe=2,
-    n_insert=2,
-    n_unscrew=1,
-    n_vision_mount=8,
-    chunk={"vision": 8, "probe": 1, "insert": 1, "unscrew": 1, "vision_mount": 8},
-    test_every=2,
-    workers=1,
-    train={n: TrainConfig(epochs=1, batch_size=8) for n in MODEL_SPECS},
-)
 
 
 @pytest.mark.slow

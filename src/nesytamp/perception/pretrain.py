@@ -503,6 +503,15 @@ def generate_data(
     return rows, time.perf_counter() - t0
 
 
+def _split_counts(rows: Sequence[Mapping[str, Any]]) -> dict[str, dict[str, int]]:
+    """Label rows per store kind and split: ``{kind: {"train": n, "test": n}}``."""
+    counts: dict[str, dict[str, int]] = {}
+    for row in rows:
+        c = counts.setdefault(row["kind"], {"train": 0, "test": 0})
+        c[row["split"]] += 1
+    return counts
+
+
 def regenerate_data(
     out: Path | str,
     cfg: PretrainConfig,
@@ -535,10 +544,7 @@ def regenerate_data(
             data = _dataset(name, model_rows(name, rows, "train"), store)
             want = registry.card(name, version).training_data_hash
             match[name] = data is not None and data.digest() == want
-    counts: dict[str, dict[str, int]] = {}
-    for row in rows:
-        c = counts.setdefault(row["kind"], {"train": 0, "test": 0})
-        c[row["split"]] += 1
+    counts = _split_counts(rows)
     manifest = {
         "seed": seed,
         "config": jsonable(asdict(cfg)),
@@ -605,10 +611,7 @@ def pretrain(
             "test": res["test"],
         }
     seconds = {"data": t_data, "train": t_train, "total": time.perf_counter() - t_start}
-    counts: dict[str, dict[str, int]] = {}
-    for row in rows:
-        c = counts.setdefault(row["kind"], {"train": 0, "test": 0})
-        c[row["split"]] += 1
+    counts = _split_counts(rows)
     manifest = {
         "seed": seed,
         "config": jsonable(asdict(cfg) | {"train": {k: asdict(v) for k, v in tcfg.items()}}),
