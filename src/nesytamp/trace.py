@@ -172,6 +172,8 @@ def _outcome_to_dict(o: PrimitiveOutcome | None) -> dict | None:
         "input_refs": list(o.input_refs),
         "sim_seconds": o.sim_seconds,
         "tcp_after": None if o.tcp_after is None else list(vars(o.tcp_after).values()),
+        # Written only when there are several, so the paper's traces stay as they were.
+        **({"estimates": [_pose_to_dict(e) for e in o.estimates]} if o.estimates else {}),
     }
 
 
@@ -188,6 +190,7 @@ def _outcome_from_dict(d: dict | None) -> PrimitiveOutcome | None:
         tuple(d["input_refs"]),
         d["sim_seconds"],
         None if d["tcp_after"] is None else TcpPose(*d["tcp_after"]),
+        tuple(_pose_from_dict(e) for e in d.get("estimates", ())),
     )
 
 

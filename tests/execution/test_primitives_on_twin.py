@@ -176,3 +176,65 @@ def test_the_insert_floor_option_must_be_a_bool():
     assert not PrimitiveConfig().insert_floor_from_coarse  # the paper's Insert by default
     with pytest.raises(ValueError, match="insert_floor_from_coarse"):
         PrimitiveConfig(insert_floor_from_coarse=1)
+
+
+class LookingVision(OracleVision):
+    """True pose plus a bias per look (the n-th call gets ``biases[n]``: x, y, z in m, θ in
+    rad), recording the TCP each frame was estimated from."""
+
+    def __init__(self, oracle, biases):
+        super().__init__(oracle)
+        self.biases, self.tcps = list(biases), []
+
+    def estimate_pose_vision(self, frame, ctx):
+        self.tcps.append(ctx.backend.tcp_pose())
+        bx, by, bz, bt = self.biases[len(self.tcps) - 1]
+        x, y, z, t = self.oracle.screw_pose(ctx.task.screw_id)
+        return PoseEstimate((x + bx, y + by, z + bz, t + bt), Modality.VISION)
+
+
+def test_a_refined_mate_vision_looks_again_from_the_first_looks_height_and_yaw(twin):
+    # The first look is 3 mm off (beyond the 1 mm capture tolerance), the second exact in x, y
+    # but 5 mm high and turned by 0.2 rad: the refinement must take its x, y only.
+    biases = [(0.003, -0.001, 0.002, 0.05), (0.0, 0.0, 0.005, 0.2)]
+    task = twin.new_task(20)
+    vision = LookingVision(twin.oracle, biases)
+    ctx = TaskContext(task, twin.backend, vision, np.random.default_rng(20))
+    prims = make_primitives(PrimitiveConfig(vision_refinements=1))
+    assert prims["Move"].execute(ctx).status is OutcomeStatus.DONE
+    out = prims["Mate_vision"].execute(ctx)
+    assert out.status is OutcomeStatus.DONE
+    first, second = out.estimates
+    assert out.pose_estimate is second and ctx.pose_estimate is second
+    assert out.all_estimates() == (first, second)
+    # The second look: over the first estimate, at the first look's height and yaw.
+    t0, t1 = vision.tcps
+    assert (t1.x, t1.y) == pytest.approx(first.pose[:2], abs=2e-4)
+    assert t1.z == pytest.approx(t0.z, abs=2e-4) and t1.yaw == pytest.approx(t0.yaw, abs=2e-3)
+    truth = twin.oracle.screw_pose(task.screw_id)
+    assert second.pose[:2] == pytest.approx(truth[:2], abs=1e-9)
+    assert second.pose[2:] == first.pose[2:]  # height and angle stay the first look's
+    # Aligned over the refined estimate, at hover height above it: within the tolerance.
+    assert np.hypot(*twin.oracle.socket_offset(task.screw_id)[:2]) < 0.0003
+    end = twin.backend.tcp_pose()
+    assert end.z == pytest.approx(first.pose[2] + PrimitiveConfig().hover_m, abs=3e-4)
+
+
+def test_the_paper_mate_vision_looks_once():
+    assert PrimitiveConfig().vision_refinements == 0
+
+
+def test_an_unrefined_mate_vision_records_its_one_estimate(twin):
+    vision = LookingVision(twin.oracle, [(0.003, 0.0, 0.0, 0.0)])
+    ctx = TaskContext(twin.new_task(21), twin.backend, vision, np.random.default_rng(21))
+    prims = make_primitives()
+    prims["Move"].execute(ctx)
+    out = prims["Mate_vision"].execute(ctx)
+    assert len(vision.tcps) == 1 and out.estimates == ()
+    assert out.all_estimates() == (out.pose_estimate,)
+
+
+@pytest.mark.parametrize("bad", [-1, 1.0, True, None])
+def test_vision_refinements_must_be_an_int_of_at_least_0(bad):
+    with pytest.raises(ValueError, match="vision_refinements"):
+        PrimitiveConfig(vision_refinements=bad)

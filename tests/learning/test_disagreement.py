@@ -126,3 +126,21 @@ def test_a_false_success_is_caught_by_the_layout_height_and_the_engagement_depth
         assert not a.trusted and "final pose implausible" in a.reasons[0]
         assert a.final_height_error_m == pytest.approx(0.004)
         assert assess(replace(trace, final_pose=lifted), TrustConfig(height_tol_m=None)).trusted
+
+
+def test_mate_estimates_lists_every_look_of_a_refined_mate_and_its_last_on_request() -> None:
+    from dataclasses import replace
+
+    trace = worked_case(DOMAIN)
+    k = next(i for i, s in enumerate(trace.steps) if s.primitive == "Mate_vision")
+    last = trace.steps[k].outcome.pose_estimate
+    look0 = PoseEstimate((0.11, 0.21, 0.05, 0.1), Modality.VISION, "vision_pose@0", "rgbd/look0")
+    outcome = replace(trace.steps[k].outcome, estimates=(look0, last))
+    steps = list(trace.steps)
+    steps[k] = replace(steps[k], outcome=outcome)
+    refined = replace(trace, steps=tuple(steps))
+    every = [e for _, e in mate_estimates(refined)]
+    assert every[:2] == [look0, last] and len(every) == len(mate_estimates(trace)) + 1
+    assert [e for _, e in mate_estimates(refined, intermediate=False)] == [
+        e for _, e in mate_estimates(trace)
+    ]

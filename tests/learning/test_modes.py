@@ -54,8 +54,11 @@ def test_every_mode_builds_its_backward_flow(tmp_path: Path) -> None:
             cfg = primitive_config(mode)
             assert cfg.explore_after_failed_alignments == mode.explore_after_failed_alignments
             assert cfg.insert_floor_from_coarse == mode.insert_floor_from_coarse
+            assert cfg.vision_refinements == mode.vision_refinements
     assert learning_mode("improved").insert_floor_from_coarse
     assert not learning_mode("paper").insert_floor_from_coarse
+    assert learning_mode("improved").vision_refinements == 1
+    assert learning_mode("paper").vision_refinements == 0  # the paper's single look
 
 
 def test_make_replay_copies_the_pretraining_slice_into_the_run_store(tmp_path: Path) -> None:

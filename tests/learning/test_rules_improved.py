@@ -183,3 +183,35 @@ def test_an_estimate_sensed_before_an_unconfirmed_turn_of_the_screw_is_withheld(
     assert refs["vision"] not in {s.input_ref for s in c.samples if s.source_rule == POSE_RULE}
     (withheld,) = [d for d in c.decisions if d.rule == POSE_RULE and d.verdict is Verdict.WITHHELD]
     assert "Disassemble #3 turned the screw" in withheld.reason
+
+
+def _refined(trace, look0):
+    """``trace`` with its Mate_vision made a refined one: ``look0`` first, then its estimate."""
+    steps = list(trace.steps)
+    (k,) = [i for i, s in enumerate(steps) if s.primitive == "Mate_vision"]
+    last = steps[k].outcome.pose_estimate
+    outcome = replace(
+        steps[k].outcome, estimates=(look0, last), input_refs=("vis/look0", "vis/est")
+    )
+    steps[k] = replace(steps[k], outcome=outcome)
+    return replace(trace, steps=tuple(steps))
+
+
+def test_every_look_of_a_refined_mate_vision_is_labelled_with_the_verified_pose(store) -> None:
+    from nesytamp.trace import trace_from_dict, trace_to_dict
+    from nesytamp.values import Modality, PoseEstimate
+
+    plain, refs = worked_case(DOMAIN, store)
+    look0 = PoseEstimate((0.106, 0.204, geo_cases.HEAD_Z, 0.1), Modality.VISION, "v@0", "vis/look0")
+    trace = _refined(plain, look0)
+    assert trace_from_dict(trace_to_dict(trace)) == trace  # the looks survive the trace file
+    c = flow(store).process(trace)
+    poses = {s.input_ref: s.label for s in c.samples if s.source_rule == POSE_RULE}
+    label = (0.1, 0.2, geo_cases.HEAD_Z, 0.1)
+    assert poses == {"vis/look0": label, refs["vision"]: label}
+    # The looks are steps of one measurement, not repeats: the trust check sees one estimate.
+    (trust,) = rules_of(c, TRUST_RULE)
+    assert trust.details["trusted"] is True
+    assert list(flow(store).process(plain).samples) == [
+        s for s in c.samples if s.input_ref != "vis/look0"
+    ]

@@ -58,6 +58,16 @@ class PrimitiveOutcome:
     input_refs: tuple[str, ...] = ()  # stored sensor samples it recorded
     sim_seconds: float = 0.0  # robot-clock time it took
     tcp_after: TcpPose | None = None
+    # Every pose estimate the primitive made, in order, when it made more than one (a refined
+    # Mate_vision); the last is ``pose_estimate``. Empty: ``pose_estimate`` is the only one.
+    estimates: tuple[PoseEstimate, ...] = ()
+
+    def all_estimates(self) -> tuple[PoseEstimate, ...]:
+        """Every estimate the primitive made, in order (``estimates``, or ``pose_estimate``
+        alone)."""
+        if self.estimates:
+            return self.estimates
+        return () if self.pose_estimate is None else (self.pose_estimate,)
 
 
 class Primitive(Protocol):

@@ -31,7 +31,7 @@ from __future__ import annotations
 import functools
 import math
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -70,6 +70,8 @@ class PrimitiveConfig:
     the force models were pretrained: a primitive must sense exactly as the pretraining did.
     ``explore_after_failed_alignments``: 0 = never explore; k >= 1 = once k alignments of a task
     have failed, Mate_force runs ``explore`` (``nesytamp.execution.exploration``).
+    ``vision_refinements``: how many times Mate_vision, once aligned over its estimate, looks
+    again from there and re-aligns over the new estimate (0 = the paper's single look).
     """
 
     hover_m: float = 0.03
@@ -101,6 +103,9 @@ class PrimitiveConfig:
     # coarse-pose errors are lateral, the pack's height is fixed), see ``Insert``. Off = the
     # paper's behaviour (insert at the estimate as it is).
     insert_floor_from_coarse: bool = False
+    # Mate_vision looks again from the aligned view this many times (see ``MateVision``). 0 =
+    # the paper's primitive: one frame from the hover pose above the previous estimate.
+    vision_refinements: int = 0
 
     def __post_init__(self) -> None:
         if not isinstance(self.insert_floor_from_coarse, bool):
@@ -108,11 +113,10 @@ class PrimitiveConfig:
                 "PrimitiveConfig.insert_floor_from_coarse must be a bool, got "
                 f"{self.insert_floor_from_coarse!r}"
             )
-        k = self.explore_after_failed_alignments
-        if isinstance(k, bool) or not isinstance(k, int) or k < 0:
-            raise ValueError(
-                f"PrimitiveConfig.explore_after_failed_alignments must be an int >= 0, got {k!r}"
-            )
+        for name in ("explore_after_failed_alignments", "vision_refinements"):
+            k = getattr(self, name)
+            if isinstance(k, bool) or not isinstance(k, int) or k < 0:
+                raise ValueError(f"PrimitiveConfig.{name} must be an int >= 0, got {k!r}")
         for name in (
             "hover_m",
             "travel_speed_m_s",
@@ -237,7 +241,16 @@ class Move:
 @dataclass
 class MateVision:
     """Hover above the current estimate, estimate the precise screw pose from one wrist RGB-D
-    frame (f_V) and re-align the tool axis over it, at hover height and the estimated hex angle."""
+    frame (f_V) and re-align the tool axis over it, at hover height and the estimated hex angle.
+
+    With ``vision_refinements`` = k > 0, the primitive first moves over the estimate at the
+    height and yaw it looked from, then looks again k times: a frame with the screw near the image
+    centre (where the estimator is most accurate: on the nominal twin the pretrained model's
+    planar error there was a fifth of its error from the offset first view) and a move over that
+    estimate, the last one at hover height above it. A later look corrects x and y only; z and
+    θ stay the first look's. Every estimate is in the outcome's
+    ``estimates`` (the backward flow labels each); ``pose_estimate`` is the last, the one the tool
+    is aligned to."""
 
     config: PrimitiveConfig
     name: str = "Mate_vision"
@@ -250,15 +263,39 @@ class MateVision:
         res = _lift_then_move(ctx, hover_pose(start, self.config.hover_m), self.config)
         if (failed := _outcome(res, "Mate_vision hover", ctx, t0)) is not None:
             return failed
-        frame = ctx.backend.capture_rgbd()
-        estimate = ctx.perception.estimate_pose_vision(frame, ctx)
-        res = ctx.backend.move_tcp(
-            hover_pose(estimate.pose, self.config.hover_m), self.config.approach_speed_m_s
-        )
-        if failed := _outcome(res, "Mate_vision align", ctx, t0, pose_estimate=estimate):
-            return failed
+        # Later looks are taken from the first look's height and yaw (the views the estimator
+        # was trained on: hover above the pack's CAD height, the tool unturned), not from hover
+        # above the estimate: its height and angle errors would take the camera further off
+        # with every look.
+        first = ctx.backend.tcp_pose()
+        estimates: list[PoseEstimate] = []
+        looks = 1 + self.config.vision_refinements
+        for look in range(looks):
+            frame = ctx.backend.capture_rgbd()
+            estimate = ctx.perception.estimate_pose_vision(frame, ctx)
+            if look:
+                # A later look corrects the lateral position only: the height and hex angle
+                # stay the first look's (from a centred view the estimator's height rose by
+                # 2-3 mm and its angle turned, and Mate_force probes from the height it gets).
+                _, _, z, theta = estimates[0].pose
+                estimate = replace(estimate, pose=(*estimate.pose[:2], z, theta))
+            estimates.append(estimate)
+            x, y, _, _ = estimate.pose
+            target = (
+                hover_pose(estimate.pose, self.config.hover_m)
+                if look == looks - 1
+                else TcpPose(x, y, first.z, first.yaw)
+            )
+            res = ctx.backend.move_tcp(target, self.config.approach_speed_m_s)
+            what = "Mate_vision align" if look == 0 else f"Mate_vision refinement {look}"
+            more = {"estimates": tuple(estimates)} if look else {}
+            if failed := _outcome(res, what, ctx, t0, pose_estimate=estimate, **more):
+                return failed
         ctx.pose_estimate = estimate
-        return _done(ctx, t0, pose_estimate=estimate, input_refs=(estimate.input_ref or "",))
+        refs = tuple(e.input_ref or "" for e in estimates)
+        if len(estimates) == 1:  # the paper's primitive: its outcome exactly as before
+            return _done(ctx, t0, pose_estimate=estimate, input_refs=refs)
+        return _done(ctx, t0, pose_estimate=estimate, input_refs=refs, estimates=tuple(estimates))
 
 
 @dataclass

@@ -74,8 +74,12 @@ class GradingHook:
     def after_step(self, record: StepRecord, ctx) -> None:
         if record.effect_check is not None:
             self._grade(record.effect_check.observed, ctx.task.screw_id)
-        est = record.outcome.pose_estimate if record.outcome is not None else None
-        if est is not None and est.input_ref is not None and record.primitive.startswith("Mate"):
+        if record.outcome is None or not record.primitive.startswith("Mate"):
+            return
+        # Every look of a refined Mate_vision: the screw has not moved between them.
+        for est in record.outcome.all_estimates():
+            if est.input_ref is None:
+                continue
             pose = self._oracle.screw_pose(ctx.task.screw_id)
             self.truth.record_pose(est.input_ref, pose)
             err = math.dist(est.pose[:3], pose[:3])

@@ -221,34 +221,38 @@ def cross_modal(trace: Trace, rule: str = CROSS_MODAL) -> tuple[RuleDecision, li
         if step.primitive not in POSE_PRODUCERS or step.kind is not StepKind.EXECUTED:
             continue
         # What the Mate primitive itself estimated (``StepRecord.pose_estimate`` falls back to
-        # the pose the tool was already aligned to when the primitive produced none).
-        est = step.outcome.pose_estimate if step.outcome is not None else None
-        if est is None:
+        # the pose the tool was already aligned to when the primitive produced none); every
+        # look of a refined Mate_vision.
+        if step.outcome is None:
             continue
-        if est.modality is final.modality or est.modality not in (Modality.VISION, Modality.FORCE):
-            continue
-        if est.input_ref is None:
-            no_input.append(step.index)
-            continue
-        if est.input_ref in seen:
-            continue
-        seen.add(est.input_ref)
-        samples.append(
-            Sample(
-                model=pose_model(est.modality),
-                input_ref=est.input_ref,
-                label=final.pose,
-                source_rule=rule,
-                task_id=trace.task_id,
-                model_version=est.model_version,
-                meta={
-                    "step_index": step.index,
-                    "estimate": list(est.pose),
-                    "label_modality": str(final.modality),
-                    "label_model_version": final.model_version,
-                },
+        for est in step.outcome.all_estimates():
+            if est.modality is final.modality or est.modality not in (
+                Modality.VISION,
+                Modality.FORCE,
+            ):
+                continue
+            if est.input_ref is None:
+                no_input.append(step.index)
+                continue
+            if est.input_ref in seen:
+                continue
+            seen.add(est.input_ref)
+            samples.append(
+                Sample(
+                    model=pose_model(est.modality),
+                    input_ref=est.input_ref,
+                    label=final.pose,
+                    source_rule=rule,
+                    task_id=trace.task_id,
+                    model_version=est.model_version,
+                    meta={
+                        "step_index": step.index,
+                        "estimate": list(est.pose),
+                        "label_modality": str(final.modality),
+                        "label_model_version": final.model_version,
+                    },
+                )
             )
-        )
     details = {"final_modality": str(final.modality), "estimates_without_input": no_input}
     if not samples:
         reason = f"no earlier {'force' if final.modality is Modality.VISION else 'vision'} "

@@ -144,22 +144,29 @@ def since_last_turn(trace: Trace) -> Trace:
     return replace(trace, steps=tuple(s for s in trace.steps if s.index > turns[-1]))
 
 
-def mate_estimates(trace: Trace) -> list[tuple[StepRecord, PoseEstimate]]:
-    """(step, estimate) for each executed Mate step that produced an estimate, in trace order;
-    an input estimated twice (it cannot be: each Mate senses anew) is kept once."""
+def mate_estimates(
+    trace: Trace, intermediate: bool = True
+) -> list[tuple[StepRecord, PoseEstimate]]:
+    """(step, estimate) for each estimate an executed Mate step produced, in trace order; an
+    input estimated twice (it cannot be: each Mate senses anew) is kept once. A refined
+    Mate_vision produced several (``PrimitiveOutcome.estimates``); ``intermediate=False`` keeps
+    only the last of each step, the one it aligned to."""
     out: list[tuple[StepRecord, PoseEstimate]] = []
     seen: set[str] = set()
     for step in trace.steps:
         if step.primitive not in POSE_PRODUCERS or step.kind is not StepKind.EXECUTED:
             continue
-        est = step.outcome.pose_estimate if step.outcome is not None else None
-        if est is None or est.modality not in (Modality.VISION, Modality.FORCE):
+        if step.outcome is None:
             continue
-        if est.input_ref is not None:
-            if est.input_ref in seen:
+        ests = step.outcome.all_estimates()
+        for est in ests if intermediate else ests[-1:]:
+            if est.modality not in (Modality.VISION, Modality.FORCE):
                 continue
-            seen.add(est.input_ref)
-        out.append((step, est))
+            if est.input_ref is not None:
+                if est.input_ref in seen:
+                    continue
+                seen.add(est.input_ref)
+            out.append((step, est))
     return out
 
 
@@ -290,7 +297,9 @@ def assess(
     (criteria: module docstring; check 6 needs ``store``)."""
     cfg = cfg or TrustConfig()
     final = trace.final_pose
-    ests = mate_estimates(trace)
+    # A refined Mate_vision's earlier looks are not repeats of its measurement but the steps of
+    # one: each Mate step counts once, by the estimate it aligned to.
+    ests = mate_estimates(trace, intermediate=False)
     vision = [e for _, e in ests if e.modality is Modality.VISION]
     force = [e for _, e in ests if e.modality is Modality.FORCE]
     v_spread, f_spread = _spread(vision), _spread(force)

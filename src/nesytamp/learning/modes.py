@@ -12,7 +12,8 @@ probabilistic  probabilistic   off    off     off     the paper's (ablation: one
 improved       improved        on     on      300     exploratory Mate_force after 2 failed
                                                       alignments of a task, then its consensus
                                                       trusted; Insert reaches at least the
-                                                      pack's CAD head height
+                                                      pack's CAD head height; Mate_vision looks
+                                                      again from the aligned view
 =============  ==============  =====  ======  ======  ========================================
 
 What the harness passes in (``rule_options``): the run's ``SensorStore`` (the geometric rules
@@ -51,7 +52,8 @@ class LearningMode:
     ``trust_exploration``: after an exploratory Mate_force, Insert's vision preconditions take
     the belief and force verifies the Insert (``execution.exploration.ExplorationTrust``);
     ``insert_floor_from_coarse``: Insert descends at least to the pack's CAD head height
-    (``execution.primitives.Insert``)."""
+    (``execution.primitives.Insert``); ``vision_refinements``: Mate_vision looks again from the
+    aligned view that many times (``execution.primitives.MateVision``)."""
 
     name: str
     rules: str
@@ -65,6 +67,7 @@ class LearningMode:
     anchor_tolerance_points: float = 1.0
     trust_exploration: bool = False
     insert_floor_from_coarse: bool = False
+    vision_refinements: int = 0
 
 
 MODES: dict[str, LearningMode] = {
@@ -88,6 +91,7 @@ MODES: dict[str, LearningMode] = {
             anchor_per_model=300,
             trust_exploration=True,
             insert_floor_from_coarse=True,
+            vision_refinements=1,
         ),
     )
 }
@@ -179,13 +183,14 @@ def make_mode_anchor(
 
 
 def primitive_config(mode: LearningMode, base: PrimitiveConfig | None = None) -> PrimitiveConfig:
-    """``base`` (default ``PrimitiveConfig()``) with the mode's exploratory fallback and
-    Insert height floor."""
+    """``base`` (default ``PrimitiveConfig()``) with the mode's exploratory fallback, Insert
+    height floor and Mate_vision refinements."""
     base = base or PrimitiveConfig()
     return replace(
         base,
         explore_after_failed_alignments=mode.explore_after_failed_alignments,
         insert_floor_from_coarse=mode.insert_floor_from_coarse,
+        vision_refinements=mode.vision_refinements,
     )
 
 
