@@ -12,11 +12,21 @@ export RAY_USAGE_STATS_ENABLED := 0
 
 .PHONY: run compare test lint format bench reliability venv clean chromium shipped-models
 
+# The install: uv (from the registry, into the venv) resolves the same pins as pip in a sixth of
+# the time (23 s against 141 s on the session-10 machine, the same versions). torch 2.13.0 CPU
+# is pinned through constraints.txt; its wheel lies on this machine's disk, where pip finds it
+# through PIP_FIND_LINKS. uv does not read pip's configuration, so it is given those links, and
+# without them (or if uv fails) pip installs as before: a registry torch is a CUDA build.
+FIND_LINKS := $(foreach d,$(PIP_FIND_LINKS),--find-links $(d))
+
 $(STAMP): pyproject.toml constraints.txt
 	test -d $(VENV) || $(PY) -m venv $(VENV)
-	$(BIN)/pip install --quiet --upgrade pip 2>/dev/null || true
-	# torch 2.13.0 CPU is pinned through constraints.txt (its wheel lies on this machine's disk).
-	$(BIN)/pip install --quiet -c constraints.txt -e '.[dev]'
+	if [ -n "$(FIND_LINKS)" ] && $(BIN)/pip install --quiet uv \
+	  && VIRTUAL_ENV=$(abspath $(VENV)) $(BIN)/uv pip install --quiet $(FIND_LINKS) \
+	     -c constraints.txt -e '.[dev]'; then :; else \
+	  $(BIN)/pip install --quiet --upgrade pip 2>/dev/null || true; \
+	  $(BIN)/pip install --quiet -c constraints.txt -e '.[dev]'; fi
+	$(BIN)/python -c "import torch; assert torch.__version__.endswith('+cpu'), torch.__version__"
 	touch $(STAMP)
 
 venv: $(STAMP)
