@@ -238,3 +238,48 @@ def test_an_unrefined_mate_vision_records_its_one_estimate(twin):
 def test_vision_refinements_must_be_an_int_of_at_least_0(bad):
     with pytest.raises(ValueError, match="vision_refinements"):
         PrimitiveConfig(vision_refinements=bad)
+
+
+def test_a_mate_force_whose_probe_touched_nothing_reprobes_from_the_layout_pose(twin):
+    from nesytamp.execution.primitives import PROBE_FAILED_LOG
+    from nesytamp.perception.registry import ModelRegistry
+    from nesytamp.perception.shipped import SHIPPED_DIR
+
+    force_pose = ModelRegistry(SHIPPED_DIR / "models").current("force_pose")
+
+    class ForceModel(OracleVision):
+        def estimate_pose_force(self, probe, ctx):
+            arrays, meta = probe.to_arrays()
+            out = force_pose.forward(force_pose.spec.featurise(arrays, meta))
+            return PoseEstimate(force_pose.spec.decode(out, meta), Modality.FORCE)
+
+    outcomes, offsets = {}, {}
+    for reprobe in (False, True):
+        task = twin.new_task(30)
+        ctx = TaskContext(task, twin.backend, ForceModel(twin.oracle), np.random.default_rng(30))
+        prims = make_primitives(PrimitiveConfig(reprobe_from_coarse=reprobe))
+        prims["Move"].execute(ctx)
+        # A vision estimate 8 mm off and 25 mm high (both modalities disturbed): the top touch
+        # ends above the head, the side touches pass over it.
+        x, y, z, t = twin.oracle.screw_pose(task.screw_id)
+        bad = PoseEstimate((x + 0.008, y, z + 0.025, t), Modality.VISION)
+        ctx.pose_estimate = bad
+        outcomes[reprobe] = [prims["Mate_force"].execute(ctx)]
+        if reprobe:
+            assert ctx.logs[PROBE_FAILED_LOG] == [bad.pose]
+            outcomes[reprobe].append(prims["Mate_force"].execute(ctx))
+        offsets[reprobe] = np.hypot(*twin.oracle.socket_offset(task.screw_id)[:2])
+    # The paper's Mate_force "finds" the head where the estimate put it: nothing was touched.
+    (paper,) = outcomes[False]
+    assert paper.status is OutcomeStatus.DONE and offsets[False] > 0.006
+    # Re-probing: the first probe fails, naming why; the second, from the layout's pose,
+    # finds the head.
+    first, second = outcomes[True]
+    assert first.status is OutcomeStatus.FAILED and "touched nothing" in first.message
+    assert second.status is OutcomeStatus.DONE and offsets[True] < 0.001
+
+
+def test_reprobe_from_coarse_must_be_a_bool():
+    assert not PrimitiveConfig().reprobe_from_coarse  # the paper's Mate_force by default
+    with pytest.raises(ValueError, match="reprobe_from_coarse"):
+        PrimitiveConfig(reprobe_from_coarse=1)

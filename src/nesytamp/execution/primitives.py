@@ -58,6 +58,9 @@ from nesytamp.execution.probes import (
 )
 from nesytamp.values import Modality, PoseEstimate
 
+# ctx.logs key: the centres (x, y, z, θ) from which a Mate_force probe of the task failed.
+PROBE_FAILED_LOG = "Mate_force.probe_failed_at"
+
 
 @dataclass(frozen=True)
 class PrimitiveConfig:
@@ -106,13 +109,16 @@ class PrimitiveConfig:
     # Mate_vision looks again from the aligned view this many times (see ``MateVision``). 0 =
     # the paper's primitive: one frame from the hover pose above the previous estimate.
     vision_refinements: int = 0
+    # A Mate_force whose centre already failed a probe in this task starts from the layout's
+    # pose instead (see ``MateForce``). Off = the paper's: it probes from the estimate again.
+    reprobe_from_coarse: bool = False
 
     def __post_init__(self) -> None:
-        if not isinstance(self.insert_floor_from_coarse, bool):
-            raise ValueError(
-                "PrimitiveConfig.insert_floor_from_coarse must be a bool, got "
-                f"{self.insert_floor_from_coarse!r}"
-            )
+        for name in ("insert_floor_from_coarse", "reprobe_from_coarse"):
+            if not isinstance(getattr(self, name), bool):
+                raise ValueError(
+                    f"PrimitiveConfig.{name} must be a bool, got {getattr(self, name)!r}"
+                )
         for name in ("explore_after_failed_alignments", "vision_refinements"):
             k = getattr(self, name)
             if isinstance(k, bool) or not isinstance(k, int) or k < 0:
@@ -301,7 +307,15 @@ class MateVision:
 @dataclass
 class MateForce:
     """Estimate the precise screw pose from exploratory contacts around the current estimate
-    (f_F over a ``ForceProbe``) and re-align the tool axis over it at hover height."""
+    (f_F over a ``ForceProbe``) and re-align the tool axis over it at hover height.
+
+    A probe that stops on an unexpected contact (an estimate so far off that the top touch
+    lands beside the head and the next crossing meets it) leaves its centre in
+    ``ctx.logs[PROBE_FAILED_LOG]``. With ``reprobe_from_coarse``, so does a probe that touched
+    nothing (the Mate_force then fails instead of returning an estimate of no contact), and a
+    later Mate_force of the task whose centre is one of those starts from the layout's x, y, z
+    instead: the same probe from the same centre fails the same way, and the flow would repeat
+    it to n_th (the improved mode's `both_disturbed` failures of session 9: 6 of 7)."""
 
     config: PrimitiveConfig
     name: str = "Mate_force"
@@ -310,6 +324,14 @@ class MateForce:
     def execute(self, ctx: TaskContext) -> PrimitiveOutcome:
         t0 = ctx.backend.time_s()
         center = ctx.pose_estimate.pose if ctx.pose_estimate else ctx.task.coarse_pose
+        failed_at = ctx.logs.setdefault(PROBE_FAILED_LOG, [])
+        if self.config.reprobe_from_coarse and tuple(center) in failed_at:
+            # The probe already failed from this centre and nothing has moved the estimate
+            # since: probing from it again would fail again. The layout's pose is the other
+            # start the robot has (its hex angle stays the estimate's).
+            x, y, z, _ = ctx.task.coarse_pose
+            if (x, y, z, center[3]) not in failed_at:
+                center = (x, y, z, center[3])
         res = _lift_then_move(ctx, hover_pose(center, self.config.hover_m), self.config)
         if (failed := _outcome(res, "Mate_force hover", ctx, t0)) is not None:
             return failed
@@ -321,7 +343,20 @@ class MateForce:
         try:
             probe = run_force_probe(ctx.backend, center, ctx.rng)
         except ProbeMotionError as exc:
+            failed_at.append(tuple(center))
             return _probe_failure(exc, ctx, t0)
+        if self.config.reprobe_from_coarse and not probe.contacted.any():
+            # Not one touch met anything: the head is not where the centre says (an estimate
+            # beyond the probe's reach, e.g. 20 mm high), and an estimate from this record
+            # would only repeat the centre.
+            failed_at.append(tuple(center))
+            return PrimitiveOutcome(
+                OutcomeStatus.FAILED,
+                "Mate_force: the probe touched nothing around its centre "
+                f"({center[0]:.4f}, {center[1]:.4f}, {center[2]:.4f}): the head is elsewhere",
+                sim_seconds=ctx.backend.time_s() - t0,
+                tcp_after=ctx.backend.tcp_pose(),
+            )
         ctx.logs[self.name] = probe
         estimate = ctx.perception.estimate_pose_force(probe, ctx)
         res = _lift_then_move(ctx, hover_pose(estimate.pose, self.config.hover_m), self.config)
@@ -340,6 +375,7 @@ class MateForce:
                 lambda c: _lift_then_move(ctx, hover_pose(c, cfg.hover_m), cfg),
             )
         except ProbeMotionError as exc:
+            ctx.logs[PROBE_FAILED_LOG].append(tuple(center))
             return _probe_failure(exc, ctx, t0)
         ctx.logs[self.name] = found.probe
         estimate = found.estimate

@@ -13,7 +13,9 @@ improved       improved        on     on      300     exploratory Mate_force aft
                                                       alignments of a task, then its consensus
                                                       trusted; Insert reaches at least the
                                                       pack's CAD head height; Mate_vision looks
-                                                      again from the aligned view
+                                                      again from the aligned view; a Mate_force
+                                                      probe that failed restarts from the
+                                                      layout's pose
 =============  ==============  =====  ======  ======  ========================================
 
 What the harness passes in (``rule_options``): the run's ``SensorStore`` (the geometric rules
@@ -53,7 +55,9 @@ class LearningMode:
     the belief and force verifies the Insert (``execution.exploration.ExplorationTrust``);
     ``insert_floor_from_coarse``: Insert descends at least to the pack's CAD head height
     (``execution.primitives.Insert``); ``vision_refinements``: Mate_vision looks again from the
-    aligned view that many times (``execution.primitives.MateVision``)."""
+    aligned view that many times (``execution.primitives.MateVision``); ``reprobe_from_coarse``: a
+    Mate_force whose centre already failed a probe starts from the layout's pose
+    (``execution.primitives.MateForce``)."""
 
     name: str
     rules: str
@@ -68,6 +72,7 @@ class LearningMode:
     trust_exploration: bool = False
     insert_floor_from_coarse: bool = False
     vision_refinements: int = 0
+    reprobe_from_coarse: bool = False
 
 
 MODES: dict[str, LearningMode] = {
@@ -92,6 +97,7 @@ MODES: dict[str, LearningMode] = {
             trust_exploration=True,
             insert_floor_from_coarse=True,
             vision_refinements=1,
+            reprobe_from_coarse=True,
         ),
     )
 }
@@ -184,13 +190,14 @@ def make_mode_anchor(
 
 def primitive_config(mode: LearningMode, base: PrimitiveConfig | None = None) -> PrimitiveConfig:
     """``base`` (default ``PrimitiveConfig()``) with the mode's exploratory fallback, Insert
-    height floor and Mate_vision refinements."""
+    height floor, Mate_vision refinements and Mate_force re-probing."""
     base = base or PrimitiveConfig()
     return replace(
         base,
         explore_after_failed_alignments=mode.explore_after_failed_alignments,
         insert_floor_from_coarse=mode.insert_floor_from_coarse,
         vision_refinements=mode.vision_refinements,
+        reprobe_from_coarse=mode.reprobe_from_coarse,
     )
 
 
