@@ -73,7 +73,9 @@ chromium: $(CHROMIUM)
 test: $(STAMP) $(CHROMIUM)
 	$(BIN)/ruff check src tests benchmarks
 	$(BIN)/ruff format --check src tests benchmarks
-	$(BIN)/pytest -q
+	# One worker per core (pytest-xdist); a test file's tests share a worker, so its
+	# module-scoped fixtures (a twin, a trained model) are built once.
+	$(BIN)/pytest -q -n auto --dist loadfile
 
 format: $(STAMP)
 	$(BIN)/ruff format src tests benchmarks
