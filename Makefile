@@ -73,9 +73,10 @@ chromium: $(CHROMIUM)
 test: $(STAMP) $(CHROMIUM)
 	$(BIN)/ruff check src tests benchmarks
 	$(BIN)/ruff format --check src tests benchmarks
-	# One worker per core (pytest-xdist); a test file's tests share a worker, so its
-	# module-scoped fixtures (a twin, a trained model) are built once.
-	$(BIN)/pytest -q -n auto --dist loadfile
+	# One worker per core (pytest-xdist); an idle worker steals tests from a busy one, which
+	# balances the suite's few long tests (one file per worker: 12.9 min here, against 14.4
+	# serially).
+	$(BIN)/pytest -q -n auto --dist worksteal
 
 format: $(STAMP)
 	$(BIN)/ruff format src tests benchmarks
