@@ -74,8 +74,7 @@ test: $(STAMP) $(CHROMIUM)
 	$(BIN)/ruff check src tests benchmarks
 	$(BIN)/ruff format --check src tests benchmarks
 	# One worker per core (pytest-xdist); an idle worker steals tests from a busy one, which
-	# balances the suite's few long tests (one file per worker: 12.9 min here, against 14.4
-	# serially).
+	# balances the suite's few long tests (docs/benchmarks.md).
 	$(BIN)/pytest -q -n auto --dist worksteal
 
 format: $(STAMP)
