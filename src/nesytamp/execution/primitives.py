@@ -250,13 +250,13 @@ class MateVision:
     frame (f_V) and re-align the tool axis over it, at hover height and the estimated hex angle.
 
     With ``vision_refinements`` = k > 0, the primitive first moves over the estimate at the
-    height and yaw it looked from, then looks again k times: a frame with the screw near the image
-    centre (where the estimator is most accurate: on the nominal twin the pretrained model's
-    planar error there was a fifth of its error from the offset first view) and a move over that
-    estimate, the last one at hover height above it. A later look corrects x and y only; z and
-    θ stay the first look's. Every estimate is in the outcome's
-    ``estimates`` (the backward flow labels each); ``pose_estimate`` is the last, the one the tool
-    is aligned to."""
+    height and yaw it looked from, then looks again k times: a frame with the screw near the
+    image centre (where the estimator is most accurate: on the nominal twin the pretrained
+    model's p90 planar error there was 0.35 mm, against 1.74 mm from the offset first view) and
+    a move over that estimate, the last one at hover height above it. A later look corrects x
+    and y only; z and θ stay the first look's. Every estimate is in the outcome's ``estimates``
+    (the backward flow labels each); ``pose_estimate`` is the last, the one the tool is aligned
+    to."""
 
     config: PrimitiveConfig
     name: str = "Mate_vision"
