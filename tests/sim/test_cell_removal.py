@@ -8,6 +8,9 @@ import numpy as np
 import pytest
 
 from nesytamp.execution.backend import MotionStatus
+from nesytamp.execution.primitives import PrimitiveConfig
+from nesytamp.execution.probes import run_insert
+from nesytamp.sim.controller import ControllerConfig
 from nesytamp.sim.geometry import M8
 from nesytamp.sim.pack import PackLayout
 from nesytamp.sim.scripted import RemovalPlan, scripted_removal
@@ -135,3 +138,26 @@ def test_m8_pack_removal_with_its_plan():
         assert twin.scene.warnings() == {}
     finally:
         twin.close()
+
+
+def test_a_loose_screw_rides_in_the_socket_without_slamming_into_its_flats(twin):
+    """Disassemble's program (an Insert at the true pose, then 7 turns in quarter-turn steps at
+    its speed): after the thread lets go, the force on the tool stays at the spindle's press
+    force. With the threaded screw's armature kept on the loose screw, every stop of the
+    spindle slammed the screw's corners into the flats (15-22 N, once a ~7 kN impulse)."""
+    sid = "s5"
+    twin.new_task(5, sid)
+    cfg, ctl = PrimitiveConfig(), ControllerConfig()
+    run_insert(twin.backend, twin.oracle.screw_pose(sid))
+    assert twin.oracle.is_engaged(sid)
+    after_release: list[float] = []
+    for _ in range(round(4 * cfg.unscrew_turns)):
+        res = twin.backend.rotate_spindle(
+            math.pi / 2, cfg.unscrew_speed_rad_s, cfg.unscrew_torque_limit_nm
+        )
+        assert res.status is MotionStatus.REACHED, res.message
+        if twin.oracle.is_removed(sid):
+            after_release.append(float(np.linalg.norm(res.wrench_log[:, :3], axis=1).max()))
+    assert len(after_release) >= 2  # the last quarter turns spin the loose screw
+    assert max(after_release) < ctl.spindle_press_n + 3.0
+    assert twin.scene.warnings() == {}

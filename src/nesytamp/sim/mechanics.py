@@ -12,7 +12,8 @@ has no hidden memory and survives ``mj_resetData`` or a restored state):
   cracked loose; the friction drops to the running torque and the equality keeps rotation and
   lift coupled by the pitch.
 - ``RELEASED`` (lift reached the thread length): the thread equality is switched off
-  (``data.eq_active``), the friction drops to a small bearing value, and the lift's lower limit
+  (``data.eq_active``), the friction drops to a small bearing value, the hinge's armature to
+  that of a loose screw (``RELEASED_ROT_ARMATURE``), and the lift's lower limit
   moves up to the thread length: the loose screw rests on the end of its thread (or rides in the
   socket) and no longer follows the thread.
 
@@ -36,7 +37,7 @@ import math
 import mujoco
 import numpy as np
 
-from nesytamp.sim.pack import FREE_TRAVEL, PackLayout
+from nesytamp.sim.pack import FREE_TRAVEL, RELEASED_ROT_ARMATURE, ROT_ARMATURE, PackLayout
 
 # Turning a seated screw this far means the torque exceeded breakaway: the joint's soft friction
 # constraint lets a held screw creep by far less than this (see the breakaway test).
@@ -153,9 +154,11 @@ class PackMechanics:
         if ph is ScrewPhase.RELEASED:
             data.eq_active[eq] = 0
             model.dof_frictionloss[dof] = LOOSE_FRICTION_NM
+            model.dof_armature[dof] = RELEASED_ROT_ARMATURE
             model.jnt_range[jnt] = self._free_range
         else:
             data.eq_active[eq] = 1
+            model.dof_armature[dof] = ROT_ARMATURE
             model.jnt_range[jnt] = self._seated_range
             model.dof_frictionloss[dof] = (
                 self._breakaway_nm[i] if ph is ScrewPhase.SEATED else self._running
