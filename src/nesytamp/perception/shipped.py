@@ -9,9 +9,9 @@ same models, in seconds instead of minutes. (Since 19e3b22 a released screw spin
 with a loose screw's armature: the unscrew records after the release, and so ``disassembled``'s
 train split, regenerate slightly differently from the one the shipped ``disassembled`` learnt
 from; every other model's split is unchanged. ``ensure_pretrained`` says so when it regenerates
-the data; ``make shipped-models`` on an idle machine re-makes the set.) The models (1.4 MB of safetensors) are shipped in
-``nesytamp/perception/pretrained/``, laid out as a pretraining run without its 600 MB of
-data::
+the data; ``make shipped-models`` on an idle machine re-makes the set.) The models (1.4 MB of
+safetensors) are shipped in ``nesytamp/perception/pretrained/``, laid out as a pretraining run
+without its 600 MB of data::
 
     pretrained/models/        ModelRegistry: <model>/v0001/{card.json, weights.safetensors}
     pretrained/report.json    per model: training and held-out test metrics
