@@ -5,13 +5,11 @@ and the same weights for the same seed, with any number of workers, and across m
 one floating-point path (the cards' ``training_data_hash`` and every tensor agreed between the
 AVX2 EPYCs of 2026-12-19 and 2026-12-20; the machine of the first six sessions, with other
 floating-point paths, made other models). Shipping one set makes every clone start from the
-same models, in seconds instead of minutes. (Since 19e3b22 a released screw spins in the socket
-with a loose screw's armature: the unscrew records after the release, and so ``disassembled``'s
-train split, regenerate slightly differently from the one the shipped ``disassembled`` learnt
-from; every other model's split is unchanged. ``ensure_pretrained`` says so when it regenerates
-the data; ``make shipped-models`` on an idle machine re-makes the set.) The models (1.4 MB of
-safetensors) are shipped in ``nesytamp/perception/pretrained/``, laid out as a pretraining run
-without its 600 MB of data::
+same models, in seconds instead of minutes. (Re-made at 9cbc55c, after a released screw got a
+loose screw's armature: five of the six models came out tensor for tensor the same as the set
+before, ``disassembled``, whose unscrew records changed after the release, a little different.)
+The models (1.4 MB of safetensors) are shipped in ``nesytamp/perception/pretrained/``, laid out
+as a pretraining run without its 600 MB of data::
 
     pretrained/models/        ModelRegistry: <model>/v0001/{card.json, weights.safetensors}
     pretrained/report.json    per model: training and held-out test metrics
