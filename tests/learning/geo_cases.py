@@ -15,6 +15,7 @@ import numpy as np
 
 from nesytamp.domain import Domain
 from nesytamp.execution.backend import TcpPose
+from nesytamp.execution.probes import TOUCH_SIDE, TOUCH_TOP, ForceProbe
 from nesytamp.perception.store import SensorStore
 from nesytamp.trace import TaskStatus, Trace
 from nesytamp.values import Modality, PoseEstimate
@@ -40,6 +41,26 @@ def insert_record(store: SensorStore, final_tcp: tuple[float, float, float, floa
     return store.put("insert", arrays, {"shot": next(_counter)})
 
 
+def top_touch_probe(
+    store: SensorStore, center: tuple[float, float, float, float], top_z: float, contacted: bool
+) -> str:
+    """A stored force probe around ``center``: a top touch stopping at ``top_z`` (on contact, or
+    at its target when ``contacted`` is False) and one side touch that made contact."""
+    yaw = center[3]
+    probe = ForceProbe(
+        center=center,
+        touch_kind=np.array([TOUCH_TOP, TOUCH_SIDE], np.int8),
+        start=np.array([[center[0], center[1], top_z + 0.003, yaw],
+                        [center[0] + 0.018, center[1], top_z - 0.002, yaw]]),
+        direction=np.array([[0.0, 0.0, -1.0], [-1.0, 0.0, 0.0]]),
+        contact_tcp=np.array([[center[0], center[1], top_z, yaw],
+                              [center[0] + 0.0125, center[1], top_z - 0.002, yaw]]),
+        contact_wrench=np.zeros((2, 6)),
+        contacted=np.array([contacted, True]),
+    )  # fmt: skip
+    return store.put_record(probe)
+
+
 def with_tcp_after(trace: Trace, tcps: dict[int, tuple[float, float, float, float]]) -> Trace:
     """``trace`` with ``outcome.tcp_after`` set on the given (executed) steps."""
     steps = list(trace.steps)
@@ -63,6 +84,8 @@ def worked_case(
     engaged_tcp: tuple[float, float, float, float] | None = (0.1000, 0.2000, 0.046, 0.2),
     store_captures: bool = True,
     task_id: str = "g0",
+    force_z: float = HEAD_Z,
+    force_ref: str = "ft/est",
 ) -> tuple[Trace, dict[str, str]]:
     """Move, Mate_vision (biased), Insert fails → Mate_force, Insert engages, Disassemble.
 
@@ -70,11 +93,12 @@ def worked_case(
     target_aim and above_screw), ``mate_force`` (the Mate_force step's captures), ``vision``
     / ``force`` (the pose estimates' inputs), ``engaged`` (the successful Insert's record).
     With ``store=None`` (or ``store_captures=False``) captures get refs not in any store.
+    ``force_z`` / ``force_ref``: the force estimate's height and input ref (its probe).
     """
     use = store is not None and store_captures
     coarse = PoseEstimate((0.104, 0.203, HEAD_Z, 0.0), Modality.SYMBOLIC)
     vision = PoseEstimate((*vision_xy, HEAD_Z, 0.1), Modality.VISION, "vision_pose@0", "vis/est")
-    force = PoseEstimate((*force_xy, HEAD_Z, 0.1), Modality.FORCE, "force_pose@0", "ft/est")
+    force = PoseEstimate((*force_xy, force_z, 0.1), Modality.FORCE, "force_pose@0", force_ref)
     at_vision = hover(vision.pose)
     resting = (vision.pose[0], vision.pose[1], HEAD_Z + 0.0005, 0.0)  # on the head after a miss
     at_force = hover(force.pose)

@@ -119,6 +119,23 @@ def test_pose_labels_use_the_engaged_axis(store) -> None:
     assert pose.meta["axis_source"] == "engaged_tcp"
 
 
+@pytest.mark.parametrize("contacted", [True, False])
+def test_the_label_height_is_where_the_final_probe_touched_the_head_top(
+    store, contacted: bool
+) -> None:
+    # The force model's estimate sits 1 mm under the head top its own probe touched (a
+    # fine-tuned residual gone wrong): the label takes the touch, a direct measurement. A probe
+    # whose top touch found nothing measured no height: the final pose's z stays.
+    low = geo_cases.HEAD_Z - 0.001
+    ref = geo_cases.top_touch_probe(store, (0.1002, 0.2001, low, 0.1), geo_cases.HEAD_Z, contacted)
+    trace, _ = worked_case(DOMAIN, store, force_z=low, force_ref=ref)
+    c = flow(store).process(trace)
+    (pose,) = by_rule(c, POSE_RULE)
+    want_z = geo_cases.HEAD_Z if contacted else low
+    assert pose.label == pytest.approx((0.1000, 0.2000, want_z, 0.1))
+    assert pose.meta["z_source"] == ("top_touch" if contacted else "final_pose")
+
+
 def test_without_an_insert_record_the_axis_is_the_final_pose_and_less_certain(store) -> None:
     trace, _ = worked_case(DOMAIN, store, engaged_tcp=None)
     c = flow(store).process(trace)

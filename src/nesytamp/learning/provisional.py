@@ -99,7 +99,8 @@ def provisional_axis(
     if len(group) < cfg.min_estimates or 2 * len(group) <= len(force):
         return None, details
     x, y, z = (float(v) for v in xyz[group].mean(axis=0))
-    return VerifiedAxis(x, y, z, None, cfg.uncertainty_m, "force_consensus"), details
+    axis = VerifiedAxis(x, y, z, None, cfg.uncertainty_m, "force_consensus", "force_consensus")
+    return axis, details
 
 
 def _spread(xyz: np.ndarray) -> float:

@@ -20,7 +20,10 @@ observation's input), or else where the successful Insert ended (``InsertRecord.
 through the ``socketed`` observation's input), is the screw axis to within the socket's play
 (``engaged_uncertainty_m``, 0.15 mm, the clearance per flat). Without those records the axis
 is the final pose itself, known only to within the capture tolerance (it engaged from there).
-The head-top height is the final pose's z, to within ``height_uncertainty_m`` (1 mm). A
+The head-top height is where the final pose's force probe touched the head top (the stop of
+its first top touch, a direct measurement: ``probed_head_top``), or else, when the final pose
+is vision's or its probe made no top contact, the final pose's z; either is taken to within
+``height_uncertainty_m`` (1 mm). A
 predicate is *decided* only where the geometry is unambiguous: an offset within the axis
 uncertainty of the tolerance boundary (or a height within the height uncertainty of the band's
 edges) is undecided, and so is a capture whose TCP is not known (no store entry with a ``tcp``,
@@ -50,7 +53,7 @@ Rules (decisions carry the reason in ``RuleDecision.reason`` and figures in ``de
   found them all right, the failure was not a misjudged precondition: WITHHELD, nothing flipped.
 - ``geometric.pose`` — every pose estimate of the task other than the final one (either
   modality; the verified pose is ground truth for all of them) is labelled with the verified
-  pose: x, y of the verified axis, z and θ of the final pose.
+  pose: x, y, z of the verified axis (z: the head top, as above), θ of the final pose.
 
 Only a task that succeeded after n > 0 replans is used (as in the paper). With ``trust`` (a
 ``TrustConfig``; off by default, on in the improved rule set) a task whose verified pose is not
@@ -68,7 +71,10 @@ from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any, Protocol
 
+import numpy as np
+
 from nesytamp.domain import Domain
+from nesytamp.execution.probes import TOUCH_TOP, ForceProbe
 from nesytamp.learning.backward import (
     Corrections,
     RuleDecision,
@@ -93,7 +99,7 @@ from nesytamp.learning.disagreement import (
 from nesytamp.learning.samples import Sample, pose_model
 from nesytamp.perception.datagen import ABOVE_MAX_M, ABOVE_MIN_M, ABOVE_RADIUS_M
 from nesytamp.trace import StepKind, StepRecord, Trace
-from nesytamp.values import PoseEstimate, PredicateValue
+from nesytamp.values import Modality, PoseEstimate, PredicateValue
 
 PREDICATE_RULE = "geometric.predicate"
 FALLBACK_RULE = "geometric.fallback_flip"
@@ -147,6 +153,7 @@ class VerifiedAxis:
     yaw: float | None
     lateral_uncertainty_m: float
     source: str
+    z_source: str = "final_pose"  # where ``z`` came from: "top_touch" or "final_pose"
 
 
 def verified_axis(
@@ -157,11 +164,38 @@ def verified_axis(
     if final is None:
         return None
     x, y, z, _ = final.pose
+    touched = probed_head_top(final, store)
+    z_source = "final_pose" if touched is None else "top_touch"
+    z = z if touched is None else touched
     tcps = engaged_tcps(trace, store)
     if tcps:
         (ex, ey, _, yaw), source = tcps[0]
-        return VerifiedAxis(ex, ey, z, yaw, cfg.engaged_uncertainty_m, source)
-    return VerifiedAxis(x, y, z, None, cfg.capture_tolerance_m, "final_pose")
+        return VerifiedAxis(ex, ey, z, yaw, cfg.engaged_uncertainty_m, source, z_source)
+    return VerifiedAxis(x, y, z, None, cfg.capture_tolerance_m, "final_pose", z_source)
+
+
+def probed_head_top(final: PoseEstimate, store: MetaStore | None) -> float | None:
+    """The head top's height (m, world) as the final pose's own force probe touched it: where
+    its first top touch stopped on contact (``ForceProbe.reference``). None when the final pose
+    is not a force estimate, its probe is not in ``store`` or no top touch made contact.
+
+    Why not the final pose's z: the force model predicts a small residual from that stop, and a
+    fine-tuned model's residual can be off by a millimetre (session 11: two labels 0.95 and
+    1.03 mm low), while the stop itself is a direct measurement (within ~0.1 mm on the twin).
+    The top touch of the final probe is on this head: that probe's pose engaged."""
+    ref = final.input_ref
+    if store is None or final.modality is not Modality.FORCE or ref is None or ref not in store:
+        return None
+    record = store.get(ref)
+    if getattr(record, "kind", None) != ForceProbe.KIND:
+        return None
+    kinds = np.asarray(record.arrays["touch_kind"])
+    contacted = np.asarray(record.arrays["contacted"], dtype=bool)
+    tops = np.flatnonzero((kinds == TOUCH_TOP) & contacted)
+    if not tops.size:
+        return None
+    z = float(np.asarray(record.arrays["contact_tcp"], dtype=float)[tops[0], 2])
+    return z if math.isfinite(z) else None
 
 
 def capture_tcp(
@@ -408,9 +442,9 @@ def fallback_flip(
 
 
 def axis_pose(trace: Trace, axis: VerifiedAxis) -> tuple[float, float, float, float]:
-    """The pose label: the verified axis's x, y; the final pose's z and θ."""
+    """The pose label: the verified axis's x, y, z (head top); the final pose's θ."""
     assert trace.final_pose is not None
-    return (axis.x, axis.y, trace.final_pose.pose[2], trace.final_pose.pose[3])
+    return (axis.x, axis.y, axis.z, trace.final_pose.pose[3])
 
 
 def pose_sample(
@@ -435,6 +469,7 @@ def pose_sample(
             "estimate": list(est.pose),
             "error_mm": round(planar(est, label) * 1e3, 4),
             "axis_source": axis.source,
+            "z_source": axis.z_source,
             "label_modality": str(trace.final_pose.modality) if trace.final_pose else None,
         },
     )
