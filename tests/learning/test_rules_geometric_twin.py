@@ -15,7 +15,7 @@ import pytest
 
 from nesytamp.domain import load_domain
 from nesytamp.execution.backend import TcpPose
-from nesytamp.execution.probes import VisionCapture, run_insert
+from nesytamp.execution.probes import VisionCapture, run_force_probe, run_insert
 from nesytamp.learning.rules_geometric import GeometryConfig, judge, verified_axis
 from nesytamp.perception.datagen import ABOVE_MAX_M, ABOVE_MIN_M, ABOVE_RADIUS_M, place_tool
 from nesytamp.perception.store import SensorStore
@@ -111,6 +111,40 @@ def test_geometric_truth_agrees_with_the_oracle(tmp_path: Path, wear_mm: float) 
         # Geometry decides most captures, and never disagrees with the oracle.
         assert checked == 48 and decided >= 40
         assert same_yaw_decided >= 22
+    finally:
+        store.close()
+        twin.close()
+
+
+def test_a_top_touch_on_the_flat_head_top_measures_its_height(tmp_path: Path) -> None:
+    """The pose label's z: a real force probe's top touch, 2.5 and 4 mm off the axis (the
+    socket's rim on the flat top), gives the head top within 0.2 mm although the final pose is
+    1 mm low; a probe centred on the axis (its top touch may sink into the lead-in) is not
+    used, and the final pose's z stays."""
+    from nesytamp.sim.twin import Twin
+
+    twin = Twin.create(seed=2)
+    store = SensorStore(tmp_path / "s.sqlite")
+    rng = np.random.default_rng(4)
+    cfg = GeometryConfig(0.001)
+    try:
+        for k, off in enumerate((0.0025, 0.004, 0.0)):
+            sid = twin.new_task(k).screw_id
+            sp = twin.oracle.screw_pose(sid)  # set-up: where to probe, and the grade
+            phi = rng.uniform(0, 2 * math.pi)
+            centre = (sp[0] + off * math.cos(phi), sp[1] + off * math.sin(phi), sp[2], sp[3])
+            ref = store.put_record(run_force_probe(twin.backend, centre, rng))
+            final = PoseEstimate((sp[0], sp[1], sp[2] - 0.001, sp[3]), Modality.FORCE, "f", ref)
+            b = TraceBuilder(DOMAIN).plan("Mate_force", "Insert")
+            b.step("Mate_force", {}, pose=final)
+            b.step("Insert", {}, pose=final, effect={"socketed": pv("socketed", 0.95, "x")})
+            axis = verified_axis(b.build(TaskStatus.SUCCESS, final), store, cfg)
+            assert axis is not None
+            if off:
+                assert axis.z_source == "top_touch"
+                assert abs(axis.z - sp[2]) < 0.0002, (off, axis.z - sp[2])
+            else:
+                assert (axis.z_source, axis.z) == ("final_pose", final.pose[2])
     finally:
         store.close()
         twin.close()

@@ -20,9 +20,9 @@ observation's input), or else where the successful Insert ended (``InsertRecord.
 through the ``socketed`` observation's input), is the screw axis to within the socket's play
 (``engaged_uncertainty_m``, 0.15 mm, the clearance per flat). Without those records the axis
 is the final pose itself, known only to within the capture tolerance (it engaged from there).
-The head-top height is where the final pose's force probe touched the head top (the stop of
-its first top touch, a direct measurement: ``probed_head_top``), or else, when the final pose
-is vision's or its probe made no top contact, the final pose's z; either is taken to within
+The head-top height is where the task's force probes touched the head top with the socket's
+rim (the stop of a top touch, a direct measurement, counted only where the rim lands on the
+flat top: ``touched_head_top``), or else the final pose's z; either is taken to within
 ``height_uncertainty_m`` (1 mm). A
 predicate is *decided* only where the geometry is unambiguous: an offset within the axis
 uncertainty of the tolerance boundary (or a height within the height uncertainty of the band's
@@ -61,7 +61,8 @@ trusted (``nesytamp.learning.disagreement``) gives no sample: every rule is WITH
 
 Options: ``capture_tolerance_m`` (required), ``store`` (the run's ``SensorStore``; without it
 TCPs come from the trace and the axis from the final pose), ``engaged_uncertainty_m``,
-``height_uncertainty_m``, ``wear_bound_m``, ``steps``, ``trust``.
+``height_uncertainty_m``, ``wear_bound_m``, ``touch_offset_min_m`` / ``touch_offset_max_m``
+(where a top touch measures the head top), ``steps``, ``trust``.
 """
 
 from __future__ import annotations
@@ -126,9 +127,19 @@ class GeometryConfig:
     engaged_uncertainty_m: float = 0.00015
     height_uncertainty_m: float = 0.001
     wear_bound_m: float = 0.0
+    # Where a top touch measures the head top (``touched_head_top``): measured on the twin's M6
+    # pack, 48 probes, errors 0.07-0.16 mm from 0.6 to 7 mm off the axis, up to 0.72 mm at 0.4.
+    touch_offset_min_m: float = 0.0008
+    touch_offset_max_m: float = 0.006
 
     def __post_init__(self) -> None:
-        for name in ("capture_tolerance_m", "engaged_uncertainty_m", "height_uncertainty_m"):
+        for name in (
+            "capture_tolerance_m",
+            "engaged_uncertainty_m",
+            "height_uncertainty_m",
+            "touch_offset_min_m",
+            "touch_offset_max_m",
+        ):
             v = getattr(self, name)
             if isinstance(v, bool) or not (
                 isinstance(v, int | float) and math.isfinite(v) and v > 0
@@ -137,6 +148,11 @@ class GeometryConfig:
         w = self.wear_bound_m
         if isinstance(w, bool) or not (isinstance(w, int | float) and math.isfinite(w) and w >= 0):
             raise ValueError(f"geometric rules: wear_bound_m must be a number >= 0, got {w!r}")
+        if self.touch_offset_min_m >= self.touch_offset_max_m:
+            raise ValueError(
+                "geometric rules: touch_offset_min_m must be below touch_offset_max_m, got "
+                f"{self.touch_offset_min_m!r} >= {self.touch_offset_max_m!r}"
+            )
 
 
 @dataclass(frozen=True)
@@ -164,38 +180,64 @@ def verified_axis(
     if final is None:
         return None
     x, y, z, _ = final.pose
-    touched = probed_head_top(final, store)
-    z_source = "final_pose" if touched is None else "top_touch"
-    z = z if touched is None else touched
+    yaw: float | None = None
+    source, u = "final_pose", cfg.capture_tolerance_m
     tcps = engaged_tcps(trace, store)
     if tcps:
-        (ex, ey, _, yaw), source = tcps[0]
-        return VerifiedAxis(ex, ey, z, yaw, cfg.engaged_uncertainty_m, source, z_source)
-    return VerifiedAxis(x, y, z, None, cfg.capture_tolerance_m, "final_pose", z_source)
+        (x, y, _, yaw), source = tcps[0]
+        u = cfg.engaged_uncertainty_m
+    touched = touched_head_top(trace, store, (x, y), u, cfg)
+    z_source = "final_pose" if touched is None else "top_touch"
+    z = z if touched is None else touched
+    return VerifiedAxis(x, y, z, yaw, u, source, z_source)
 
 
-def probed_head_top(final: PoseEstimate, store: MetaStore | None) -> float | None:
-    """The head top's height (m, world) as the final pose's own force probe touched it: where
-    its first top touch stopped on contact (``ForceProbe.reference``). None when the final pose
-    is not a force estimate, its probe is not in ``store`` or no top touch made contact.
+def touched_head_top(
+    trace: Trace,
+    store: MetaStore | None,
+    axis_xy: tuple[float, float],
+    axis_uncertainty_m: float,
+    cfg: GeometryConfig,
+) -> float | None:
+    """The head top's height (m, world) as the trace's force probes touched it, or None.
 
-    Why not the final pose's z: the force model predicts a small residual from that stop, and a
-    fine-tuned model's residual can be off by a millimetre (session 11: two labels 0.95 and
-    1.03 mm low), while the stop itself is a direct measurement (within ~0.1 mm on the twin).
-    The top touch of the final probe is on this head: that probe's pose engaged."""
-    ref = final.input_ref
-    if store is None or final.modality is not Modality.FORCE or ref is None or ref not in store:
+    A probe's first top touch stops with the socket's rim on the head: a direct measurement of
+    the head top, 0.07-0.14 mm low on the twin (the 4 N stop), when the rim lands on the flat
+    top, i.e. when the touch is ``touch_offset_min_m``..``touch_offset_max_m`` off the axis.
+    Nearer the axis the head's corners enter the socket's lead-in and the rim stops up to the
+    chamfer's height (1.5 mm for M6) lower. A touch counts when its offset from the verified
+    axis ``axis_xy`` lies in that band by more than ``axis_uncertainty_m`` plus the wear bound
+    (the touch TCP is the believed one); the height is the median of the touches that count,
+    over the force probes sensed in the verified screw state (none before a turn of the screw).
+
+    Why not the final pose's z when a touch counts: the force model predicts a residual from the
+    touch, and a fine-tuned model's residual can be off by a millimetre (session 11: labels
+    0.95 and 1.03 mm low), while the touch itself is the measurement."""
+    if store is None:
         return None
-    record = store.get(ref)
-    if getattr(record, "kind", None) != ForceProbe.KIND:
-        return None
-    kinds = np.asarray(record.arrays["touch_kind"])
-    contacted = np.asarray(record.arrays["contacted"], dtype=bool)
-    tops = np.flatnonzero((kinds == TOUCH_TOP) & contacted)
-    if not tops.size:
-        return None
-    z = float(np.asarray(record.arrays["contact_tcp"], dtype=float)[tops[0], 2])
-    return z if math.isfinite(z) else None
+    margin = axis_uncertainty_m + cfg.wear_bound_m
+    lo, hi = cfg.touch_offset_min_m + margin, cfg.touch_offset_max_m - margin
+    until = verified_state_start(trace)
+    heights: list[float] = []
+    for step, est in mate_estimates(trace):
+        ref = est.input_ref
+        if est.modality is not Modality.FORCE or ref is None or ref not in store:
+            continue
+        if turned_after(trace, step.index, until) is not None:
+            continue
+        record = store.get(ref)
+        if getattr(record, "kind", None) != ForceProbe.KIND:
+            continue
+        kinds = np.asarray(record.arrays["touch_kind"])
+        contacted = np.asarray(record.arrays["contacted"], dtype=bool)
+        tops = np.flatnonzero((kinds == TOUCH_TOP) & contacted)
+        if not tops.size:
+            continue
+        tx, ty, tz = (float(v) for v in np.asarray(record.arrays["contact_tcp"])[tops[0], :3])
+        offset = math.hypot(tx - axis_xy[0], ty - axis_xy[1])
+        if lo <= offset <= hi and math.isfinite(tz):
+            heights.append(tz)
+    return float(np.median(heights)) if heights else None
 
 
 def capture_tcp(
@@ -577,7 +619,14 @@ def geometry_from_options(options: dict[str, Any], rule_set: str) -> GeometryCon
             f"rule set {rule_set!r} needs capture_tolerance_m (the socket's capture tolerance "
             "from its CAD data, e.g. socket_for(layout.screw).capture_tolerance)"
         )
-    keys = ("capture_tolerance_m", "engaged_uncertainty_m", "height_uncertainty_m", "wear_bound_m")
+    keys = (
+        "capture_tolerance_m",
+        "engaged_uncertainty_m",
+        "height_uncertainty_m",
+        "wear_bound_m",
+        "touch_offset_min_m",
+        "touch_offset_max_m",
+    )
     return GeometryConfig(**{k: options.pop(k) for k in keys if k in options})
 
 
