@@ -120,26 +120,38 @@ def test_pose_labels_use_the_engaged_axis(store) -> None:
 
 
 @pytest.mark.parametrize(
-    ("touch_off_mm", "contacted", "counts"),
-    [(2.0, True, True), (0.3, True, False), (7.0, True, False), (2.0, False, False)],
+    ("touch_off_mm", "contacted", "z_source"),
+    [
+        (2.0, True, "top_touch"),
+        (9.0, True, "top_touch"),
+        (0.3, True, "unmeasured"),
+        (11.0, True, "final_pose"),
+        (2.0, False, "final_pose"),
+    ],
 )
 def test_the_label_height_is_where_a_probe_touched_the_flat_head_top(
-    store, touch_off_mm: float, contacted: bool, counts: bool
+    store, touch_off_mm: float, contacted: bool, z_source: str
 ) -> None:
-    # The force model's estimate sits 1 mm under the head top its probe touched (a fine-tuned
-    # residual gone wrong): the label takes the touch, a direct measurement, when the rim
-    # landed on the flat top. Nearer the axis the head enters the socket's lead-in (the stop is
-    # low), farther out the rim may miss the head, and a touch that found nothing measured
-    # nothing: there the final pose's z stays.
+    # The force model's estimate sits 1 mm under the head top its probe touched: the label
+    # takes the touch, a direct measurement, when the rim landed on the flat top (farther off
+    # the axis than the capture tolerance, 1 mm, plus the axis uncertainty, and within 10 mm).
+    # A touch within the capture tolerance may have sunk into the socket's lead-in, and the
+    # final pose with it: no pose label. Beyond 10 mm the rim may miss the head, and a touch
+    # that found nothing measured nothing: the final pose's z stays.
     low = geo_cases.HEAD_Z - 0.001
     centre = (geo_cases.AXIS[0] + touch_off_mm * 1e-3, geo_cases.AXIS[1], low, 0.1)
     ref = geo_cases.top_touch_probe(store, centre, geo_cases.HEAD_Z, contacted)
     trace, _ = worked_case(DOMAIN, store, force_z=low, force_ref=ref)
     c = flow(store).process(trace)
+    (decision,) = [d for d in c.decisions if d.rule == POSE_RULE]
+    if z_source == "unmeasured":
+        assert decision.verdict is Verdict.WITHHELD and "not measured" in decision.reason
+        assert by_rule(c, POSE_RULE) == []
+        return
     (pose,) = by_rule(c, POSE_RULE)
-    want_z = geo_cases.HEAD_Z if counts else low
+    want_z = geo_cases.HEAD_Z if z_source == "top_touch" else low
     assert pose.label == pytest.approx((0.1000, 0.2000, want_z, 0.1))
-    assert pose.meta["z_source"] == ("top_touch" if counts else "final_pose")
+    assert pose.meta["z_source"] == z_source
 
 
 def test_without_an_insert_record_the_axis_is_the_final_pose_and_less_certain(store) -> None:
@@ -250,8 +262,8 @@ def test_options_are_checked() -> None:
         BackwardFlow(DOMAIN, "geometric", capture_tolerance_m=-1.0)
     with pytest.raises(ValueError, match="steps"):
         BackwardFlow(DOMAIN, "geometric", capture_tolerance_m=TOL, steps="some")
-    with pytest.raises(ValueError, match="touch_offset_min_m must be below"):
-        BackwardFlow(DOMAIN, "geometric", capture_tolerance_m=TOL, touch_offset_min_m=0.007)
+    with pytest.raises(ValueError, match="touch_offset_max_m must be above"):
+        BackwardFlow(DOMAIN, "geometric", capture_tolerance_m=TOL, touch_offset_max_m=0.0005)
 
 
 # --- tool wear: the believed-TCP frame -------------------------------------------------------

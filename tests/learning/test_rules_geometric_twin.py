@@ -119,8 +119,8 @@ def test_geometric_truth_agrees_with_the_oracle(tmp_path: Path, wear_mm: float) 
 def test_a_top_touch_on_the_flat_head_top_measures_its_height(tmp_path: Path) -> None:
     """The pose label's z: a real force probe's top touch, 2.5 and 4 mm off the axis (the
     socket's rim on the flat top), gives the head top within 0.2 mm although the final pose is
-    1 mm low; a probe centred on the axis (its top touch may sink into the lead-in) is not
-    used, and the final pose's z stays."""
+    1 mm low; a probe centred on the axis (its top touch may sink into the lead-in) measured
+    no height, and the final pose built on it neither: the height is unmeasured."""
     from nesytamp.sim.twin import Twin
 
     twin = Twin.create(seed=2)
@@ -144,7 +144,7 @@ def test_a_top_touch_on_the_flat_head_top_measures_its_height(tmp_path: Path) ->
                 assert axis.z_source == "top_touch"
                 assert abs(axis.z - sp[2]) < 0.0002, (off, axis.z - sp[2])
             else:
-                assert (axis.z_source, axis.z) == ("final_pose", final.pose[2])
+                assert (axis.z_source, axis.z) == ("unmeasured", final.pose[2])
     finally:
         store.close()
         twin.close()

@@ -22,7 +22,8 @@ through the ``socketed`` observation's input), is the screw axis to within the s
 is the final pose itself, known only to within the capture tolerance (it engaged from there).
 The head-top height is where the task's force probes touched the head top with the socket's
 rim (the stop of a top touch, a direct measurement, counted only where the rim lands on the
-flat top: ``touched_head_top``), or else the final pose's z; either is taken to within
+flat top: ``touched_head_top``), or else the final pose's z, unless that z rests on a touch
+that may have sunk into the lead-in (then no pose label); either is taken to within
 ``height_uncertainty_m`` (1 mm). A
 predicate is *decided* only where the geometry is unambiguous: an offset within the axis
 uncertainty of the tolerance boundary (or a height within the height uncertainty of the band's
@@ -61,8 +62,8 @@ trusted (``nesytamp.learning.disagreement``) gives no sample: every rule is WITH
 
 Options: ``capture_tolerance_m`` (required), ``store`` (the run's ``SensorStore``; without it
 TCPs come from the trace and the axis from the final pose), ``engaged_uncertainty_m``,
-``height_uncertainty_m``, ``wear_bound_m``, ``touch_offset_min_m`` / ``touch_offset_max_m``
-(where a top touch measures the head top), ``steps``, ``trust``.
+``height_uncertainty_m``, ``wear_bound_m``, ``touch_offset_max_m`` (how far off the axis a
+top touch still measures the head top), ``steps``, ``trust``.
 """
 
 from __future__ import annotations
@@ -127,17 +128,15 @@ class GeometryConfig:
     engaged_uncertainty_m: float = 0.00015
     height_uncertainty_m: float = 0.001
     wear_bound_m: float = 0.0
-    # Where a top touch measures the head top (``touched_head_top``): measured on the twin's M6
-    # pack, 48 probes, errors 0.07-0.16 mm from 0.6 to 7 mm off the axis, up to 0.72 mm at 0.4.
-    touch_offset_min_m: float = 0.0008
-    touch_offset_max_m: float = 0.006
+    # The farthest off the axis a top touch still counts as landing on the head (m): measured on
+    # the twin's M6 pack up to 9.9 mm (errors 0.07-0.16 mm); the rim misses the head near 11.7.
+    touch_offset_max_m: float = 0.010
 
     def __post_init__(self) -> None:
         for name in (
             "capture_tolerance_m",
             "engaged_uncertainty_m",
             "height_uncertainty_m",
-            "touch_offset_min_m",
             "touch_offset_max_m",
         ):
             v = getattr(self, name)
@@ -148,10 +147,10 @@ class GeometryConfig:
         w = self.wear_bound_m
         if isinstance(w, bool) or not (isinstance(w, int | float) and math.isfinite(w) and w >= 0):
             raise ValueError(f"geometric rules: wear_bound_m must be a number >= 0, got {w!r}")
-        if self.touch_offset_min_m >= self.touch_offset_max_m:
+        if self.touch_offset_max_m <= self.capture_tolerance_m:
             raise ValueError(
-                "geometric rules: touch_offset_min_m must be below touch_offset_max_m, got "
-                f"{self.touch_offset_min_m!r} >= {self.touch_offset_max_m!r}"
+                "geometric rules: touch_offset_max_m must be above capture_tolerance_m, got "
+                f"{self.touch_offset_max_m!r} <= {self.capture_tolerance_m!r}"
             )
 
 
@@ -169,7 +168,9 @@ class VerifiedAxis:
     yaw: float | None
     lateral_uncertainty_m: float
     source: str
-    z_source: str = "final_pose"  # where ``z`` came from: "top_touch" or "final_pose"
+    # Where ``z`` came from: "top_touch", "final_pose", or "unmeasured" (the final pose's z
+    # rests on a top touch that may have sunk into the lead-in: ``touched_head_top``).
+    z_source: str = "final_pose"
 
 
 def verified_axis(
@@ -186,9 +187,11 @@ def verified_axis(
     if tcps:
         (x, y, _, yaw), source = tcps[0]
         u = cfg.engaged_uncertainty_m
-    touched = touched_head_top(trace, store, (x, y), u, cfg)
-    z_source = "final_pose" if touched is None else "top_touch"
-    z = z if touched is None else touched
+    touched, final_sank = touched_head_top(trace, store, (x, y), u, cfg)
+    if touched is not None:
+        z, z_source = touched, "top_touch"
+    else:
+        z_source = "unmeasured" if final_sank else "final_pose"
     return VerifiedAxis(x, y, z, yaw, u, source, z_source)
 
 
@@ -198,27 +201,33 @@ def touched_head_top(
     axis_xy: tuple[float, float],
     axis_uncertainty_m: float,
     cfg: GeometryConfig,
-) -> float | None:
-    """The head top's height (m, world) as the trace's force probes touched it, or None.
+) -> tuple[float | None, bool]:
+    """The head top's height (m, world) as the trace's force probes touched it (None if no
+    touch measured it), and whether the final pose's own probe touched where it may have sunk.
 
-    A probe's first top touch stops with the socket's rim on the head: a direct measurement of
-    the head top, 0.07-0.14 mm low on the twin (the 4 N stop), when the rim lands on the flat
-    top, i.e. when the touch is ``touch_offset_min_m``..``touch_offset_max_m`` off the axis.
-    Nearer the axis the head's corners enter the socket's lead-in and the rim stops up to the
-    chamfer's height (1.5 mm for M6) lower. A touch counts when its offset from the verified
-    axis ``axis_xy`` lies in that band by more than ``axis_uncertainty_m`` plus the wear bound
-    (the touch TCP is the believed one); the height is the median of the touches that count,
-    over the force probes sensed in the verified screw state (none before a turn of the screw).
+    A probe's first top touch stops with the socket on the head. Where the rim lands on the
+    flat top it measures the head top directly: 0.06-0.16 mm low on the twin (the 4 N stop), at
+    every offset from the axis measured, 0.4 to 9.9 mm. But a socket whose axis is within the
+    capture tolerance of the head's (``capture_tolerance_m``, clearance + lead-in width: the
+    head then fits inside the mouth at the right angle) can take the head's corners into its
+    lead-in and stop up to the chamfer's height lower (1.5 mm for M6; 1.1-1.2 mm seen, twice in
+    a 300-task run, centred within 0.3 mm). So a touch counts when its offset from the verified
+    axis ``axis_xy`` exceeds the capture tolerance, and stays under ``touch_offset_max_m``, by
+    more than ``axis_uncertainty_m`` plus the wear bound (the touch TCP is the believed one).
+    The height is the median of the touches that count, over the force probes sensed in the
+    verified screw state (none before a turn of the screw).
 
-    Why not the final pose's z when a touch counts: the force model predicts a residual from the
-    touch, and a fine-tuned model's residual can be off by a millimetre (session 11: labels
-    0.95 and 1.03 mm low), while the touch itself is the measurement."""
+    Why not the final pose's z: the force model predicts a residual from its probe's top touch,
+    and when that touch sank its estimate sank with it (the two cases above: 1.48 and 1.33 mm
+    low); ``final_sank`` says the final pose is such an estimate, so its z is not a measurement
+    either (the pose rules then withhold)."""
     if store is None:
-        return None
+        return None, False
     margin = axis_uncertainty_m + cfg.wear_bound_m
-    lo, hi = cfg.touch_offset_min_m + margin, cfg.touch_offset_max_m - margin
+    lo, hi = cfg.capture_tolerance_m + margin, cfg.touch_offset_max_m - margin
     until = verified_state_start(trace)
     heights: list[float] = []
+    final_sank = False
     for step, est in mate_estimates(trace):
         ref = est.input_ref
         if est.modality is not Modality.FORCE or ref is None or ref not in store:
@@ -237,7 +246,9 @@ def touched_head_top(
         offset = math.hypot(tx - axis_xy[0], ty - axis_xy[1])
         if lo <= offset <= hi and math.isfinite(tz):
             heights.append(tz)
-    return float(np.median(heights)) if heights else None
+        elif offset < lo and is_final(est, trace.final_pose):
+            final_sank = True
+    return (float(np.median(heights)) if heights else None), final_sank
 
 
 def capture_tcp(
@@ -483,6 +494,13 @@ def fallback_flip(
     return RuleDecision(rule, Verdict.LABELLED, reason, step.index, 1, details), [sample]
 
 
+UNMEASURED_HEIGHT = (
+    "head-top height not measured: the final pose's probe touched the head within the capture "
+    "tolerance of its axis, where the socket's lead-in can swallow the head's corners (its z up "
+    "to the chamfer's height low), and no other top touch landed on the flat top"
+)
+
+
 def axis_pose(trace: Trace, axis: VerifiedAxis) -> tuple[float, float, float, float]:
     """The pose label: the verified axis's x, y, z (head top); the final pose's θ."""
     assert trace.final_pose is not None
@@ -523,6 +541,8 @@ def pose_labels(
     """Every estimate other than the final one, labelled with the verified pose."""
     if axis is None:
         return RuleDecision(rule, Verdict.NOT_APPLICABLE, "trace has no verified pose"), []
+    if axis.z_source == "unmeasured":
+        return RuleDecision(rule, Verdict.WITHHELD, UNMEASURED_HEIGHT), []
     label = axis_pose(trace, axis)
     samples: list[Sample] = []
     no_input: list[int] = []
@@ -624,7 +644,6 @@ def geometry_from_options(options: dict[str, Any], rule_set: str) -> GeometryCon
         "engaged_uncertainty_m",
         "height_uncertainty_m",
         "wear_bound_m",
-        "touch_offset_min_m",
         "touch_offset_max_m",
     )
     return GeometryConfig(**{k: options.pop(k) for k in keys if k in options})

@@ -72,6 +72,7 @@ from nesytamp.learning.disagreement import (
 from nesytamp.learning.provisional import ProvisionalConfig, provisional_labels
 from nesytamp.learning.rules_geometric import (
     PREDICATE_RULE,
+    UNMEASURED_HEIGHT,
     GeometryConfig,
     MetaStore,
     VerifiedAxis,
@@ -110,6 +111,8 @@ def explained_pose_labels(
 ) -> tuple[list[RuleDecision], list[Sample]]:
     """One decision per earlier estimate: labelled with the verified pose, or WITHHELD when a
     failed Insert aligned to it is not explained by its offset (see the module docstring)."""
+    if axis.z_source == "unmeasured":
+        return [RuleDecision(rule, Verdict.WITHHELD, UNMEASURED_HEIGHT)], []
     label = axis_pose(trace, axis)
     decisions: list[RuleDecision] = []
     samples: list[Sample] = []
