@@ -129,7 +129,8 @@ class GeometryConfig:
     height_uncertainty_m: float = 0.001
     wear_bound_m: float = 0.0
     # The farthest off the axis a top touch still counts as landing on the head (m): measured on
-    # the twin's M6 pack up to 9.9 mm (errors 0.07-0.16 mm); the rim misses the head near 11.7.
+    # the twin's M6 pack up to 9.9 mm (errors 0.06-0.16 mm); the rim's outer edge (6.75 mm
+    # apothem) leaves the head's (5 mm) about 11.7 mm off.
     touch_offset_max_m: float = 0.010
 
     def __post_init__(self) -> None:
@@ -206,8 +207,8 @@ def touched_head_top(
     touch measured it), and whether the final pose's own probe touched where it may have sunk.
 
     A probe's first top touch stops with the socket on the head. Where the rim lands on the
-    flat top it measures the head top directly: 0.06-0.16 mm low on the twin (the 4 N stop), at
-    every offset from the axis measured, 0.4 to 9.9 mm. But a socket whose axis is within the
+    flat top it measures the head top directly: 0.06-0.16 mm low on the twin (the 4 N stop),
+    0.6 to 9.9 mm off the axis (docs/learning_rules.md). But a socket whose axis is within the
     capture tolerance of the head's (``capture_tolerance_m``, clearance + lead-in width: the
     head then fits inside the mouth at the right angle) can take the head's corners into its
     lead-in and stop up to the chamfer's height lower (1.5 mm for M6; 1.1-1.2 mm seen, twice in
