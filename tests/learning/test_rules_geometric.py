@@ -120,25 +120,27 @@ def test_pose_labels_use_the_engaged_axis(store) -> None:
 
 
 @pytest.mark.parametrize(
-    ("touch_off_mm", "contacted", "z_source"),
+    ("touch_off_mm", "contacted", "low_mm", "z_source"),
     [
-        (2.0, True, "top_touch"),
-        (9.0, True, "top_touch"),
-        (0.3, True, "unmeasured"),
-        (11.0, True, "final_pose"),
-        (2.0, False, "final_pose"),
+        (2.0, True, 0.8, "top_touch"),
+        (9.0, True, 1.5, "top_touch"),
+        (0.3, True, 0.8, "unmeasured"),
+        (11.0, True, 0.8, "final_pose"),
+        (2.0, False, 0.8, "final_pose"),
+        (2.0, False, 1.5, "unmeasured"),
     ],
 )
 def test_the_label_height_is_where_a_probe_touched_the_flat_head_top(
-    store, touch_off_mm: float, contacted: bool, z_source: str
+    store, touch_off_mm: float, contacted: bool, low_mm: float, z_source: str
 ) -> None:
-    # The force model's estimate sits 1 mm under the head top its probe touched: the label
-    # takes the touch, a direct measurement, when the rim landed on the flat top (farther off
-    # the axis than the capture tolerance, 1 mm, plus the axis uncertainty, and within 10 mm).
-    # A touch within the capture tolerance may have sunk into the socket's lead-in, and the
-    # final pose with it: no pose label. Beyond 10 mm the rim may miss the head, and a touch
-    # that found nothing measured nothing: the final pose's z stays.
-    low = geo_cases.HEAD_Z - 0.001
+    # The force model's estimate sits ``low_mm`` under the head top its probe touched: the
+    # label takes the touch, a direct measurement, when the rim landed on the flat top (farther
+    # off the axis than the capture tolerance, 1 mm, plus the axis uncertainty, and within 10
+    # mm). A touch within the capture tolerance may have sunk into the socket's lead-in, and
+    # the final pose with it: no pose label. Beyond 10 mm the rim may miss the head, and a
+    # touch that found nothing measured nothing: the final pose's z stays, if it agrees with
+    # the pack layout's head top (HEAD_Z) within the 1 mm height uncertainty.
+    low = geo_cases.HEAD_Z - low_mm * 1e-3
     centre = (geo_cases.AXIS[0] + touch_off_mm * 1e-3, geo_cases.AXIS[1], low, 0.1)
     ref = geo_cases.top_touch_probe(store, centre, geo_cases.HEAD_Z, contacted)
     trace, _ = worked_case(DOMAIN, store, force_z=low, force_ref=ref)

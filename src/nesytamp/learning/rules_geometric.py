@@ -91,6 +91,7 @@ from nesytamp.learning.disagreement import (
     ModalityAgreement,
     TrustConfig,
     assess,
+    coarse_pose,
     engaged_tcps,
     is_final,
     mate_estimates,
@@ -169,15 +170,25 @@ class VerifiedAxis:
     yaw: float | None
     lateral_uncertainty_m: float
     source: str
-    # Where ``z`` came from: "top_touch", "final_pose", or "unmeasured" (the final pose's z
-    # rests on a top touch that may have sunk into the lead-in: ``touched_head_top``).
+    # Where ``z`` came from: "top_touch", "final_pose", or "unmeasured" (no pose label then;
+    # ``z_unmeasured`` says why: see ``verified_axis``).
     z_source: str = "final_pose"
+    z_unmeasured: str = ""
+
+
+UNMEASURED_HEIGHT = (
+    "head-top height not measured: the final pose's probe touched the head within the capture "
+    "tolerance of its axis, where the socket's lead-in can swallow the head's corners (its z up "
+    "to the chamfer's height low), and no other top touch landed on the flat top"
+)
 
 
 def verified_axis(
     trace: Trace, store: MetaStore | None, cfg: GeometryConfig
 ) -> VerifiedAxis | None:
-    """The verified axis of a successful trace (None without a final pose)."""
+    """The verified axis of a successful trace (None without a final pose). Its z, the head
+    top: where a top touch measured it (``touched_head_top``); else the final pose's z if that
+    agrees with the pack layout's head top within ``height_uncertainty_m``; else unmeasured."""
     final = trace.final_pose
     if final is None:
         return None
@@ -190,10 +201,21 @@ def verified_axis(
         u = cfg.engaged_uncertainty_m
     touched, final_sank = touched_head_top(trace, store, (x, y), u, cfg)
     if touched is not None:
-        z, z_source = touched, "top_touch"
-    else:
-        z_source = "unmeasured" if final_sank else "final_pose"
-    return VerifiedAxis(x, y, z, yaw, u, source, z_source)
+        return VerifiedAxis(x, y, touched, yaw, u, source, "top_touch")
+    if final_sank:
+        return VerifiedAxis(x, y, z, yaw, u, source, "unmeasured", UNMEASURED_HEIGHT)
+    # No touch measured the height: the final pose's z is only an estimate. It is kept where it
+    # agrees with the pack layout's head top (the CAD height the task started from) to within
+    # the height uncertainty the label claims; else neither is trusted as the label's z.
+    coarse = coarse_pose(trace)
+    if coarse is not None and abs(z - coarse.pose[2]) > cfg.height_uncertainty_m:
+        why = (
+            f"head-top height not measured: no top touch landed on the flat top, and the final "
+            f"pose's z is {(z - coarse.pose[2]) * 1e3:+.2f} mm from the pack layout's (more than "
+            f"the {cfg.height_uncertainty_m * 1e3:.2f} mm a label's height may be off)"
+        )
+        return VerifiedAxis(x, y, z, yaw, u, source, "unmeasured", why)
+    return VerifiedAxis(x, y, z, yaw, u, source, "final_pose")
 
 
 def touched_head_top(
@@ -495,13 +517,6 @@ def fallback_flip(
     return RuleDecision(rule, Verdict.LABELLED, reason, step.index, 1, details), [sample]
 
 
-UNMEASURED_HEIGHT = (
-    "head-top height not measured: the final pose's probe touched the head within the capture "
-    "tolerance of its axis, where the socket's lead-in can swallow the head's corners (its z up "
-    "to the chamfer's height low), and no other top touch landed on the flat top"
-)
-
-
 def axis_pose(trace: Trace, axis: VerifiedAxis) -> tuple[float, float, float, float]:
     """The pose label: the verified axis's x, y, z (head top); the final pose's θ."""
     assert trace.final_pose is not None
@@ -542,8 +557,6 @@ def pose_labels(
     """Every estimate other than the final one, labelled with the verified pose."""
     if axis is None:
         return RuleDecision(rule, Verdict.NOT_APPLICABLE, "trace has no verified pose"), []
-    if axis.z_source == "unmeasured":
-        return RuleDecision(rule, Verdict.WITHHELD, UNMEASURED_HEIGHT), []
     label = axis_pose(trace, axis)
     samples: list[Sample] = []
     no_input: list[int] = []
@@ -567,6 +580,9 @@ def pose_labels(
     if not samples:
         reason = "no earlier pose estimate with a stored input"
         return RuleDecision(rule, Verdict.NOT_APPLICABLE, reason, details=details), []
+    if axis.z_source == "unmeasured":
+        first = int(samples[0].meta["step_index"])  # type: ignore[call-overload]
+        return RuleDecision(rule, Verdict.WITHHELD, axis.z_unmeasured, first, details=details), []
     reason = f"verified pose ({axis.source}) labels {len(samples)} earlier estimate(s)"
     first = int(samples[0].meta["step_index"])  # type: ignore[call-overload]
     return RuleDecision(rule, Verdict.LABELLED, reason, first, len(samples), details), samples

@@ -72,7 +72,6 @@ from nesytamp.learning.disagreement import (
 from nesytamp.learning.provisional import ProvisionalConfig, provisional_labels
 from nesytamp.learning.rules_geometric import (
     PREDICATE_RULE,
-    UNMEASURED_HEIGHT,
     GeometryConfig,
     MetaStore,
     VerifiedAxis,
@@ -111,8 +110,6 @@ def explained_pose_labels(
 ) -> tuple[list[RuleDecision], list[Sample]]:
     """One decision per earlier estimate: labelled with the verified pose, or WITHHELD when a
     failed Insert aligned to it is not explained by its offset (see the module docstring)."""
-    if axis.z_source == "unmeasured":
-        return [RuleDecision(rule, Verdict.WITHHELD, UNMEASURED_HEIGHT)], []
     label = axis_pose(trace, axis)
     decisions: list[RuleDecision] = []
     samples: list[Sample] = []
@@ -169,6 +166,11 @@ def explained_pose_labels(
         )
         reason = f"{est.modality} estimate of #{step.index}, {offset * 1e3:.2f} mm off: {why}"
         decisions.append(RuleDecision(rule, Verdict.LABELLED, reason, step.index, 1, details))
+    if samples and axis.z_source == "unmeasured":
+        # The axis decided x, y, but no label's height is known well enough: withhold them all.
+        first = int(samples[0].meta["step_index"])  # type: ignore[call-overload]
+        kept = [d for d in decisions if d.verdict is not Verdict.LABELLED]
+        return [*kept, RuleDecision(rule, Verdict.WITHHELD, axis.z_unmeasured, first)], []
     if not decisions:
         decisions.append(
             RuleDecision(rule, Verdict.NOT_APPLICABLE, "no earlier pose estimate in the trace")
