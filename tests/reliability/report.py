@@ -182,9 +182,13 @@ def splice_markdown(page: str, results: list[FamilyResult], note: str) -> str:
         if start is None:
             lines += _section(r)
             continue
+        # The entry ends at the next family's entry or at the next section (a page may carry
+        # hand-written sections after the entries: they stay).
         end = start + 1
-        while end < len(lines) and not lines[end].startswith("- **"):
+        while end < len(lines) and not lines[end].startswith(("- **", "## ")):
             end += 1
+        while end > start + 1 and lines[end - 1] == "":
+            end -= 1  # keep the blank line before that section
         lines[start:end] = _section(r)
     # The previous re-run line goes, with the blank line after it.
     lines = [

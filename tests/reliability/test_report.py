@@ -35,6 +35,14 @@ def test_splice_replaces_and_adds_rows_and_entries_and_keeps_the_rest() -> None:
     assert "\n\n\n" not in again  # the old re-run line went with its blank line
 
 
+def test_splice_keeps_hand_written_sections_after_the_last_entry() -> None:
+    page = render_markdown([_family("alpha", 10), _family("gamma", 5)], "a machine, run on then")
+    page += "\n## Why gamma was slow\n\nA paragraph a person wrote.\n"
+    spliced = splice_markdown(page, [_family("gamma", 6, note="re-measured")], "gamma on now")
+    assert "  re-measured" in spliced and "  5 cases" not in spliced
+    assert spliced.endswith("\n\n## Why gamma was slow\n\nA paragraph a person wrote.\n")
+
+
 def test_rows_saved_as_json_splice_into_the_page(tmp_path, monkeypatch) -> None:
     import json
     from dataclasses import asdict
