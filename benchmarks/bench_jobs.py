@@ -37,6 +37,13 @@ _PARENT = (
 )
 
 
+def _shipped_version() -> str:
+    """Which code made the shipped pretrained models (their manifest's code version)."""
+    manifest = ROOT / "src" / "nesytamp" / "perception" / "pretrained" / "manifest.json"
+    version = json.loads(manifest.read_text()).get("code_version", "unknown code")
+    return f"made by {version}"
+
+
 def _timed(cmd: list[str], cwd: Path) -> dict[str, float]:
     env = {k: v for k, v in os.environ.items() if not k.startswith(("VIRTUAL_ENV", "PYTHON"))}
     load0 = os.getloadavg()[0]
@@ -75,7 +82,7 @@ def run() -> str:
         "",
         f"`make run` then `make test` in a fresh clone of HEAD ({commit}); `make run` includes "
         "creating the venv and installing everything, installing the shipped pretrained models "
-        "(pretraining before b28f301) and the bounded experiment; "
+        f"({_shipped_version()}) and the bounded experiment; "
         "`make test` then finds the venv in place. Peak RSS: the largest single process. "
         "`python -m benchmarks.run jobs`.",
         "",
