@@ -6,12 +6,14 @@ The batch: ``runs`` short closed-loop runs (1-2 tasks each, seeded; a tiny real 
 made here, scenario ``coarse``) through ``nesytamp.experiments.batch.run_batch`` with
 ``workers=2`` (the local Ray it starts itself) and ``max_retries=2``. The seed plans which
 attempts of which runs are killed and when: after the attempt has recorded ``k`` tasks (k below
-the run's task count, 0 = as soon as it is running) plus a random delay of 0-3 s, so kills land
-in a run's set-up, mid-task and between tasks; half the runs are killed once (a third of those
-twice), and one run in ten (the last one, in a batch of fewer than ten) at every attempt: its
-retries spent, it must be reported failed. A monitor thread makes the kills — SIGKILL to the
-Ray worker named by the attempt's ``worker.json`` — and makes none whose moment comes after
-the run finished.
+the run's task count, 0 = as soon as it is running) plus a random delay of 0 to ``PACE_SPAN``
+times the *pace* (the wall time of one 1-task run of the batch's kind, timed here first), so
+kills land in a run's set-up, mid-task and between tasks on a fast machine as on a slow one (a
+fixed 0-3 s window outlasted most runs on a machine where a task takes 0.6 s); half the runs
+are killed once (a third of those twice), and one run in ten (the last one, in a batch of fewer
+than ten) at every attempt: its retries spent, it must be reported failed. A monitor thread
+makes the kills — SIGKILL to the Ray worker named by the attempt's ``worker.json`` — and makes
+none whose moment comes after the run finished.
 
 Counted, per run, from the outcomes, the progress callbacks and the run directories:
 
@@ -59,6 +61,7 @@ RUNS = 20 if FULL else 4
 WORKERS = 2
 MAX_RETRIES = 2
 DOOMED_EVERY = 10  # one run in this many is killed at every attempt
+PACE_SPAN = 1.0  # kill delays are drawn from 0..PACE_SPAN × the pace (module docstring)
 WALL_FIELDS = ("wall_s", "wall_perception_s")
 
 
@@ -189,6 +192,12 @@ def ray_fault_family(
             pretrain(pretrained, PretrainConfig(workers=1).scaled(0.05), seed=0, overwrite=True)
         rng = np.random.default_rng([seed, 6])
         scenario = load_scenario("coarse")
+        pace_cfg = RunConfig(max_tasks=1, n_th=2, pretrained=str(pretrained))
+        (pace_spec,) = plan_runs(pace_cfg, [scenario], [seed * 1000 + 999], None, tmp / "pace")
+        t_pace = time.perf_counter()
+        execute_run(pace_spec)
+        pace = time.perf_counter() - t_pace
+        result.notes.append(f"pace (one 1-task run, timed here): {pace:.1f} s")
         specs, plans = [], {}
         for i in range(runs):
             n_tasks = int(rng.integers(1, 3))
@@ -202,7 +211,8 @@ def ray_fault_family(
             else:
                 attempts = []
             kills = {
-                a: (int(rng.integers(0, n_tasks)), float(rng.uniform(0.0, 3.0))) for a in attempts
+                a: (int(rng.integers(0, n_tasks)), float(rng.uniform(0.0, PACE_SPAN)) * pace)
+                for a in attempts
             }
             plans[spec.key] = _Planned(Path(spec.out), kills)
 
