@@ -22,8 +22,9 @@ through the ``socketed`` observation's input), is the screw axis to within the s
 is the final pose itself, known only to within the capture tolerance (it engaged from there).
 The head-top height is where the task's force probes touched the head top with the socket's
 rim (the stop of a top touch, a direct measurement, counted only where the rim lands on the
-flat top: ``touched_head_top``), or else the final pose's z, unless that z rests on a touch
-that may have sunk into the lead-in (then no pose label); either is taken to within
+flat top: ``touched_head_top``), or else the final pose's z where it agrees with the pack
+layout's head top; a z that rests on a touch that may have sunk into the lead-in, or that
+disagrees with the layout, is unmeasured (then no pose label). Either is taken to within
 ``height_uncertainty_m`` (1 mm). A
 predicate is *decided* only where the geometry is unambiguous: an offset within the axis
 uncertainty of the tolerance boundary (or a height within the height uncertainty of the band's
