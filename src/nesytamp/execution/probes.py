@@ -239,9 +239,16 @@ class ForceProbe:
         ~0.1 mm on the twin) whatever the centre's error in z, so the model only learns the
         small residual; relative to the centre it had to extrapolate once vision's height was
         off by more than the ±8 mm it was trained on (+0.9 mm bias at 10 mm off)."""
-        tops = np.flatnonzero((self.touch_kind == TOUCH_TOP) & self.contacted)
-        z = float(self.contact_tcp[tops[0], 2]) if tops.size else self.center[2]
+        stop = self.top_stop
+        z = self.center[2] if stop is None else float(stop[2])
         return (self.center[0], self.center[1], z, self.center[3])
+
+    @property
+    def top_stop(self) -> np.ndarray | None:
+        """Where the first top touch that made contact stopped: TCP [x, y, z, yaw], world
+        (None if no top touch made contact)."""
+        tops = np.flatnonzero((self.touch_kind == TOUCH_TOP) & self.contacted)
+        return self.contact_tcp[tops[0]] if tops.size else None
 
     def to_arrays(self) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
         arrays = {

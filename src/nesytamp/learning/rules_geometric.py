@@ -77,7 +77,7 @@ from typing import Any, Protocol
 import numpy as np
 
 from nesytamp.domain import Domain
-from nesytamp.execution.probes import TOUCH_TOP, ForceProbe
+from nesytamp.execution.probes import ForceProbe
 from nesytamp.learning.backward import (
     Corrections,
     RuleDecision,
@@ -261,12 +261,10 @@ def touched_head_top(
         record = store.get(ref)
         if getattr(record, "kind", None) != ForceProbe.KIND:
             continue
-        kinds = np.asarray(record.arrays["touch_kind"])
-        contacted = np.asarray(record.arrays["contacted"], dtype=bool)
-        tops = np.flatnonzero((kinds == TOUCH_TOP) & contacted)
-        if not tops.size:
+        stop = ForceProbe.from_arrays(record.arrays, record.meta).top_stop
+        if stop is None:
             continue
-        tx, ty, tz = (float(v) for v in np.asarray(record.arrays["contact_tcp"])[tops[0], :3])
+        tx, ty, tz = (float(v) for v in stop[:3])
         offset = math.hypot(tx - axis_xy[0], ty - axis_xy[1])
         if lo <= offset <= hi and math.isfinite(tz):
             heights.append(tz)
