@@ -191,6 +191,7 @@ class ForwardFlow:
                         self._record(steps, record, ctx)
                         return finish(TaskStatus.FAULTED, f"{name}: {outcome.message}")
                     executed.append(name)
+                    ctx.executed.append(name)
                     expected = belief.with_values(domain.actions[name].apply(belief))
                     if outcome.status is OutcomeStatus.DONE:
                         try:

@@ -110,7 +110,7 @@ class Trace:
 
 
 def _pv_to_dict(v: PredicateValue) -> dict:
-    return {
+    d = {
         "name": v.name,
         "value": v.value,
         "p_true": v.p_true,
@@ -118,6 +118,9 @@ def _pv_to_dict(v: PredicateValue) -> dict:
         "input_ref": v.input_ref,
         "model_version": v.model_version,
     }
+    if v.prior is not None:  # a fused value (values.PredicateValue): keep both of its parts
+        d |= {"p_model": v.p_model, "prior": v.prior}
+    return d
 
 
 def _pv_from_dict(d: dict) -> PredicateValue:
@@ -130,6 +133,8 @@ def _pv_from_dict(d: dict) -> PredicateValue:
         Modality(d["modality"]),
         d["input_ref"],
         d["model_version"],
+        d.get("p_model"),
+        d.get("prior"),
     )
 
 

@@ -32,6 +32,11 @@ class PredicateValue:
     ``input_ref`` names the stored sensor sample the value was computed from, so the backward
     learning flow can relabel it later; it is ``None`` for non-neural predicates.
     ``model_version`` is the version of the classifier that produced it (``None`` if non-neural).
+
+    ``p_model`` and ``prior`` are set only where ``p_true`` is a posterior: the classifier's own
+    output ``p_model`` fused with the ``prior`` probability that the predicate holds after the
+    motion that put the tool where it is (``nesytamp.learning.transition_priors``); both
+    ``None`` otherwise (``p_true`` is then the classifier's output).
     """
 
     name: str
@@ -40,6 +45,8 @@ class PredicateValue:
     modality: Modality
     input_ref: str | None = None
     model_version: str | None = None
+    p_model: float | None = None
+    prior: float | None = None
 
     def __post_init__(self) -> None:
         if not isinstance(self.p_true, numbers.Real):  # numpy scalars are registered Reals
@@ -50,6 +57,20 @@ class PredicateValue:
         if not (0.0 <= self.p_true <= 1.0) or math.isnan(self.p_true):
             raise ValueError(
                 f"predicate {self.name!r}: p_true must be in [0, 1], got {self.p_true}"
+            )
+        for extra in ("p_model", "prior"):
+            v = getattr(self, extra)
+            if v is None:
+                continue
+            if not isinstance(v, numbers.Real) or not (0.0 <= float(v) <= 1.0):
+                raise ValueError(
+                    f"predicate {self.name!r}: {extra} must be None or in [0, 1], got {v!r}"
+                )
+            object.__setattr__(self, extra, float(v))
+        if (self.p_model is None) != (self.prior is None):
+            raise ValueError(
+                f"predicate {self.name!r}: p_model and prior are set together (a fused value) "
+                f"or not at all, got p_model={self.p_model!r}, prior={self.prior!r}"
             )
         if self.value != (self.p_true >= 0.5):
             raise ValueError(

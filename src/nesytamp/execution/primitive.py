@@ -33,7 +33,9 @@ class TaskContext:
     ``pose_estimate`` is the screw pose the tool is currently aligned to (set by Move from the
     coarse pose, then by Mate_vision / Mate_force). ``logs`` keeps the last sensor records each
     primitive left behind (e.g. the Insert F/T trace that the socketed classifier reads), keyed
-    by primitive name. The oracles of a simulator are never reachable from here.
+    by primitive name. ``executed`` lists the primitives the flow has executed in this task, in
+    order (the last one is the motion that put the tool where it is). The oracles of a
+    simulator are never reachable from here.
     """
 
     task: TaskSpec
@@ -42,6 +44,7 @@ class TaskContext:
     rng: np.random.Generator
     pose_estimate: PoseEstimate | None = None
     logs: dict[str, Any] = field(default_factory=dict)
+    executed: list[str] = field(default_factory=list)
 
 
 class OutcomeStatus(enum.StrEnum):

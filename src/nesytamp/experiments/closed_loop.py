@@ -19,7 +19,8 @@ record per task), ``traces.jsonl`` (the full trace of each task, ``nesytamp.trac
 ``metrics.json`` (SUS and n̄ per iteration, label precision per rule, pose errors),
 ``updates.json`` (every background update: model, version, samples, duration, promoted or not),
 ``models/`` (the model registry: every version with its lineage), ``buffer.sqlite`` (the sample
-buffers), ``sensors.sqlite`` (every sensed input), ``truth.json`` (the graded truth per input);
+buffers), ``sensors.sqlite`` (every sensed input), ``truth.json`` (the graded truth per input),
+``priors.json`` (a mode with transition priors: each key's outcomes and prior);
 with ``return_nominal``, ``forgetting.json`` and ``return_nominal/`` (the two frozen runs).
 """
 
@@ -56,7 +57,9 @@ from nesytamp.learning.modes import (
     primitive_config,
     rule_options,
 )
+from nesytamp.learning.rules_geometric import GeometryConfig
 from nesytamp.learning.samples import model_kinds
+from nesytamp.learning.transition_priors import PriorFusion
 from nesytamp.learning.updater import perception_updater
 from nesytamp.perception.checkpoint import code_version
 from nesytamp.perception.neural import NeuralPerception
@@ -202,6 +205,12 @@ class ClosedLoopRun:
         self.flow_perception = self.sensing.perception(self.perception, self.domain)
         self.buffer = SampleBuffer(self.out / "buffer.sqlite", model_kinds(self.domain.neural()))
         self.mode = learning_mode(config.mode)
+        self.priors: PriorFusion | None = None
+        if self.mode.transition_priors:
+            # Inside the exploration wrapper: a value it withholds is never perceived.
+            geometry = GeometryConfig(capture_tolerance_m=capture_tolerance(self.twin.layout))
+            self.priors = PriorFusion(self.flow_perception, self.domain, geometry, self.store)
+            self.flow_perception = self.priors
         if self.mode.trust_exploration:
             self.flow_perception = ExplorationTrust(self.flow_perception, self.domain)
         self.updater = None
@@ -240,7 +249,7 @@ class ClosedLoopRun:
             UPPlanner(self.domain),
             self.sensing.primitives(make_primitives(pconfig), pconfig),
             FlowConfig(n_th=config.n_th),
-            hooks=[self.grading, self.learning_hook],
+            hooks=[self.grading, self.learning_hook, *([self.priors] if self.priors else [])],
         )
         self.records: list[TaskRecord] = []
         cfg = asdict(config) | {"disturbance": asdict(config.disturbance_config())}
@@ -370,6 +379,8 @@ class ClosedLoopRun:
         events = [] if self.updater is None else [_event(e) for e in self.updater.events()]
         (self.out / "updates.json").write_text(json.dumps(events, indent=2, default=str))
         self.grading.truth.save(self.out / "truth.json")
+        if self.priors is not None:
+            self.priors.priors.save(self.out / "priors.json")
         return summary
 
 

@@ -15,7 +15,8 @@ improved       improved        on     on      300     exploratory Mate_force aft
                                                       pack's CAD head height; Mate_vision looks
                                                       again from the aligned view; a Mate_force
                                                       probe that failed restarts from the
-                                                      layout's pose
+                                                      layout's pose; vision preconditions
+                                                      fused with learnt transition priors
 =============  ==============  =====  ======  ======  ========================================
 
 What the harness passes in (``rule_options``): the run's ``SensorStore`` (the geometric rules
@@ -57,7 +58,9 @@ class LearningMode:
     (``execution.primitives.Insert``); ``vision_refinements``: Mate_vision looks again from the
     aligned view that many times (``execution.primitives.MateVision``); ``reprobe_from_coarse``: a
     Mate_force whose centre already failed a probe starts from the layout's pose
-    (``execution.primitives.MateForce``)."""
+    (``execution.primitives.MateForce``); ``transition_priors``: the vision preconditions are
+    decided on their classifier output fused with the prior learnt from the robot's verified
+    traces of how often they held after the same motion (``learning.transition_priors``)."""
 
     name: str
     rules: str
@@ -73,6 +76,7 @@ class LearningMode:
     insert_floor_from_coarse: bool = False
     vision_refinements: int = 0
     reprobe_from_coarse: bool = False
+    transition_priors: bool = False
 
 
 MODES: dict[str, LearningMode] = {
@@ -92,12 +96,13 @@ MODES: dict[str, LearningMode] = {
             True,
             2,
             "geometry + probabilistic blame + explained pose correction + abstention, "
-            "validation gate, replay, nominal anchor, exploratory fallback",
+            "validation gate, replay, nominal anchor, exploratory fallback, transition priors",
             anchor_per_model=300,
             trust_exploration=True,
             insert_floor_from_coarse=True,
             vision_refinements=1,
             reprobe_from_coarse=True,
+            transition_priors=True,
         ),
     )
 }

@@ -1,0 +1,303 @@
+"""Transition priors: how often a vision precondition truly held after the motion that put the
+tool where it is, learnt from the robot's own verified traces and fused with the classifier.
+
+The paper's conclusion proposes "action success rates and state-transition probabilities" for
+probabilistic reasoning as future work. This is that reasoning at the one place where it changes
+what the robot does: the precondition check. Why it matters: after the vision pose model has
+adapted to a displaced camera, Mate_vision puts the tool within the socket's capture tolerance
+in ~97 % of tasks, but the vision classifiers, which did not adapt (their updates forget the
+nominal camera and are rejected by the anchor), see a good share of those aims near their
+decision boundary and refuse Insert: measured on seed 0 of ``all_then_nominal``, 34 of the 35
+Insert refusals of the improved mode's last iteration were such false negatives, each costing
+a replan. Conversely, right after Move (the coarse pose, a few millimetres off) the classifier
+now and then sees the tool aimed and refuses Mate_vision, although an aim there is rare.
+
+**The model.** For a vision predicate P perceived when the last executed primitive was ``a``
+and the tool is aligned to a pose of modality m from model version v (``ctx.pose_estimate``),
+the prior is π = P(P holds | a, m, v). A classifier output p is read as evidence with
+likelihood ratio p / (1 - p), so the posterior odds are
+
+    odds(P | p, a, m, v) = p / (1 - p) · π / (1 - π)
+
+and the flow acts on the posterior (true iff >= 0.5: a false negative and a false positive cost
+about the same, one replan; Insert is guarded and ``socketed`` is verified by force after it, so
+a wrong "aimed" costs one Insert and a replan, as a wrong refusal does). Taking p / (1 - p) as the
+likelihood ratio ignores the classifier's training base rate; for ``target_aim`` (38 % positive
+in pretraining) that errs towards the classifier's "no".
+
+**The evidence** (``TransitionPriors.learn``, after each task): a task that succeeded, and whose
+verified pose the disagreement check trusts (``learning.disagreement.assess``), gives geometry's
+verdict (``learning.rules_geometric.judge``: the TCP at capture against the verified axis) on
+every vision precondition it perceived, at every step, failed or not. Each decided verdict is
+one Bernoulli outcome under the key the value was perceived with (the wrapper remembers it per
+input); undecided ones (near the tolerance) count nothing. The oracle is never read.
+
+π is the posterior mean of a Beta(1, 1) over the last ``window`` outcomes of the key, clipped
+to [1 - ``max_prior``, ``max_prior``] so that no prior can overrule a classifier that is very
+sure; with fewer than ``min_evidence`` outcomes the classifier's value is used unchanged. A new
+pose model version is a new key: its prior is learnt afresh.
+
+The fused ``PredicateValue`` keeps the classifier's output (``p_model``) and the prior
+(``prior``) beside the posterior (``p_true``), so the trace shows both and the learning rules
+still label the classifier's own input.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from collections import deque
+from collections.abc import Iterable, Mapping
+from dataclasses import dataclass, replace
+from pathlib import Path
+from typing import Any
+
+from nesytamp.atomic import write_text_atomic
+from nesytamp.domain import Domain
+from nesytamp.learning.disagreement import TrustConfig, assess
+from nesytamp.learning.rules_geometric import (
+    GEOMETRIC_PREDICATES,
+    GeometryConfig,
+    MetaStore,
+    judge_trace,
+    verified_axis,
+)
+from nesytamp.trace import TaskStatus, Trace
+from nesytamp.values import PredicateValue
+
+STATE_FORMAT = "nesytamp.transition_priors/1"
+
+PriorKey = tuple[str, str, str, str]
+"""(predicate, last executed primitive, modality of the aligned pose, its model version);
+"" stands for none (nothing executed yet, no pose, a symbolic pose without a version)."""
+
+
+class PriorStateError(ValueError):
+    """A saved prior state that cannot be loaded (wrong format or malformed entries)."""
+
+
+@dataclass(frozen=True)
+class PriorConfig:
+    """``window``: outcomes kept per key; ``min_evidence``: outcomes needed before a prior is
+    used; ``max_prior``: the prior is clipped to [1 - max_prior, max_prior]."""
+
+    window: int = 50
+    min_evidence: int = 10
+    max_prior: float = 0.95
+
+    def __post_init__(self) -> None:
+        for name in ("window", "min_evidence"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, int) or v < 1:
+                raise ValueError(f"PriorConfig.{name} must be an int >= 1, got {v!r}")
+        if self.min_evidence > self.window:
+            raise ValueError(
+                f"PriorConfig.min_evidence ({self.min_evidence}) cannot exceed window "
+                f"({self.window}): the prior would never be used"
+            )
+        m = self.max_prior
+        if isinstance(m, bool) or not (isinstance(m, int | float) and 0.5 <= m < 1.0):
+            raise ValueError(f"PriorConfig.max_prior must be in [0.5, 1), got {m!r}")
+
+
+def fuse(p_model: float, prior: float) -> float:
+    """The posterior p(P | classifier output, prior): odds multiply (module docstring)."""
+    eps = 1e-9
+    p = min(max(p_model, eps), 1.0 - eps)
+    logit = math.log(p / (1.0 - p)) + math.log(prior / (1.0 - prior))
+    return 1.0 / (1.0 + math.exp(-logit))
+
+
+def prior_key(predicate: str, ctx: Any) -> PriorKey:
+    """The key a value of ``predicate`` is perceived under in task context ``ctx``."""
+    last = ctx.executed[-1] if ctx.executed else ""
+    pose = ctx.pose_estimate
+    modality = "" if pose is None else str(pose.modality)
+    version = "" if pose is None or pose.model_version is None else pose.model_version
+    return (predicate, last, modality, version)
+
+
+class TransitionPriors:
+    """The per-key outcome windows, the priors read from them, and how they learn."""
+
+    def __init__(self, config: PriorConfig | None = None) -> None:
+        self.config = config or PriorConfig()
+        self._outcomes: dict[PriorKey, deque[bool]] = {}
+        self.observed = 0  # outcomes counted since construction (or load)
+
+    def observe(self, key: PriorKey, holds: bool) -> None:
+        window = self._outcomes.setdefault(key, deque(maxlen=self.config.window))
+        window.append(bool(holds))
+        self.observed += 1
+
+    def prior(self, key: PriorKey) -> tuple[float, int]:
+        """(π, number of outcomes behind it); π = 0.5 without evidence."""
+        window = self._outcomes.get(key, ())
+        n, k = len(window), sum(window)
+        m = self.config.max_prior
+        return min(max((k + 1.0) / (n + 2.0), 1.0 - m), m), n
+
+    def fused(self, pv: PredicateValue, key: PriorKey) -> PredicateValue:
+        """``pv`` with its prior fused in, or ``pv`` unchanged while the key has fewer than
+        ``min_evidence`` outcomes."""
+        pi, n = self.prior(key)
+        if n < self.config.min_evidence:
+            return pv
+        post = fuse(pv.p_true, pi)
+        return replace(pv, value=post >= 0.5, p_true=post, p_model=pv.p_true, prior=pi)
+
+    def learn(
+        self,
+        trace: Trace,
+        keys: Mapping[str, PriorKey],
+        domain: Domain,
+        geometry: GeometryConfig,
+        store: MetaStore | None,
+        trust: TrustConfig | None,
+    ) -> int:
+        """Count geometry's verdicts on ``trace``'s perceived vision preconditions (module
+        docstring); ``keys`` maps each perceived input to the key it was perceived under.
+        Returns how many outcomes were counted."""
+        if trace.status is not TaskStatus.SUCCESS:
+            return 0
+        if trust is not None and not assess(trace, trust, store).trusted:
+            return 0
+        axis = verified_axis(trace, store, geometry)
+        counted = 0
+        for j in judge_trace(trace, domain, axis, store, geometry, steps="all"):
+            key = keys.get(j.value.input_ref or "")
+            if j.truth is None or key is None:
+                continue
+            self.observe(key, j.truth)
+            counted += 1
+        return counted
+
+    def table(self) -> list[dict[str, Any]]:
+        """Every key with its evidence and prior (reports, ``save``)."""
+        rows = []
+        for key in sorted(self._outcomes):
+            pi, n = self.prior(key)
+            rows.append(
+                {
+                    "predicate": key[0],
+                    "after": key[1],
+                    "pose_modality": key[2],
+                    "pose_version": key[3],
+                    "outcomes": [int(v) for v in self._outcomes[key]],
+                    "holds": sum(self._outcomes[key]),
+                    "n": n,
+                    "prior": pi,
+                    "used": n >= self.config.min_evidence,
+                }
+            )
+        return rows
+
+    def save(self, path: str | Path) -> None:
+        """Write the state atomically as JSON."""
+        state = {
+            "format": STATE_FORMAT,
+            "config": {
+                "window": self.config.window,
+                "min_evidence": self.config.min_evidence,
+                "max_prior": self.config.max_prior,
+            },
+            "observed": self.observed,
+            "keys": self.table(),
+        }
+        write_text_atomic(Path(path), json.dumps(state, indent=1))
+
+    @classmethod
+    def load(cls, path: str | Path) -> TransitionPriors:
+        """Read a state written by ``save``; ``PriorStateError`` names what is wrong."""
+        try:
+            state = json.loads(Path(path).read_text())
+        except (OSError, json.JSONDecodeError) as exc:
+            raise PriorStateError(f"{path}: cannot read a prior state: {exc}") from exc
+        if not isinstance(state, dict) or state.get("format") != STATE_FORMAT:
+            raise PriorStateError(f"{path}: not a {STATE_FORMAT} state")
+        try:
+            priors = cls(PriorConfig(**state["config"]))
+            for row in state["keys"]:
+                key = (row["predicate"], row["after"], row["pose_modality"], row["pose_version"])
+                if not all(isinstance(k, str) for k in key):
+                    raise PriorStateError(f"{path}: malformed key {key!r}")
+                outcomes = row["outcomes"]
+                if not all(v in (0, 1) for v in outcomes):
+                    raise PriorStateError(f"{path}: outcomes of {key} must be 0/1")
+                priors._outcomes[key] = deque(
+                    (bool(v) for v in outcomes), maxlen=priors.config.window
+                )
+            priors.observed = int(state["observed"])
+        except (KeyError, TypeError, ValueError) as exc:
+            if isinstance(exc, PriorStateError):
+                raise
+            raise PriorStateError(f"{path}: malformed prior state: {exc!r}") from exc
+        return priors
+
+
+class PriorFusion:
+    """A ``Perception`` wrapper fusing each vision precondition's classifier output with its
+    transition prior, and a ``FlowHook`` that learns the priors after each task.
+
+    ``predicates``: the vision predicates fused (default: those geometry can verify,
+    ``target_aim`` and ``above_screw``; the force predicates are the cross-validation and are
+    never fused). ``fused`` counts the values whose decision the prior changed."""
+
+    def __init__(
+        self,
+        inner: Any,
+        domain: Domain,
+        geometry: GeometryConfig,
+        store: MetaStore | None,
+        priors: TransitionPriors | None = None,
+        trust: TrustConfig | None = None,
+        predicates: Iterable[str] = GEOMETRIC_PREDICATES,
+    ) -> None:
+        self.inner = inner
+        self.domain = domain
+        self.geometry = geometry
+        self.store = store
+        self.priors = priors or TransitionPriors()
+        self.trust = trust if trust is not None else TrustConfig()
+        self.predicates = frozenset(predicates)
+        self.changed = 0  # values whose decision the prior turned
+        self._keys: dict[str, PriorKey] = {}  # input_ref -> key, for the task in progress
+
+    # --- Perception -----------------------------------------------------------------------
+    def evaluate(self, predicate: str, ctx: Any) -> PredicateValue | None:
+        pv = self.inner.evaluate(predicate, ctx)
+        if pv is None or predicate not in self.predicates or pv.input_ref is None:
+            return pv
+        key = prior_key(predicate, ctx)
+        self._keys[pv.input_ref] = key
+        out = self.priors.fused(pv, key)
+        self.changed += int(out.value != pv.value)
+        return out
+
+    def estimate_pose_vision(self, frame: Any, ctx: Any) -> Any:
+        return self.inner.estimate_pose_vision(frame, ctx)
+
+    def estimate_pose_force(self, probe: Any, ctx: Any) -> Any:
+        return self.inner.estimate_pose_force(probe, ctx)
+
+    # --- FlowHook -------------------------------------------------------------------------
+    def after_preconditions(self, primitive: str, values: Any, ctx: Any) -> None:
+        """Nothing per check: the verdicts need the task's verified pose."""
+
+    def after_step(self, record: Any, ctx: Any) -> None:
+        """Nothing per step: the verdicts need the task's verified pose."""
+
+    def after_task(self, trace: Trace, ctx: Any) -> None:
+        keys, self._keys = self._keys, {}
+        self.priors.learn(trace, keys, self.domain, self.geometry, self.store, self.trust)
+
+
+__all__ = [
+    "PriorConfig",
+    "PriorFusion",
+    "PriorKey",
+    "PriorStateError",
+    "TransitionPriors",
+    "fuse",
+    "prior_key",
+]
