@@ -69,6 +69,14 @@ def test_the_improved_mode_learns_and_fuses_transition_priors(
     for v in fused:
         assert v["p_true"] == pytest.approx(fuse(v["p_model"], v["prior"]))
         assert v["value"] == (v["p_true"] >= 0.5)
+    # The run's figures count each fused input once (a value reused without motion appears at
+    # several steps of the trace), and the decisions the prior turned, graded by the oracle.
+    unique = {(v["input_ref"], v["name"]): v for v in fused}
+    figures = json.loads((tmp_path / "a" / "metrics.json").read_text())["transition_priors"]
+    assert figures["fused"] == len(unique)
+    turned = [v for v in unique.values() if v["value"] != (v["p_model"] >= 0.5)]
+    assert figures["turned"] == figures["turned_graded"] == len(turned)
+    assert 0 <= figures["turned_right"] <= figures["turned"]
 
     # Same seed, same tasks, same priors, same decisions.
     _run(pretrained, tmp_path / "b")

@@ -122,3 +122,33 @@ def test_report_renders_in_headless_chromium(reported: Path, tmp_path: Path):
     assert (img[..., :3] < 80).all(axis=-1).mean() > 0.01  # dark pixels: text is drawn
     dom = _chromium("--dump-dom", page, tmp=tmp_path).stdout
     assert "Task Count" in dom and "81.68%" in dom and "data:image/gif;base64," in dom
+
+
+def test_a_mode_with_transition_priors_reports_what_they_turned(
+    tiny_pretrained: Path, tiny_run: Path, tmp_path: Path
+):
+    from nesytamp.experiments.closed_loop import ClosedLoopRun, RunConfig
+
+    improved = tmp_path / "improved"
+    config = RunConfig(
+        seed=1,
+        scenario="coarse",
+        max_tasks=2,
+        n_th=3,
+        mode="improved",
+        learning=False,
+        pretrained=str(tiny_pretrained),
+    )
+    ClosedLoopRun(config, improved).run()
+    figures = json.loads((improved / "metrics.json").read_text())["transition_priors"]
+    assert set(figures) == {"fused", "turned", "turned_graded", "turned_right"}
+    assert (improved / "priors.json").exists()
+    md = write_report([tiny_run, improved], out=tmp_path / "out", episode=False).markdown
+    text = md.read_text()
+    cell = (
+        f"{figures['turned']} ({figures['turned_right']} of {figures['turned_graded']} graded)"
+        f" / {figures['fused']}"
+    )
+    # The paper run has no priors: "–"; the improved run its measured figures.
+    assert f"| transition priors: decisions turned (right) / fused | – | {cell} |" in text
+    assert "**Transition priors**" in text

@@ -171,7 +171,7 @@ def test_the_wrapper_fuses_vision_preconditions_under_the_context_key(store) -> 
     assert prior_key("target_aim", ctx) == AFTER_MATE
     out = wrapper.evaluate("target_aim", ctx)
     assert out.value is True and out.p_model == 0.3 and out.prior == pytest.approx(0.8)
-    assert wrapper.changed == 1
+    assert wrapper.fused == 1 and wrapper.turned == [("in/1", "target_aim", True)]
     # No evidence for above_screw yet: unchanged. Force predicates are never fused.
     assert wrapper.evaluate("above_screw", ctx).prior is None
     assert wrapper.evaluate("socketed", ctx).prior is None

@@ -372,6 +372,7 @@ class ClosedLoopRun:
             "online_accuracy": accuracy,
             "pose_errors": self.grading.pose_errors,
             "tasks": len(self.records),
+            **({"transition_priors": self._prior_figures()} if self.priors is not None else {}),
             "wall_s": sum(r.wall_s for r in self.records),
             "sim_s": sum(r.sim_s for r in self.records),
         }
@@ -382,6 +383,20 @@ class ClosedLoopRun:
         if self.priors is not None:
             self.priors.priors.save(self.out / "priors.json")
         return summary
+
+    def _prior_figures(self) -> dict[str, int]:
+        """How many vision values a transition prior was fused into, how many decisions it
+        turned, and how many of those the oracle's truth log says were right (grading only)."""
+        assert self.priors is not None
+        truth = self.grading.truth.predicates
+        graded = [truth[(ref, name)] == value for ref, name, value in self.priors.turned
+                  if (ref, name) in truth]  # fmt: skip
+        return {
+            "fused": self.priors.fused,
+            "turned": len(self.priors.turned),
+            "turned_graded": len(graded),
+            "turned_right": sum(graded),
+        }
 
 
 def _event(e: Any) -> dict[str, Any]:

@@ -14,8 +14,10 @@ comes first: per run the scenario, mode, sensing and learning, tasks, SUS over a
 and n̄ of the last iteration,
 tasks until SUS first reached 100 % within an iteration (the tasks run before the first
 iteration whose SUS is 100 %), the removal rate, every rule's label precision, every
-predicate's online accuracy, the updates promoted / rejected, and — for runs that measured the
-return to nominal — the forgetting figures (``forgetting_section``).
+predicate's online accuracy, the updates promoted / rejected, for runs that measured the
+return to nominal the forgetting figures (``forgetting_section``), and for a mode with
+transition priors the decisions they turned (oracle-graded) out of the values they were fused
+into.
 
 Files: ``report.md`` (figures as files under ``report_assets/``) and ``report.html`` (the same
 content, every image embedded as a base64 data URI: no external asset, opens anywhere).
@@ -329,6 +331,16 @@ def run_section(r: RunResults, out: Path, prefix: str, heading: bool) -> list[Bl
                 ),
             )
         )
+    tp = m.get("transition_priors")
+    if tp is not None:
+        blocks.append(
+            Para(
+                f"**Transition priors** (`learning/transition_priors.py`): fused into "
+                f"{tp['fused']} vision values; they turned {tp['turned']} decisions, "
+                f"{tp['turned_right']} of the {tp['turned_graded']} graded ones right "
+                "(oracle-graded after the fact)."
+            )
+        )
     if r.forgetting is not None:
         blocks += forgetting_section(r.forgetting)
     blocks.append(Heading("Update log", 3))
@@ -439,11 +451,19 @@ def _forget_value(key: str, value: float | None) -> str:
     )
 
 
+def _prior_cell(f: dict[str, Any] | None) -> str:
+    """The transition priors' figures of one run (``closed_loop``): "–" for a mode without."""
+    if f is None:
+        return "–"
+    return f"{f['turned']} ({f['turned_right']} of {f['turned_graded']} graded) / {f['fused']}"
+
+
 def comparison_section(runs: Sequence[RunResults]) -> list[Block]:
     """One column per run, one row per figure (module docstring)."""
     rules = sorted({k for r in runs for k in r.metrics.get("label_precision", {})})
     preds = sorted({k for r in runs for k in r.metrics.get("online_accuracy", {})})
     forget_keys = sorted({k for r in runs if r.forgetting for k in r.forgetting["forgetting"]})
+    priors = any("transition_priors" in r.metrics for r in runs)
     header = (
         "run",
         "scenario",
@@ -462,6 +482,7 @@ def comparison_section(runs: Sequence[RunResults]) -> list[Block]:
         *(f"accuracy: {k}" for k in preds),
         "updates promoted / rejected",
         *(f"forgetting: {_forget_label(k)}" for k in forget_keys),
+        *(("transition priors: decisions turned (right) / fused",) if priors else ()),
     )
     rows = []
     for r in runs:
@@ -498,6 +519,7 @@ def comparison_section(runs: Sequence[RunResults]) -> list[Block]:
                 *(_pct(acc[k]) if k in acc else "–" for k in preds),
                 f"{status.count('promoted')} / {status.count('rejected')}",
                 *(_forget_value(k, loss.get(k)) for k in forget_keys),
+                *((_prior_cell(r.metrics.get("transition_priors")),) if priors else ()),
             )
         )
     same = {(r.config.get("seed"), r.config.get("scenario")) for r in runs}

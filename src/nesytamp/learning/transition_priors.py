@@ -241,7 +241,8 @@ class PriorFusion:
 
     ``predicates``: the vision predicates fused (default: those geometry can verify,
     ``target_aim`` and ``above_screw``; the force predicates are the cross-validation and are
-    never fused). ``fused`` counts the values whose decision the prior changed."""
+    never fused). ``fused`` counts the values a prior was fused into; ``turned`` lists those
+    whose decision it changed, as (input_ref, predicate, decision), for grading after the fact."""
 
     def __init__(
         self,
@@ -260,7 +261,8 @@ class PriorFusion:
         self.priors = priors or TransitionPriors()
         self.trust = trust if trust is not None else TrustConfig()
         self.predicates = frozenset(predicates)
-        self.changed = 0  # values whose decision the prior turned
+        self.fused = 0
+        self.turned: list[tuple[str, str, bool]] = []
         self._keys: dict[str, PriorKey] = {}  # input_ref -> key, for the task in progress
 
     # --- Perception -----------------------------------------------------------------------
@@ -271,7 +273,10 @@ class PriorFusion:
         key = prior_key(predicate, ctx)
         self._keys[pv.input_ref] = key
         out = self.priors.fused(pv, key)
-        self.changed += int(out.value != pv.value)
+        if out is not pv:
+            self.fused += 1
+            if out.value != pv.value:
+                self.turned.append((pv.input_ref, predicate, out.value))
         return out
 
     def estimate_pose_vision(self, frame: Any, ctx: Any) -> Any:
