@@ -6,11 +6,12 @@ probabilistic reasoning as future work. This is that reasoning at the one place 
 what the robot does: the precondition check. Why it matters: after the vision pose model has
 adapted to a displaced camera, Mate_vision puts the tool within the socket's capture tolerance
 in ~97 % of tasks, but the vision classifiers, which mostly stay pretrained (their updates
-tend to forget the nominal camera, and the anchor rejects them), see a good share of those aims
-near their decision boundary and refuse Insert: measured on seed 0 of ``all_then_nominal``, 34 of the 35
-Insert refusals of the improved mode's last iteration were such false negatives, each costing
-a replan. Conversely, right after Move (the coarse pose, a few millimetres off) the classifier
-now and then sees the tool aimed and refuses Mate_vision, although an aim there is rare.
+tend to forget the nominal camera, and the anchor rejects them), see a good share of those
+aims near their decision boundary and refuse Insert: measured on seed 0 of
+``all_then_nominal``, 34 of the 35 Insert refusals of the improved mode's last iteration were
+such false negatives, each costing a replan. Conversely, right after Move (the coarse pose,
+a few millimetres off) the classifier now and then sees the tool aimed and refuses
+Mate_vision, although an aim there is rare.
 
 **The model.** For a vision predicate P perceived when the last executed primitive was ``a``
 and the tool is aligned to a pose of modality m from model version v (``ctx.pose_estimate``),
