@@ -18,6 +18,7 @@ from nesytamp.learning.transition_priors import (
     PriorFusion,
     PriorStateError,
     TransitionPriors,
+    calibrated,
     fuse,
     prior_key,
 )
@@ -52,10 +53,10 @@ def test_the_prior_is_a_clipped_beta_mean_over_a_window() -> None:
     priors = TransitionPriors(PriorConfig(window=20, min_evidence=5, max_prior=0.9))
     assert priors.prior(AFTER_MATE) == (0.5, 0)
     for holds in (True, True, True, False):
-        priors.observe(AFTER_MATE, holds)
+        priors.observe(AFTER_MATE, holds, 0.9)
     assert priors.prior(AFTER_MATE) == (pytest.approx(4 / 6), 4)
     for _ in range(30):
-        priors.observe(AFTER_MATE, True)
+        priors.observe(AFTER_MATE, True, 0.9)
     pi, n = priors.prior(AFTER_MATE)
     assert n == 20 and pi == 0.9  # 21/22 clipped to max_prior; the old False fell out
     other = ("target_aim", "Mate_vision", "vision", "v0003")  # a new model version: afresh
@@ -63,12 +64,13 @@ def test_the_prior_is_a_clipped_beta_mean_over_a_window() -> None:
 
 
 def test_a_fused_value_keeps_the_classifier_output_and_the_prior() -> None:
-    priors = TransitionPriors(PriorConfig(min_evidence=10))
+    # Without calibration: the odds product alone.
+    priors = TransitionPriors(PriorConfig(min_evidence=10, calibration_strength=0))
     value = PredicateValue("target_aim", False, 0.3, Modality.VISION, "rgbd/1", "v0001")
     for _ in range(9):
-        priors.observe(AFTER_MATE, True)
+        priors.observe(AFTER_MATE, True, 0.3)
     assert priors.fused(value, AFTER_MATE) is value  # 9 < min_evidence: unchanged
-    priors.observe(AFTER_MATE, True)
+    priors.observe(AFTER_MATE, True, 0.3)
     out = priors.fused(value, AFTER_MATE)
     pi = 11 / 12
     assert (out.p_model, out.prior) == (0.3, pytest.approx(pi))
@@ -77,6 +79,31 @@ def test_a_fused_value_keeps_the_classifier_output_and_the_prior() -> None:
     # The trace's JSON form keeps both parts.
     again = PredicateValue(**{**out.__dict__})
     assert again == out
+
+
+def test_calibration_weighs_the_keys_record_at_the_classifiers_reading() -> None:
+    priors = TransitionPriors(PriorConfig(min_evidence=10, calibration_strength=5.0))
+    # A classifier confidently wrong under this key: p 0.02 on ten aims that held.
+    for _ in range(10):
+        priors.observe(AFTER_MATE, True, 0.02)
+    pi, _ = priors.prior(AFTER_MATE)
+    assert pi == pytest.approx(11 / 12)
+    q = fuse(0.03, pi)  # the odds product alone says no (0.25)
+    assert q < 0.5
+    assert priors.record_at(AFTER_MATE, 0.03) == (10, 10)  # same bin [0, 0.05)
+    assert priors.posterior(0.03, AFTER_MATE) == pytest.approx((10 + 5 * q) / 15)
+    value = PredicateValue("target_aim", False, 0.03, Modality.VISION, "rgbd/2", "v0001")
+    out = priors.fused(value, AFTER_MATE)
+    assert out.value is True and out.p_model == 0.03 and out.prior == pytest.approx(pi)
+    # No record at another reading: the odds product.
+    assert priors.record_at(AFTER_MATE, 0.6) == (0, 0)
+    assert priors.posterior(0.6, AFTER_MATE) == pytest.approx(fuse(0.6, pi))
+    # A classifier that was right at its reading: the record confirms the "no".
+    right = TransitionPriors(PriorConfig(min_evidence=10))
+    for holds in [True] * 8 + [False] * 4:
+        right.observe(AFTER_MATE, holds, 0.9 if holds else 0.02)
+    assert right.posterior(0.03, AFTER_MATE) < fuse(0.03, right.prior(AFTER_MATE)[0]) < 0.5
+    assert calibrated(0.4, 0, 0, 5.0) == 0.4
 
 
 def test_fused_values_are_validated() -> None:
@@ -118,14 +145,16 @@ def test_learning_counts_geometry_verdicts_at_every_step_of_a_verified_task(stor
     priors = TransitionPriors()
     counted = priors.learn(trace, _keys(trace), DOMAIN, GEOMETRY, store, None)
     table = {(r["predicate"], r["after"], r["pose_modality"]): r for r in priors.table()}
-    # Move put the tool over the coarse pose, 5 mm off: not aimed.
-    assert table[("target_aim", "Move", "symbolic")]["outcomes"] == [0]
-    # After Mate_vision (3.2 mm off): not aimed, but above; after Mate_force: both.
-    assert table[("target_aim", "Mate_vision", "vision")]["outcomes"] == [0]
-    assert table[("above_screw", "Mate_vision", "vision")]["outcomes"] == [1]
-    assert table[("target_aim", "Mate_force", "force")]["outcomes"] == [1]
+    # Each outcome: (held by geometry's verdict, the classifier's own output then).
+    # Move put the tool over the coarse pose, 5 mm off: not aimed (the classifier said 0.08).
+    assert table[("target_aim", "Move", "symbolic")]["outcomes"] == [[0, 0.08]]
+    # After Mate_vision (3.2 mm off): not aimed (it said 0.9), but above (0.55); after
+    # Mate_force: both.
+    assert table[("target_aim", "Mate_vision", "vision")]["outcomes"] == [[0, 0.9]]
+    assert table[("above_screw", "Mate_vision", "vision")]["outcomes"] == [[1, 0.55]]
+    assert [h for h, _ in table[("target_aim", "Mate_force", "force")]["outcomes"]] == [1]
     # After the failed Insert the tool rests on the head: neither aimed nor above.
-    assert table[("above_screw", "Insert", "vision")]["outcomes"] == [0]
+    assert [h for h, _ in table[("above_screw", "Insert", "vision")]["outcomes"]] == [0]
     assert counted == priors.observed == sum(r["n"] for r in priors.table())
 
 
@@ -165,7 +194,7 @@ class _Scripted:
 def test_the_wrapper_fuses_vision_preconditions_under_the_context_key(store) -> None:
     priors = TransitionPriors(PriorConfig(min_evidence=3))
     for _ in range(3):
-        priors.observe(AFTER_MATE, True)
+        priors.observe(AFTER_MATE, True, 0.9)  # another bin than the 0.3 asked below
     wrapper = PriorFusion(_Scripted(0.3), DOMAIN, GEOMETRY, store, priors)
     ctx = SimpleNamespace(executed=["Move", "Mate_vision"], pose_estimate=VISION)
     assert prior_key("target_aim", ctx) == AFTER_MATE
@@ -189,20 +218,20 @@ def test_the_wrapper_fuses_vision_preconditions_under_the_context_key(store) -> 
 def test_state_saves_atomically_and_loads_back(tmp_path: Path) -> None:
     priors = TransitionPriors(PriorConfig(window=5, min_evidence=2))
     for holds in (True, False, True, True, True, True):
-        priors.observe(AFTER_MATE, holds)
+        priors.observe(AFTER_MATE, holds, 0.25 if holds else 0.75)
     path = tmp_path / "priors.json"
     priors.save(path)
     back = TransitionPriors.load(path)
     assert back.table() == priors.table() and back.observed == 6
     assert back.config == priors.config
     path.write_text(json.dumps({"format": "something else"}))
-    with pytest.raises(PriorStateError, match=r"not a nesytamp\.transition_priors/1"):
+    with pytest.raises(PriorStateError, match=r"not a nesytamp\.transition_priors/2"):
         TransitionPriors.load(path)
     priors.save(path)
     bad = json.loads(path.read_text())
-    bad["keys"][0]["outcomes"] = [2]
+    bad["keys"][0]["outcomes"] = [[2, 0.5]]
     path.write_text(json.dumps(bad))
-    with pytest.raises(PriorStateError, match="0/1"):
+    with pytest.raises(PriorStateError, match="pairs"):
         TransitionPriors.load(path)
 
 
@@ -213,6 +242,9 @@ def test_state_saves_atomically_and_loads_back(tmp_path: Path) -> None:
         ("min_evidence", 60, "cannot exceed window"),
         ("max_prior", 1.0, "max_prior"),
         ("max_prior", 0.4, "max_prior"),
+        ("calibration_strength", -1.0, "calibration_strength"),
+        ("bins", (0.5, 0.2), "bins"),
+        ("bins", (0.0, 0.5), "bins"),
     ],
 )
 def test_config_is_checked(field: str, value: float, match: str) -> None:
@@ -224,3 +256,17 @@ def test_an_uninformed_prior_never_changes_a_decision() -> None:
     for p in (0.01, 0.3, 0.49, 0.5, 0.51, 0.99):
         assert (fuse(p, 0.5) >= 0.5) == (p >= 0.5)
         assert math.isclose(fuse(p, 0.5), p, rel_tol=1e-9, abs_tol=1e-9)
+
+
+def test_a_fused_value_is_recorded_with_the_classifiers_own_output(store) -> None:
+    trace, _ = worked_case(DOMAIN, store)
+    step = trace.steps[1]  # Mate_vision: its check of target_aim over the coarse pose
+    raw = step.preconditions["target_aim"]
+    post = fuse(raw.p_true, 0.95)
+    fused = replace(raw, p_true=post, value=post >= 0.5, p_model=raw.p_true, prior=0.95)
+    step = replace(step, preconditions={**step.preconditions, "target_aim": fused})
+    trace = replace(trace, steps=(trace.steps[0], step, *trace.steps[2:]))
+    priors = TransitionPriors()
+    priors.learn(trace, _keys(trace), DOMAIN, GEOMETRY, store, None)
+    (row,) = [r for r in priors.table() if (r["predicate"], r["after"]) == ("target_aim", "Move")]
+    assert row["outcomes"] == [[0, raw.p_true]]  # not the posterior

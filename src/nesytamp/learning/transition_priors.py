@@ -34,17 +34,32 @@ one Bernoulli outcome under the key the value was perceived with (the wrapper re
 input); undecided ones (near the tolerance) count nothing. The oracle is never read.
 
 π is the posterior mean of a Beta(1, 1) over the last ``window`` outcomes of the key, clipped
-to [1 - ``max_prior``, ``max_prior``] so that no prior can overrule a classifier that is very
-sure; with fewer than ``min_evidence`` outcomes the classifier's value is used unchanged. A new
-pose model version is a new key: its prior is learnt afresh.
+to [1 - ``max_prior``, ``max_prior``] so that no prior alone can overrule a classifier that is
+very sure; with fewer than ``min_evidence`` outcomes the classifier's value is used unchanged. A
+new pose model version is a new key: its prior is learnt afresh.
 
-The fused ``PredicateValue`` keeps the classifier's output (``p_model``) and the prior
-(``prior``) beside the posterior (``p_true``), so the trace shows both and the learning rules
+**Calibration: the classifier's reliability under the key.** Reading p / (1 - p) as the
+likelihood ratio assumes the classifier is calibrated, and under conditions it was not trained
+for it is not: with the camera displaced beyond its pretraining range, target_aim reads p < 0.05
+on frames where the tool is aimed (``both_disturbed``: online accuracy 47.6 %). Each outcome
+therefore also records the classifier's own output, and the decision uses the key's record at
+that reading: with ``holds`` of ``n`` outcomes in the same bin of p (``bins``), the posterior is
+
+    (holds + s · q) / (n + s),   q = the odds product above, s = ``calibration_strength``
+
+a Beta estimate of P(P | key, bin) whose prior mean is q, worth s outcomes. With no record at
+that reading it is q; where the key's record shows the classifier's reading was usually wrong,
+the record outweighs it.
+
+The fused ``PredicateValue`` keeps the classifier's output (``p_model``) and the prior π
+(``prior``) beside the posterior (``p_true``), so the trace shows them and the learning rules
 still label the classifier's own input.
 """
 
 from __future__ import annotations
 
+import bisect
+import itertools
 import json
 import math
 from collections import deque
@@ -66,7 +81,7 @@ from nesytamp.learning.rules_geometric import (
 from nesytamp.trace import TaskStatus, Trace
 from nesytamp.values import PredicateValue
 
-STATE_FORMAT = "nesytamp.transition_priors/1"
+STATE_FORMAT = "nesytamp.transition_priors/2"
 
 PriorKey = tuple[str, str, str, str]
 """(predicate, last executed primitive, modality of the aligned pose, its model version);
@@ -80,11 +95,16 @@ class PriorStateError(ValueError):
 @dataclass(frozen=True)
 class PriorConfig:
     """``window``: outcomes kept per key; ``min_evidence``: outcomes needed before a prior is
-    used; ``max_prior``: the prior is clipped to [1 - max_prior, max_prior]."""
+    used; ``max_prior``: the prior is clipped to [1 - max_prior, max_prior];
+    ``calibration_strength``: how many outcomes the odds-product posterior counts as against
+    the key's own record at the classifier's reading (0 = no calibration: the odds product
+    alone); ``bins``: the interior edges of the classifier-output bins of that record."""
 
     window: int = 50
     min_evidence: int = 10
     max_prior: float = 0.95
+    calibration_strength: float = 5.0
+    bins: tuple[float, ...] = (0.05, 0.2, 0.5, 0.8, 0.95)
 
     def __post_init__(self) -> None:
         for name in ("window", "min_evidence"):
@@ -99,6 +119,17 @@ class PriorConfig:
         m = self.max_prior
         if isinstance(m, bool) or not (isinstance(m, int | float) and 0.5 <= m < 1.0):
             raise ValueError(f"PriorConfig.max_prior must be in [0.5, 1), got {m!r}")
+        a = self.calibration_strength
+        if isinstance(a, bool) or not (isinstance(a, int | float) and math.isfinite(a) and a >= 0):
+            raise ValueError(f"PriorConfig.calibration_strength must be >= 0, got {a!r}")
+        b = tuple(self.bins)
+        if not all(isinstance(x, int | float) and 0.0 < x < 1.0 for x in b) or any(
+            x >= y for x, y in itertools.pairwise(b)
+        ):
+            raise ValueError(
+                f"PriorConfig.bins must rise strictly inside (0, 1), got {self.bins!r}"
+            )
+        object.__setattr__(self, "bins", tuple(float(x) for x in b))
 
 
 def fuse(p_model: float, prior: float) -> float:
@@ -107,6 +138,14 @@ def fuse(p_model: float, prior: float) -> float:
     p = min(max(p_model, eps), 1.0 - eps)
     logit = math.log(p / (1.0 - p)) + math.log(prior / (1.0 - prior))
     return 1.0 / (1.0 + math.exp(-logit))
+
+
+def calibrated(q: float, holds: int, n: int, strength: float) -> float:
+    """The posterior at one classifier reading: ``q`` (the odds product) counted as
+    ``strength`` outcomes beside the ``holds`` of ``n`` the key recorded at that reading."""
+    if n == 0:
+        return q
+    return (holds + strength * q) / (n + strength)
 
 
 def prior_key(predicate: str, ctx: Any) -> PriorKey:
@@ -123,28 +162,52 @@ class TransitionPriors:
 
     def __init__(self, config: PriorConfig | None = None) -> None:
         self.config = config or PriorConfig()
-        self._outcomes: dict[PriorKey, deque[bool]] = {}
+        # Per key: (held, the classifier's own output) of its last ``window`` judged values.
+        self._outcomes: dict[PriorKey, deque[tuple[bool, float]]] = {}
         self.observed = 0  # outcomes counted since construction (or load)
 
-    def observe(self, key: PriorKey, holds: bool) -> None:
+    def observe(self, key: PriorKey, holds: bool, p_model: float) -> None:
+        if not (0.0 <= p_model <= 1.0):
+            raise ValueError(f"p_model must be in [0, 1], got {p_model!r}")
         window = self._outcomes.setdefault(key, deque(maxlen=self.config.window))
-        window.append(bool(holds))
+        window.append((bool(holds), float(p_model)))
         self.observed += 1
 
     def prior(self, key: PriorKey) -> tuple[float, int]:
         """(π, number of outcomes behind it); π = 0.5 without evidence."""
         window = self._outcomes.get(key, ())
-        n, k = len(window), sum(window)
+        n, k = len(window), sum(h for h, _ in window)
         m = self.config.max_prior
         return min(max((k + 1.0) / (n + 2.0), 1.0 - m), m), n
 
-    def fused(self, pv: PredicateValue, key: PriorKey) -> PredicateValue:
-        """``pv`` with its prior fused in, or ``pv`` unchanged while the key has fewer than
-        ``min_evidence`` outcomes."""
+    def bin_of(self, p: float) -> int:
+        return bisect.bisect_right(self.config.bins, p)
+
+    def record_at(self, key: PriorKey, p_model: float) -> tuple[int, int]:
+        """(held, n) of the key's outcomes whose classifier output fell in ``p_model``'s bin."""
+        b = self.bin_of(p_model)
+        same = [h for h, p in self._outcomes.get(key, ()) if self.bin_of(p) == b]
+        return sum(same), len(same)
+
+    def posterior(self, p_model: float, key: PriorKey) -> float | None:
+        """The decision's probability for a classifier output ``p_model`` under ``key``, or
+        None while the key has fewer than ``min_evidence`` outcomes (module docstring)."""
         pi, n = self.prior(key)
         if n < self.config.min_evidence:
+            return None
+        q = fuse(p_model, pi)
+        if self.config.calibration_strength == 0:
+            return q
+        held, n_bin = self.record_at(key, p_model)
+        return calibrated(q, held, n_bin, self.config.calibration_strength)
+
+    def fused(self, pv: PredicateValue, key: PriorKey) -> PredicateValue:
+        """``pv`` decided on its posterior, or ``pv`` unchanged while the key has fewer than
+        ``min_evidence`` outcomes."""
+        post = self.posterior(pv.p_true, key)
+        if post is None:
             return pv
-        post = fuse(pv.p_true, pi)
+        pi, _ = self.prior(key)
         return replace(pv, value=post >= 0.5, p_true=post, p_model=pv.p_true, prior=pi)
 
     def learn(
@@ -169,7 +232,8 @@ class TransitionPriors:
             key = keys.get(j.value.input_ref or "")
             if j.truth is None or key is None:
                 continue
-            self.observe(key, j.truth)
+            v = j.value
+            self.observe(key, j.truth, v.p_true if v.p_model is None else v.p_model)
             counted += 1
         return counted
 
@@ -184,8 +248,8 @@ class TransitionPriors:
                     "after": key[1],
                     "pose_modality": key[2],
                     "pose_version": key[3],
-                    "outcomes": [int(v) for v in self._outcomes[key]],
-                    "holds": sum(self._outcomes[key]),
+                    "outcomes": [[int(h), p] for h, p in self._outcomes[key]],
+                    "holds": sum(h for h, _ in self._outcomes[key]),
                     "n": n,
                     "prior": pi,
                     "used": n >= self.config.min_evidence,
@@ -201,6 +265,8 @@ class TransitionPriors:
                 "window": self.config.window,
                 "min_evidence": self.config.min_evidence,
                 "max_prior": self.config.max_prior,
+                "calibration_strength": self.config.calibration_strength,
+                "bins": list(self.config.bins),
             },
             "observed": self.observed,
             "keys": self.table(),
@@ -217,16 +283,24 @@ class TransitionPriors:
         if not isinstance(state, dict) or state.get("format") != STATE_FORMAT:
             raise PriorStateError(f"{path}: not a {STATE_FORMAT} state")
         try:
-            priors = cls(PriorConfig(**state["config"]))
+            config = dict(state["config"])
+            config["bins"] = tuple(config.get("bins", PriorConfig.bins))
+            priors = cls(PriorConfig(**config))
             for row in state["keys"]:
                 key = (row["predicate"], row["after"], row["pose_modality"], row["pose_version"])
                 if not all(isinstance(k, str) for k in key):
                     raise PriorStateError(f"{path}: malformed key {key!r}")
                 outcomes = row["outcomes"]
-                if not all(v in (0, 1) for v in outcomes):
-                    raise PriorStateError(f"{path}: outcomes of {key} must be 0/1")
+                if not all(
+                    isinstance(o, list) and len(o) == 2 and o[0] in (0, 1)
+                    and isinstance(o[1], int | float) and 0.0 <= o[1] <= 1.0
+                    for o in outcomes
+                ):  # fmt: skip
+                    raise PriorStateError(
+                        f"{path}: outcomes of {key} must be [held 0/1, p_model in [0, 1]] pairs"
+                    )
                 priors._outcomes[key] = deque(
-                    (bool(v) for v in outcomes), maxlen=priors.config.window
+                    ((bool(h), float(p)) for h, p in outcomes), maxlen=priors.config.window
                 )
             priors.observed = int(state["observed"])
         except (KeyError, TypeError, ValueError) as exc:
