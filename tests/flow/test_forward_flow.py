@@ -240,3 +240,23 @@ def test_a_sensor_fault_in_an_effect_check_faults_the_task(domain, planner):
     assert trace.status is TaskStatus.FAULTED and trace.replans == 0
     assert trace.message.startswith("Insert: effects not perceived") and "F/T" in trace.message
     assert trace.steps[-1].primitive == "Insert" and prims["Disassemble"].runs == 0
+
+
+def test_an_aim_seen_over_the_coarse_pose_is_distrusted_rather_than_a_dead_end(domain, planner):
+    """target_aim seen right after Move refuses Mate_vision; S0' then goes straight to Insert,
+    whose check sees ¬above_screw. No executed step produced target_aim, so walking back
+    cannot retract it, and pattern ∧ target_aim ∧ ¬above_screw admits neither Mate: the
+    handler's step 4 distrusts the observation, and Mate_vision aligns after all."""
+    aim = lambda k, ctx: 0.8 if k == 0 else 0.9  # noqa: E731 — "aimed" over the coarse pose
+    above = lambda k, ctx: 0.1 if k == 0 else 0.9  # noqa: E731 — then not above
+    perception = ScriptedPerception({"target_aim": aim, "above_screw": above})
+    trace, prims, _ = run(domain, planner, perception)
+    assert trace.status is TaskStatus.SUCCESS, trace.message
+    assert trace.plans == (MOVE_VISION, ("Insert", "Disassemble"), VISION_PATH)
+    assert trace.replans == 2
+    assert prims["Mate_vision"].runs == 1 and prims["Insert"].runs == 1
+    # Mate_vision's check took the retracted value: target_aim is not perceived again there.
+    mv = [s for s in trace.steps if s.primitive == "Mate_vision"][-1]
+    assert mv.kind is StepKind.EXECUTED
+    assert mv.preconditions["target_aim"].modality is Modality.SYMBOLIC
+    assert not mv.preconditions["target_aim"].value

@@ -167,6 +167,8 @@ class TransitionPriors:
         self.observed = 0  # outcomes counted since construction (or load)
 
     def observe(self, key: PriorKey, holds: bool, p_model: float) -> None:
+        """Count one outcome: under ``key`` the predicate ``holds`` (geometry's verdict) where
+        the classifier had read ``p_model``."""
         if not (0.0 <= p_model <= 1.0):
             raise ValueError(f"p_model must be in [0, 1], got {p_model!r}")
         window = self._outcomes.setdefault(key, deque(maxlen=self.config.window))
@@ -181,6 +183,7 @@ class TransitionPriors:
         return min(max((k + 1.0) / (n + 2.0), 1.0 - m), m), n
 
     def bin_of(self, p: float) -> int:
+        """The index of the classifier-output bin of ``p`` (``PriorConfig.bins``)."""
         return bisect.bisect_right(self.config.bins, p)
 
     def record_at(self, key: PriorKey, p_model: float) -> tuple[int, int]:

@@ -14,7 +14,12 @@ belief is wrong somewhere. The handler builds S0' by the smallest retraction tha
    observation is then the suspect. The overridden atoms are reported, and the flow holds them
    at their retracted value until the next motion (sensing again without moving would only
    repeat the suspect observation); the next primitive moves and re-senses;
-4. if still none, there is no S0' and the task fails.
+4. if still none, retract a perceived positive neural atom that no executed step produced (the
+   walk-back cannot reach it), least confident first, held until the next motion as in step 3:
+   e.g. target_aim seen right after Move and then ¬above_screw, where neither Mate applies
+   and Insert cannot run (before this step such a task failed at once: 5 tasks in the ~4,000
+   of sessions 12–13's runs, in both modes);
+5. if still none, there is no S0' and the task fails.
 
 For the paper's worked case this gives exactly its S0' at step 1: after Insert, force observes
 ¬socketed; Insert relied on target_aim and above_screw, which are retracted, leaving
@@ -37,13 +42,14 @@ from nesytamp.values import PredicateValue, SymbolicState
 
 @dataclass(frozen=True)
 class Recovery:
-    """S0' and its plan; ``retracted`` lists (step primitive, atom) pairs that were retracted.
-    ``state`` is None (and ``plan`` unsolved) when no retraction leaves a plan."""
+    """S0' and its plan; ``retracted`` lists (step primitive, atom) pairs that were retracted
+    (``("perceived", atom)`` for an observation retracted at step 4). ``state`` is None (and
+    ``plan`` unsolved) when no retraction leaves a plan."""
 
     state: SymbolicState | None
     plan: PlanResult
     retracted: tuple[tuple[str, str], ...]
-    overridden: tuple[str, ...] = ()  # observed atoms the retraction overrode (step 3)
+    overridden: tuple[str, ...] = ()  # observed atoms the retraction overrode (steps 3, 4)
 
 
 def recover(
@@ -82,4 +88,15 @@ def recover(
             if result.solved:
                 overridden = sorted({a for _, a in retracted if a in observed})
                 return Recovery(state, result, tuple(retracted), tuple(overridden))
+    # Step 4: a perceived positive neural atom that no executed step produced (so the walk-back
+    # never retracts it) can leave every state a dead end, e.g. target_aim seen right after
+    # Move, then ¬above_screw: neither Mate applies and Insert cannot run. The observation is
+    # then the suspect: retract it, least confident first, and hold it until the next motion.
+    perceived = [a for a, v in observed.items() if v.value and domain.is_neural(a)]
+    for atom in sorted(perceived, key=lambda a: (observed[a].confidence, a)):
+        state = start.with_values({atom: False})
+        result = planner.plan(state, domain.goal)
+        last = result
+        if result.solved:
+            return Recovery(state, result, (("perceived", atom),), (atom,))
     return Recovery(None, last, ())
