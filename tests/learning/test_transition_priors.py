@@ -10,6 +10,8 @@ from pathlib import Path
 from types import SimpleNamespace
 
 import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
 
 from nesytamp.domain import load_domain
 from nesytamp.learning.rules_geometric import GeometryConfig
@@ -270,3 +272,50 @@ def test_a_fused_value_is_recorded_with_the_classifiers_own_output(store) -> Non
     priors.learn(trace, _keys(trace), DOMAIN, GEOMETRY, store, None)
     (row,) = [r for r in priors.table() if (r["predicate"], r["after"]) == ("target_aim", "Move")]
     assert row["outcomes"] == [[0, raw.p_true]]  # not the posterior
+
+
+_JSON = st.recursive(
+    st.none() | st.booleans() | st.integers(-3, 3) | st.floats(-2, 2) | st.text(max_size=6),
+    lambda inner: (
+        st.lists(inner, max_size=3) | st.dictionaries(st.text(max_size=8), inner, max_size=3)
+    ),
+    max_leaves=10,
+)
+
+
+@settings(
+    max_examples=150, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture]
+)
+@given(
+    where=st.sampled_from(["root", "config", "keys", "row", "outcomes", "observed", "text"]),
+    junk=_JSON,
+)
+def test_a_damaged_state_file_is_a_prior_state_error(tmp_path: Path, where: str, junk) -> None:
+    """Whatever a damaged priors.json holds, loading it either gives a state that reads back
+    the same or raises PriorStateError naming the file; never another exception."""
+    priors = TransitionPriors(PriorConfig(min_evidence=2))
+    for holds in (True, False, True):
+        priors.observe(AFTER_MATE, holds, 0.4)
+    path = tmp_path / "priors.json"
+    priors.save(path)
+    state = json.loads(path.read_text())
+    if where == "root":
+        state = junk
+    elif where == "config":
+        state["config"] = junk
+    elif where == "keys":
+        state["keys"] = junk
+    elif where == "row":
+        state["keys"][0] = junk
+    elif where == "outcomes":
+        state["keys"][0]["outcomes"] = junk
+    elif where == "observed":
+        state["observed"] = junk
+    path.write_text("{not json" if where == "text" else json.dumps(state))
+    try:
+        back = TransitionPriors.load(path)
+    except PriorStateError as exc:
+        assert str(path) in str(exc)
+        return
+    back.save(tmp_path / "again.json")
+    assert TransitionPriors.load(tmp_path / "again.json").table() == back.table()

@@ -305,7 +305,10 @@ class TransitionPriors:
                 priors._outcomes[key] = deque(
                     ((bool(h), float(p)) for h, p in outcomes), maxlen=priors.config.window
                 )
-            priors.observed = int(state["observed"])
+            observed = state["observed"]
+            if isinstance(observed, bool) or not isinstance(observed, int) or observed < 0:
+                raise PriorStateError(f"{path}: observed must be an int >= 0, got {observed!r}")
+            priors.observed = observed
         except (KeyError, TypeError, ValueError) as exc:
             if isinstance(exc, PriorStateError):
                 raise
