@@ -78,7 +78,7 @@ def test_a_fused_value_keeps_the_classifier_output_and_the_prior() -> None:
     assert (out.p_model, out.prior) == (0.3, pytest.approx(pi))
     assert out.p_true == pytest.approx(fuse(0.3, pi)) and out.value is True
     assert (out.input_ref, out.model_version) == ("rgbd/1", "v0001")
-    # The trace's JSON form keeps both parts.
+    # A fused value is a valid value to construct again from its fields.
     again = PredicateValue(**{**out.__dict__})
     assert again == out
 

@@ -64,7 +64,7 @@ import json
 import math
 from collections import deque
 from collections.abc import Iterable, Mapping
-from dataclasses import dataclass, replace
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -264,13 +264,7 @@ class TransitionPriors:
         """Write the state atomically as JSON."""
         state = {
             "format": STATE_FORMAT,
-            "config": {
-                "window": self.config.window,
-                "min_evidence": self.config.min_evidence,
-                "max_prior": self.config.max_prior,
-                "calibration_strength": self.config.calibration_strength,
-                "bins": list(self.config.bins),
-            },
+            "config": asdict(self.config),
             "observed": self.observed,
             "keys": self.table(),
         }
@@ -286,9 +280,7 @@ class TransitionPriors:
         if not isinstance(state, dict) or state.get("format") != STATE_FORMAT:
             raise PriorStateError(f"{path}: not a {STATE_FORMAT} state")
         try:
-            config = dict(state["config"])
-            config["bins"] = tuple(config.get("bins", PriorConfig.bins))
-            priors = cls(PriorConfig(**config))
+            priors = cls(PriorConfig(**state["config"]))  # bins: a JSON list, made a tuple
             for row in state["keys"]:
                 key = (row["predicate"], row["after"], row["pose_modality"], row["pose_version"])
                 if not all(isinstance(k, str) for k in key):
@@ -309,9 +301,9 @@ class TransitionPriors:
             if isinstance(observed, bool) or not isinstance(observed, int) or observed < 0:
                 raise PriorStateError(f"{path}: observed must be an int >= 0, got {observed!r}")
             priors.observed = observed
+        except PriorStateError:
+            raise
         except (KeyError, TypeError, ValueError) as exc:
-            if isinstance(exc, PriorStateError):
-                raise
             raise PriorStateError(f"{path}: malformed prior state: {exc!r}") from exc
         return priors
 
