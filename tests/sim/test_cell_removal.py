@@ -2,8 +2,10 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
+import mujoco
 import numpy as np
 import pytest
 
@@ -11,6 +13,7 @@ from nesytamp.execution.backend import MotionStatus
 from nesytamp.execution.primitives import PrimitiveConfig
 from nesytamp.execution.probes import run_insert
 from nesytamp.sim.controller import ControllerConfig
+from nesytamp.sim.disturbances import apply_disturbance, preset
 from nesytamp.sim.geometry import M8
 from nesytamp.sim.pack import PackLayout
 from nesytamp.sim.scripted import RemovalPlan, scripted_removal
@@ -93,6 +96,27 @@ def test_removal_tolerates_pose_errors_within_the_capture_tolerance(
         th + math.radians(angle_deg),
     )
     report = scripted_removal(twin.backend, estimate)
+    _check(twin, sid, report)
+
+
+@pytest.mark.parametrize(("sid", "axis"), [("s3", (1.0, 0.0)), ("s4", (0.0, -1.0))])
+def test_removal_on_a_pack_at_three_sigma_of_tilt_and_height(twin, sid, axis):
+    """The coarse pose errs by up to 3σ in tilt (1.5°) and height (3 mm): the outer heads then
+    sit up to 6 mm off the drawing's height, and a removal from the true pose still succeeds."""
+    index = int(sid[1:])
+    twin.new_task(index, sid)
+    tilt = math.radians(3 * preset("coarse").coarse_sigma_tilt_deg)
+    lift = 3 * preset("coarse").coarse_sigma_z_mm * 1e-3
+    state = dataclasses.replace(
+        twin.disturbance, pack_tilt=(tilt * axis[0], tilt * axis[1]), pack_lift=lift
+    )
+    twin.disturbance = state
+    apply_disturbance(twin.scene.model, state)
+    mujoco.mj_forward(twin.scene.model, twin.scene.data)
+    twin.scene.mechanics.after_step(twin.scene.model, twin.scene.data)
+    twin.backend.controller.sync()
+    assert abs(twin.oracle.screw_pose(sid)[2] - twin.layout.nominal_pose(sid)[2]) > 0.004
+    report = scripted_removal(twin.backend, twin.oracle.screw_pose(sid))
     _check(twin, sid, report)
 
 

@@ -45,6 +45,15 @@ from nesytamp.sim.testing import SocketRig
         (dict(camera_shift_direction=(0.0, 1.0)), "camera_shift_direction"),
         (dict(camera_shift_direction=(0.0, float("nan"), 1.0)), "camera_shift_direction"),
         (dict(camera_shift_direction=(0.0, True, 1.0)), "camera_shift_direction"),
+        (dict(camera_shift_direction=(0.0, 0.0, 0.0)), "camera_shift_direction"),
+        (dict(camera_rotation_axis=(0.0, 0.0, 0.0)), "camera_rotation_axis"),
+        (dict(tool_wear_direction=(1.0, 0.0, 0.0)), "tool_wear_direction"),
+        (dict(light_switch_tasks=(5, 3)), "light_switch_tasks"),
+        (dict(light_switch_tasks=(0, 3)), "light_switch_tasks"),
+        (dict(light_switch_tasks=(3,), light_switch_prob=0.1), "light_switch_tasks"),
+        (dict(light_schedule_seed=-1), "light_schedule_seed"),
+        (dict(coarse_sigma_z_mm=8.0), "coarse_sigma_z_mm"),
+        (dict(coarse_sigma_tilt_deg=-0.5), "coarse_sigma_tilt_deg"),
     ],
 )
 def test_config_validation_names_the_field(kwargs, field):
@@ -105,15 +114,81 @@ def test_camera_displacement_appears_at_onset_and_persists():
     assert np.linalg.norm(on[0].camera_rotation) == pytest.approx(math.radians(2.0))
 
 
-def test_camera_shift_goes_the_given_way_rotation_stays_the_seeds():
-    drawn = DisturbanceSchedule(DisturbanceConfig(camera_shift_mm=3.0, camera_rotation_deg=2.0), 5)
+def test_camera_shift_and_rotation_go_the_given_ways():
     cfg = DisturbanceConfig(
-        camera_shift_mm=3.0, camera_rotation_deg=2.0, camera_shift_direction=(0.0, 0.0, -2.0)
+        camera_shift_mm=3.0,
+        camera_rotation_deg=2.0,
+        camera_shift_direction=(0.0, 0.0, -2.0),
+        camera_rotation_axis=(0.0, 3.0, 0.0),
     )
     given = DisturbanceSchedule(cfg, 5).at(0)
     assert given.camera_shift == pytest.approx((0.0, 0.0, -0.003))  # normalised, then scaled
-    assert given.camera_rotation == drawn.at(0).camera_rotation
-    assert drawn.at(0).camera_shift != given.camera_shift
+    assert given.camera_rotation == pytest.approx((0.0, math.radians(2.0), 0.0))
+
+
+def test_a_scenario_is_a_fixed_event_and_the_seed_only_noise():
+    """Same scenario, other seeds: the same knock, wear and lighting schedule; other per-task
+    noise (coarse pose with its height and tilt, hex angles, lighting jitter)."""
+    cfg = dataclasses.replace(preset("all"), light_switch_prob=0.05)
+    a, b = DisturbanceSchedule(cfg, 3), DisturbanceSchedule(cfg, 4)
+    for i in (0, 14, 15, 60, 250):
+        sa, sb = a.at(i), b.at(i)
+        assert sa.camera_shift == sb.camera_shift and sa.camera_rotation == sb.camera_rotation
+        assert sa.tool_offset == sb.tool_offset
+        assert sa.lighting_regime == sb.lighting_regime
+        assert sa.pack_offset != sb.pack_offset and sa.hex_angles != sb.hex_angles
+        assert sa.pack_lift != sb.pack_lift and sa.pack_tilt != sb.pack_tilt
+        assert sa.lights != sb.lights  # the jitter about the same regime
+    assert a.switch_tasks(200) == b.switch_tasks(200) != []
+    # The knock of "all" is the documented default direction, whatever the seed.
+    on = a.at(15)
+    unit = np.array(cfg.camera_shift_direction) / np.linalg.norm(cfg.camera_shift_direction)
+    assert np.array(on.camera_shift) == pytest.approx(unit * cfg.camera_shift_mm * 1e-3)
+    # Another lighting schedule is another scenario: its own schedule seed.
+    other = DisturbanceSchedule(dataclasses.replace(cfg, light_schedule_seed=1), 3)
+    assert other.switch_tasks(200) != a.switch_tasks(200)
+
+
+def test_listed_switch_tasks_are_the_switches():
+    cfg = dataclasses.replace(preset("lighting"), light_switch_prob=0.0, light_switch_tasks=(7, 40))
+    sch = DisturbanceSchedule(cfg, 0)
+    assert [sch.at(i).lighting_regime for i in (0, 6, 7, 39, 40, 99)] == [0, 0, 7, 7, 40, 40]
+    assert sch.switch_tasks(100) == [7, 40]
+
+
+def test_the_coarse_pose_errs_in_height_and_tilt():
+    sch = DisturbanceSchedule(preset("coarse"), 0)
+    states = [sch.at(i) for i in range(400)]
+    z = np.array([s.pack_lift for s in states])
+    tilt = np.array([s.pack_tilt for s in states])
+    assert 0.0008 < float(z.std()) < 0.0012  # σ ≈ 1 mm
+    assert np.abs(z).max() <= 3 * 0.001 + 1e-12  # clipped at 3σ
+    assert math.radians(0.4) < float(tilt.std()) < math.radians(0.6)  # σ ≈ 0.5° per axis
+
+
+def test_a_tilted_lifted_pack_moves_its_heads_and_keeps_the_screws_upright(rig):
+    m, d = rig.model, rig.data
+    mujoco.mj_forward(m, d)
+    before = {s: np.array(rig.oracle.screw_pose(s)) for s in rig.layout.screw_ids}
+    tilt = math.radians(1.5)
+    state = dataclasses.replace(DisturbanceState.nominal(), pack_lift=0.002, pack_tilt=(tilt, 0.0))
+    apply_disturbance(m, state)
+    mujoco.mj_forward(m, d)
+    lay = rig.layout
+    for sid in lay.screw_ids:
+        x, y, z, _ = rig.oracle.screw_pose(sid)
+        # A turn about world x through the cover's top centre: a head's height changes by
+        # y·sin(tilt) (y from the pack's centre), and the whole pack rises by the lift.
+        dy = before[sid][1] - lay.centre_y
+        assert z - before[sid][2] == pytest.approx(0.002 + dy * math.sin(tilt), abs=2e-5)
+        assert x == pytest.approx(before[sid][0], abs=1e-6)
+        b = m.body(f"screw_{sid}").id
+        axis = d.xmat[b].reshape(3, 3)[:, 2]
+        assert axis == pytest.approx([0.0, 0.0, 1.0], abs=1e-12)  # the screw stays upright
+    apply_disturbance(m, DisturbanceState.nominal())
+    mujoco.mj_forward(m, d)
+    for sid in lay.screw_ids:
+        assert np.array(rig.oracle.screw_pose(sid)) == pytest.approx(before[sid], abs=1e-12)
 
 
 def test_tool_wear_grows_then_saturates():

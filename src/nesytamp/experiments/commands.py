@@ -28,10 +28,12 @@ def needs_pretraining_data(config: RunConfig) -> bool:
 def ensure_pretrained(path: Path, seed: int, console: Console, needs_data: bool = False) -> None:
     """Make ``path`` a pretraining directory with models (and data, if ``needs_data``).
 
-    In order: a registry already at ``path/models`` is used as it is; for the shipped seed,
-    the models shipped with the package are installed (``perception.shipped``: what
-    ``nesytamp pretrain`` makes with that seed, in seconds instead of minutes) and, if the run
-    needs the data, it is regenerated beside them; otherwise everything is pretrained."""
+    In order: a registry already at ``path/models`` is used as it is; else the models shipped
+    with the package are installed (``perception.shipped``: what ``nesytamp pretrain`` makes with
+    the shipped seed, in seconds instead of minutes) and, if the run needs the data, it is
+    regenerated beside them with that seed. Every run uses them whatever its own ``seed``: a
+    run's seed draws the task noise, never the models it starts from. Only a package without
+    shipped models pretrains, with ``seed``."""
     from nesytamp.perception.pretrain import PretrainConfig, pretrain, regenerate_data
     from nesytamp.perception.shipped import (
         SHIPPED_DIR,
@@ -45,13 +47,16 @@ def ensure_pretrained(path: Path, seed: int, console: Console, needs_data: bool 
     if has_models and (has_data or not needs_data):
         console.print(f"pretrained models: {path / 'models'}")
         return
-    if not has_models and shipped_available() and shipped_seed() == seed:
+    if not has_models and shipped_available():
+        seed = shipped_seed()
         install_shipped(path)
         console.print(
-            f"pretrained models: installed the shipped set (seed {seed}, {SHIPPED_DIR}) "
-            f"into {path / 'models'}; `nesytamp pretrain` re-makes them"
+            f"pretrained models: installed the shipped set (pretraining seed {seed}, "
+            f"{SHIPPED_DIR}) into {path / 'models'}; `nesytamp pretrain` re-makes them"
         )
         has_models = True
+    elif has_models:
+        seed = _models_seed(path, shipped_seed() if shipped_available() else seed)
     if has_models and needs_data and not has_data:
         console.print(f"no pretraining data at {path / 'data'}: regenerating it (seed {seed}) ...")
         t0 = time.perf_counter()
@@ -73,6 +78,15 @@ def ensure_pretrained(path: Path, seed: int, console: Console, needs_data: bool 
     t0 = time.perf_counter()
     result = pretrain(path, PretrainConfig(), seed=seed, overwrite=True)
     console.print(f"pretrained {len(result.versions)} models in {time.perf_counter() - t0:.0f} s")
+
+
+def _models_seed(path: Path, default: int) -> int:
+    """The pretraining seed of the models at ``path`` (its data manifest, if any), else
+    ``default``: regenerated data must be the models' own."""
+    try:
+        return int(json.loads((path / "data" / "manifest.json").read_text())["seed"])
+    except (OSError, ValueError, KeyError, TypeError):
+        return default
 
 
 def describe_trace(trace: Trace) -> list[str]:

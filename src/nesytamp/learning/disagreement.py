@@ -31,13 +31,13 @@ when any of these holds, each giving a reason:
    an estimate more than ``disagree_tol_m`` from the final pose. (One modality disagreeing with
    the final pose is the normal case the cross-modal correction exists for: it is not a reason.)
 5. the final pose is implausible: its head-top height differs from the pack layout's (the coarse
-   pose Move aligned to, from CAD: coarse-pose errors are lateral, the pack's height is fixed by
-   its fixture) by more than ``height_tol_m``;
+   pose Move aligned to) by more than ``height_tol_m`` plus ``layout_height_tol_m``, how far the
+   layout's head top may itself be off (the coarse pose errs in height and tilt too);
 6. the socket never verifiably reached the head: neither where the verifying Insert ended (its
    ``InsertRecord``'s ``final_tcp``) nor the lowest TCP of the confirmed Disassemble (its
    ``UnscrewRecord``'s ``tcp_log``: the spindle's axial press can seat a socket the Insert left
-   on the chamfer), read from the sensor store when one is given, is ``engage_depth_m`` below the
-   layout's head top. An engaged socket sits over the head (~3-4 mm down for M6); one that
+   on the chamfer), read from the sensor store when one is given, is ``engage_depth_m`` less
+   ``layout_height_tol_m`` below the layout's head top. An engaged socket sits over the head (~3-4 mm down for M6); one that
    stayed in the air or on top of the head cannot have turned the screw, whatever the force
    classifiers said.
 
@@ -48,7 +48,12 @@ from it. ``height_tol_m`` / ``engage_depth_m`` set to None switch them off.
 Defaults: ``spread_tol_m`` 1.5 mm (two estimates of a working modality on the same screw differ
 by well under a millimetre on the twin; 1.5 mm is past the socket's 1 mm capture tolerance, so a
 spread that large means at least one of them would have missed), ``disagree_tol_m`` 2 mm,
-``height_tol_m`` 2 mm, ``engage_depth_m`` 2 mm (half the M6 head's height).
+``height_tol_m`` 2 mm, ``engage_depth_m`` 2 mm (half the M6 head's height),
+``layout_height_tol_m`` 4.5 mm: the coarse pose's height error at 3σ where it is largest, at an
+outer screw 0.12 m from the pack's centre: 3·√(1 mm² + (0.12 m · 0.5°)²) with the global
+camera's 1 mm σ in height and 0.5° σ of tilt (``nesytamp.sim.disturbances``, ``coarse``). Check
+6 then only catches a socket that stayed clearly above the layout's head top: without a touch
+that measured the head, the layout cannot tell a seated socket from one on top of the head.
 """
 
 from __future__ import annotations
@@ -83,8 +88,19 @@ class TrustConfig:
     disagree_tol_m: float = 0.002
     height_tol_m: float | None = 0.002
     engage_depth_m: float | None = 0.002
+    layout_height_tol_m: float = 0.0045
 
     def __post_init__(self) -> None:
+        if not (
+            isinstance(self.layout_height_tol_m, int | float)
+            and not isinstance(self.layout_height_tol_m, bool)
+            and math.isfinite(self.layout_height_tol_m)
+            and self.layout_height_tol_m >= 0
+        ):
+            raise ValueError(
+                f"TrustConfig.layout_height_tol_m must be a finite number >= 0, "
+                f"got {self.layout_height_tol_m!r}"
+            )
         for name in ("spread_tol_m", "disagree_tol_m", "height_tol_m", "engage_depth_m"):
             v = getattr(self, name)
             if v is None and name in ("height_tol_m", "engage_depth_m"):
@@ -337,7 +353,7 @@ def assess(
     dz = depth = None
     if final is not None and coarse is not None:
         dz = final.pose[2] - coarse.pose[2]
-        h = cfg.height_tol_m
+        h = None if cfg.height_tol_m is None else cfg.height_tol_m + cfg.layout_height_tol_m
         if h is not None and abs(dz) > h:
             reasons.append(
                 f"final pose implausible: its head top is {dz * 1e3:+.2f} mm from the pack "
@@ -347,6 +363,8 @@ def assess(
         if tcps:
             depth = max(coarse.pose[2] - tcp[2] for tcp, _ in tcps)
             need = cfg.engage_depth_m
+            if need is not None:
+                need -= cfg.layout_height_tol_m
             if need is not None and depth < need:
                 reasons.append(
                     f"the socket never verifiably reached the head: at most {depth * 1e3:.2f} mm "

@@ -64,10 +64,10 @@ APPROACH_MAX_M = 0.050
 ABOVE_RADIUS_M = 0.005
 ABOVE_MIN_M = 0.008
 ABOVE_MAX_M = 0.060
-# The camera-mounting offsets of vision_mount frames: up to 2 mm and 1° (uniform magnitudes,
+# The camera-mounting offsets of vision_mount frames: up to 3 mm and 1.5° (uniform magnitudes,
 # directions uniform on the sphere).
-MOUNT_SHIFT_MAX_M = 0.002
-MOUNT_ROTATION_MAX_RAD = math.radians(1.0)
+MOUNT_SHIFT_MAX_M = 0.003
+MOUNT_ROTATION_MAX_RAD = math.radians(1.5)
 # Disassemble's turns and speed: the disassembled records must look like the loop's.
 UNSCREW_TURNS = PrimitiveConfig().unscrew_turns
 UNSCREW_STEP_RAD = math.pi / 2  # run_unscrew's default step, as Disassemble uses it

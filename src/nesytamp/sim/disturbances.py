@@ -5,21 +5,23 @@ twin):
 
 - **lighting**: per task, each of the lights ``key_light`` and ``fill_light`` gets a small random
   intensity scale, direction tilt and colour tint about the current lighting *regime*; with
-  probability ``light_switch_prob`` per task the regime switches suddenly (a lamp turned on, off,
+  the switch tasks ``light_switch_tasks`` (or, if none are listed, at tasks drawn with
+  probability ``light_switch_prob`` each) the regime switches suddenly (a lamp turned on, off,
   or moved): new intensity scales, directions and tints, and possibly the fill light off. Regime
   0 (before the first switch) is the nominal lighting.
 - **camera displacement**: from task ``camera_onset_task`` on, the wrist camera ``wrist_cam`` sits
-  ``camera_shift_mm`` off its nominal mounting (in ``camera_shift_direction``, in the mount's
-  frame, or a direction drawn once per seed when that is zero) and is turned
-  by ``camera_rotation_deg`` (about an axis drawn once per seed), and stays so: the paper's layout
-  change. The framework still believes the nominal extrinsics.
+  ``camera_shift_mm`` off its nominal mounting along ``camera_shift_direction`` (in the mount's
+  frame) and is turned by ``camera_rotation_deg`` about ``camera_rotation_axis`` (in the
+  camera's frame), and stays so: the paper's layout change. The framework still believes the
+  nominal extrinsics.
 - **tool wear**: the socket's axis drifts laterally from the nominal TCP, by
-  ``min(tool_wear_mm_per_task · task_index, tool_wear_max_mm)`` in a direction (in the tool
-  frame) drawn once per seed. The controller keeps the nominal TCP offset, so it does not know.
+  ``min(tool_wear_mm_per_task · task_index, tool_wear_max_mm)`` along ``tool_wear_direction``
+  (in the tool frame). The controller keeps the nominal TCP offset, so it does not know.
 - **coarse-pose noise**: the pack sits off its drawing by a per-task offset (``coarse_sigma_mm``
-  in x and y, ``coarse_sigma_deg`` of yaw about the pack's origin; normal, clipped at 3σ), and
-  optionally every screw head is re-drawn at a uniform random hex angle (a freshly fastened
-  pack). This is done physically, by moving the pack's bodies: the task's coarse pose is the
+  in x and y, ``coarse_sigma_deg`` of yaw about the pack's origin, ``coarse_sigma_z_mm`` in
+  height and ``coarse_sigma_tilt_deg`` of tilt about each horizontal axis through the centre of
+  the cover's top; normal, clipped at 3σ), and optionally every screw head is re-drawn at a
+  uniform random hex angle (a freshly fastened pack). This is done physically, by moving the pack's bodies: the task's coarse pose is the
   layout's nominal pose unchanged (``PackLayout.nominal_pose``), and the truth (``PackOracle``)
   differs from it by what the pack really does. Images, contacts and oracles all agree.
 - **F/T noise increase**: from task ``ft_noise_onset_task`` on, the wrist F/T sensor's noise
@@ -27,9 +29,13 @@ twin):
   drive's interference) and stay so. The twin applies it to its sensor at ``new_task``
   (``DisturbanceState.ft_noise_scale``); it is not part of the compiled model.
 
+A scenario is a fixed physical event, a seed only noise. What happens to the cell (where the
+camera goes and when, how the tool wears, when the lighting switches and to what) is given by
+the config alone: the same for every seed. The seed draws only per-task noise: the coarse pose,
+the hex angles and the lighting jitter here, sensor and contact noise in the twin.
 ``DisturbanceSchedule(config, seed).at(i)`` is a pure function of (config, seed, i): every draw
-comes from a generator seeded by (seed, kind, i) (or (seed, kind) for per-run draws), so states
-can be computed in any order. ``apply_disturbance(model, state)`` writes a state into a compiled
+comes from a generator seeded by (seed, kind, i), or, for the lighting regimes and the drawn
+switch tasks, by (``light_schedule_seed``, kind, i), so states can be computed in any order. ``apply_disturbance(model, state)`` writes a state into a compiled
 model; the first call on a model records its nominal values, and every later call starts from
 them, so applying ``DisturbanceState.nominal()`` restores the model exactly. Apply it between
 tasks, not during contact: moving the pack or the tool teleports them.
@@ -49,7 +55,12 @@ CAMERA_NAME = "wrist_cam"
 SOCKET_BODY = "socket"
 SPINDLE_JOINT = "spindle"
 PACK_BODY = "pack"
+COVER_GEOM = "pack_cover"
 CLIP_SIGMA = 3.0  # coarse-pose offsets are clipped at this many standard deviations
+
+
+# Direction fields and their dimension.
+_DIRECTIONS = {"camera_shift_direction": 3, "camera_rotation_axis": 3, "tool_wear_direction": 2}
 
 
 class DisturbanceConfigError(ValueError):
@@ -65,7 +76,11 @@ class DisturbanceConfig:
     light_direction_jitter_deg: float = 0.0  # each light's direction tilted by up to this
     light_colour_jitter: float = 0.0  # per-channel tint in [1 - c, 1 + c]; c < 1
     # --- lighting: sudden switches to a new regime --------------------------------------------
+    # Switch tasks, if any are listed (then ``light_switch_prob`` must be 0); else each task
+    # switches with ``light_switch_prob``, drawn from ``light_schedule_seed``, not the run's seed.
+    light_switch_tasks: tuple[int, ...] = ()
     light_switch_prob: float = 0.0  # probability per task that the lighting switches
+    light_schedule_seed: int = 0  # draws the switch tasks (if not listed) and every regime
     light_switch_intensity: tuple[float, float] = (0.4, 1.6)  # regime scale range (log-uniform)
     light_switch_direction_deg: float = 25.0  # regime tilt of each light, up to this
     light_switch_colour: float = 0.25  # regime tint per channel, up to this
@@ -75,14 +90,21 @@ class DisturbanceConfig:
     camera_rotation_deg: float = 0.0
     camera_onset_task: int = 0
     # Direction of the shift in the frame of ``wrist_cam_mount`` (the tool frame: z up the tool
-    # axis, x from the tool axis towards the camera); (0, 0, 0) = drawn once per seed.
-    camera_shift_direction: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    # axis, x from the tool axis towards the camera), and the rotation's axis in the camera's
+    # own frame (normalised on use). The defaults are the directions of the calibrated knock of
+    # ``all`` (docs/experiments.md, "Calibration"): a shift mostly sideways and down, a turn
+    # mostly about the camera's x axis, which moves the image of the head across the frame.
+    camera_shift_direction: tuple[float, float, float] = (-0.104, 0.657, -0.746)
+    camera_rotation_axis: tuple[float, float, float] = (0.916, -0.229, 0.328)
     # --- tool wear (TCP drift growing with the task index) ------------------------------------
     tool_wear_mm_per_task: float = 0.0
     tool_wear_max_mm: float = 0.0
+    tool_wear_direction: tuple[float, float] = (-0.306, -0.952)  # in the tool frame (x, y)
     # --- coarse-pose noise (the pack sits off its drawing, per task) -------------------------
     coarse_sigma_mm: float = 0.0
     coarse_sigma_deg: float = 0.0
+    coarse_sigma_z_mm: float = 0.0  # pack height offset, σ
+    coarse_sigma_tilt_deg: float = 0.0  # pack tilt about each horizontal axis, σ
     hex_angles_per_task: bool = False
     # --- F/T noise increase (appears and persists) -------------------------------------------
     ft_noise_gain: float = 0.0  # noise standard deviations times (1 + gain)
@@ -95,20 +117,33 @@ class DisturbanceConfig:
                 if not isinstance(v, bool):
                     raise DisturbanceConfigError(f"{f.name} must be a bool, got {v!r}")
                 continue
-            if f.name in ("camera_onset_task", "ft_noise_onset_task"):
+            if f.name in ("camera_onset_task", "ft_noise_onset_task", "light_schedule_seed"):
                 if isinstance(v, bool) or not isinstance(v, int) or v < 0:
                     raise DisturbanceConfigError(f"{f.name} must be an int >= 0, got {v!r}")
                 continue
-            if f.name == "camera_shift_direction":
+            if f.name == "light_switch_tasks":
                 if not (
                     isinstance(v, tuple)
-                    and len(v) == 3
-                    and all(isinstance(x, int | float) and not isinstance(x, bool) for x in v)
-                    and all(math.isfinite(x) for x in v)
+                    and all(isinstance(x, int) and not isinstance(x, bool) and x > 0 for x in v)
+                    and list(v) == sorted(set(v))
                 ):
                     raise DisturbanceConfigError(
-                        f"{f.name} must be 3 finite numbers (a direction, or 0, 0, 0 for one "
-                        f"drawn per seed), got {v!r}"
+                        f"{f.name} must be increasing task indices >= 1 (task 0 has the nominal "
+                        f"lighting), got {v!r}"
+                    )
+                continue
+            if f.name in _DIRECTIONS:
+                n = _DIRECTIONS[f.name]
+                if not (
+                    isinstance(v, tuple)
+                    and len(v) == n
+                    and all(isinstance(x, int | float) and not isinstance(x, bool) for x in v)
+                    and all(math.isfinite(x) for x in v)
+                    and any(x != 0.0 for x in v)
+                ):
+                    raise DisturbanceConfigError(
+                        f"{f.name} must be {n} finite numbers, not all zero (a direction), "
+                        f"got {v!r}"
                     )
                 continue
             # Only light_switch_intensity is a pair; a tuple anywhere else is not a number.
@@ -126,6 +161,11 @@ class DisturbanceConfig:
         for name in ("light_switch_prob", "light_switch_off_prob"):
             if getattr(self, name) > 1.0:
                 raise DisturbanceConfigError(f"{name} is a probability in [0, 1]")
+        if self.light_switch_tasks and self.light_switch_prob > 0.0:
+            raise DisturbanceConfigError(
+                "light_switch_tasks and light_switch_prob both set: list the switch tasks or "
+                "give their probability, not both"
+            )
         for name in ("light_intensity_jitter", "light_colour_jitter", "light_switch_colour"):
             if getattr(self, name) >= 1.0:
                 raise DisturbanceConfigError(f"{name} must be < 1 (a light cannot go negative)")
@@ -149,6 +189,11 @@ class DisturbanceConfig:
             raise DisturbanceConfigError("tool wear / coarse noise beyond 20 mm misses the pack")
         if self.coarse_sigma_deg > 10.0:
             raise DisturbanceConfigError("coarse_sigma_deg beyond 10° is not a coarse-pose error")
+        if self.coarse_sigma_z_mm > 5.0 or self.coarse_sigma_tilt_deg > 2.0:
+            raise DisturbanceConfigError(
+                "coarse_sigma_z_mm beyond 5 mm / coarse_sigma_tilt_deg beyond 2° (clipped at 3σ: "
+                "6° of tilt) is not a pack seated on its fixture"
+            )
         if self.ft_noise_gain > 10.0:
             raise DisturbanceConfigError(
                 "ft_noise_gain beyond 10 (11x the nominal noise) hides the 4 N touch threshold"
@@ -158,7 +203,21 @@ class DisturbanceConfig:
 PRESETS: dict[str, DisturbanceConfig] = {}
 # Coarse-pose noise is the condition the framework exists for (the paper's coarse pose comes
 # from an imprecise global view), so every preset but "nominal" has it; "coarse" has only it.
-_COARSE = dict(coarse_sigma_mm=3.0, coarse_sigma_deg=1.0, hex_angles_per_task=True)
+# A global RGB-D camera ~1 m above the cell registers the pack's CAD model to its point cloud:
+# laterally it is limited by its pixel footprint (~1-2 mm at 1 m) and the registration of a
+# nearly symmetric box, so 3 mm σ in x, y and 1° of yaw; in height by its depth noise, which
+# the fit averages over the cover (~1 mm at 1 m for structured light) while the pack's seat on
+# its fixture adds the rest, so 1 mm σ in z; and the cover's plane, fitted over its 0.18 m by
+# 0.34 m, gives its tilt within a few tenths of a degree, to which a pallet's warp adds, so
+# 0.5° σ about each horizontal axis (at 3σ, 1.5°, an outer head 0.12 m from the centre sits
+# 3 mm higher or lower than the centre's).
+_COARSE = dict(
+    coarse_sigma_mm=3.0,
+    coarse_sigma_deg=1.0,
+    coarse_sigma_z_mm=1.0,
+    coarse_sigma_tilt_deg=0.5,
+    hex_angles_per_task=True,
+)
 _LIGHTING = dict(
     light_intensity_jitter=0.15,
     light_direction_jitter_deg=10.0,
@@ -234,7 +293,9 @@ class DisturbanceState:
     camera_shift: translation (m) of ``wrist_cam`` in its parent body's frame; camera_rotation:
     rotation vector (rad) applied in the camera's own frame. tool_offset: translation (m) of the
     spindle/socket in its parent's (tool housing) frame. pack_offset: (dx, dy, dyaw) of the pack
-    body (m, m, rad; yaw about the pack origin). hex_angles: per screw body (in the model's order
+    body (m, m, rad; yaw about the pack origin); pack_lift: its height offset (m); pack_tilt:
+    a rotation vector (rad, about world x and y) turning the pack about the centre of its
+    cover's top, after the yaw. hex_angles: per screw body (in the model's order
     of ``screw_*`` bodies under ``pack``) the hex angle to set, or None to keep the built ones.
     ft_noise_scale: factor on the F/T sensor's nominal noise standard deviations (not part of
     the model: the twin applies it to its sensor, see ``Twin.new_task``).
@@ -247,6 +308,8 @@ class DisturbanceState:
     camera_rotation: tuple[float, float, float] = (0.0, 0.0, 0.0)
     tool_offset: tuple[float, float, float] = (0.0, 0.0, 0.0)
     pack_offset: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    pack_lift: float = 0.0
+    pack_tilt: tuple[float, float] = (0.0, 0.0)
     hex_angles: tuple[float, ...] | None = None
     ft_noise_scale: float = 1.0
 
@@ -261,8 +324,10 @@ class DisturbanceState:
         return math.hypot(self.tool_offset[0], self.tool_offset[1])
 
 
-# Stream ids keep the kinds' random draws independent of each other.
-_LIGHT_JITTER, _LIGHT_SWITCH, _LIGHT_REGIME, _CAMERA_S, _WEAR_S, _COARSE_S, _HEX_S = range(7)
+# Stream ids keep the kinds' random draws independent of each other (3 and 4 drew the camera
+# and wear directions per seed, which are now the scenario's).
+_LIGHT_JITTER, _LIGHT_SWITCH, _LIGHT_REGIME = 0, 1, 2
+_COARSE_S, _HEX_S, _COARSE_Z_S = 5, 6, 7
 
 
 def _rng(seed: int, stream: int, index: int | None = None) -> np.random.Generator:
@@ -274,6 +339,11 @@ def random_unit(rng: np.random.Generator, dim: int) -> np.ndarray:
     """A direction uniform on the unit sphere in ``dim`` dimensions (one normal draw per axis)."""
     v = rng.normal(size=dim)
     return v / np.linalg.norm(v)
+
+
+def _unit(v: tuple[float, ...]) -> np.ndarray:
+    a = np.asarray(v, dtype=float)
+    return a / np.linalg.norm(a)
 
 
 def _tilt(rng: np.random.Generator, max_deg: float) -> np.ndarray:
@@ -299,34 +369,36 @@ class DisturbanceSchedule:
         self.config = config
         self.seed = int(seed)
         c = config
-        # Per-run draws: where the camera goes, which way the tool wears.
-        rng = _rng(self.seed, _CAMERA_S)
-        shift_dir = random_unit(rng, 3)
-        rot_axis = random_unit(rng, 3)
-        given = np.asarray(c.camera_shift_direction, dtype=float)
-        if np.any(given != 0.0):  # drawn all the same, so the rotation axis stays the seed's
-            shift_dir = given / np.linalg.norm(given)
+        # The scenario's events: the config's alone, the same for every seed.
+        shift_dir = _unit(c.camera_shift_direction)
+        rot_axis = _unit(c.camera_rotation_axis)
         self._camera_shift = tuple(float(v) for v in shift_dir * c.camera_shift_mm * 1e-3)
         self._camera_rot = tuple(float(v) for v in rot_axis * math.radians(c.camera_rotation_deg))
-        wear_dir = random_unit(_rng(self.seed, _WEAR_S), 2)
+        wear_dir = _unit(c.tool_wear_direction)
         self._wear_dir = (float(wear_dir[0]), float(wear_dir[1]))
 
     def _regime_start(self, index: int) -> int:
         """The task index at which the regime in force at ``index`` began (0 = nominal)."""
-        p = self.config.light_switch_prob
-        if p <= 0.0:
+        c = self.config
+        if c.light_switch_tasks:
+            return max((t for t in c.light_switch_tasks if t <= index), default=0)
+        if c.light_switch_prob <= 0.0:
             return 0
         for j in range(index, 0, -1):
-            if _rng(self.seed, _LIGHT_SWITCH, j).uniform() < p:
+            if _rng(c.light_schedule_seed, _LIGHT_SWITCH, j).uniform() < c.light_switch_prob:
                 return j
         return 0
+
+    def switch_tasks(self, until: int) -> list[int]:
+        """The tasks before ``until`` at which the lighting regime switches."""
+        return sorted({self._regime_start(i) for i in range(until)} - {0})
 
     def _lights(self, index: int) -> tuple[tuple[LightState, ...], int]:
         c = self.config
         start = self._regime_start(index)
         base = {n: (1.0, np.ones(3), np.zeros(2), True) for n in LIGHT_NAMES}
         if start > 0:
-            rng = _rng(self.seed, _LIGHT_REGIME, start)
+            rng = _rng(c.light_schedule_seed, _LIGHT_REGIME, start)
             lo, hi = c.light_switch_intensity
             fill_off = rng.uniform() < c.light_switch_off_prob
             for n in LIGHT_NAMES:
@@ -373,6 +445,12 @@ class DisturbanceSchedule:
         dyaw = float(np.clip(rng.normal(), -CLIP_SIGMA, CLIP_SIGMA)) * math.radians(
             c.coarse_sigma_deg
         )
+        # Height and tilt from a stream of their own, so that x, y and yaw stay what they were.
+        zrng = _rng(self.seed, _COARSE_Z_S, i)
+        dz = float(np.clip(zrng.normal(), -CLIP_SIGMA, CLIP_SIGMA)) * c.coarse_sigma_z_mm * 1e-3
+        tilt = np.clip(zrng.normal(size=2), -CLIP_SIGMA, CLIP_SIGMA) * math.radians(
+            c.coarse_sigma_tilt_deg
+        )
         hex_angles = None
         if c.hex_angles_per_task:
             hrng = _rng(self.seed, _HEX_S, i)
@@ -385,6 +463,8 @@ class DisturbanceSchedule:
             camera_rotation=cam_rot,
             tool_offset=tool,
             pack_offset=(float(dxy[0]), float(dxy[1]), dyaw),
+            pack_lift=dz,
+            pack_tilt=(float(tilt[0]), float(tilt[1])),
             hex_angles=hex_angles,
             ft_noise_scale=1.0 + c.ft_noise_gain if i >= c.ft_noise_onset_task else 1.0,
         )
@@ -425,6 +505,7 @@ class _Nominal:
     camera: tuple[int, np.ndarray, np.ndarray]
     tool: tuple[int, np.ndarray]
     pack: tuple[int, np.ndarray, np.ndarray]
+    cover_top: float  # height of the cover's top in the pack frame (m): the tilt's pivot
     screws: list[tuple[int, np.ndarray]]
 
 
@@ -463,10 +544,11 @@ def _capture(model: mujoco.MjModel) -> _Nominal:
         cam = model.camera(CAMERA_NAME).id
         tool = _tool_body(model)
         pack = model.body(PACK_BODY).id
+        cover = model.geom(COVER_GEOM).id
     except KeyError as err:
         raise KeyError(
             f"apply_disturbance needs lights {LIGHT_NAMES}, camera {CAMERA_NAME!r}, bodies "
-            f"{SOCKET_BODY!r} and {PACK_BODY!r}: {err}"
+            f"{SOCKET_BODY!r} and {PACK_BODY!r}, geom {COVER_GEOM!r}: {err}"
         ) from None
     screws = [
         (b, model.body_quat[b].copy())
@@ -478,6 +560,7 @@ def _capture(model: mujoco.MjModel) -> _Nominal:
         camera=(cam, model.cam_pos[cam].copy(), model.cam_quat[cam].copy()),
         tool=(tool, model.body_pos[tool].copy()),
         pack=(pack, model.body_pos[pack].copy(), model.body_quat[pack].copy()),
+        cover_top=float(model.geom_pos[cover][2] + model.geom_size[cover][2]),
         screws=screws,
     )
 
@@ -516,13 +599,37 @@ def apply_disturbance(model: mujoco.MjModel, state: DisturbanceState) -> None:
     model.body_pos[tool] = tool_pos + np.asarray(state.tool_offset)
     pack, pack_pos, pack_quat = nom.pack
     dx, dy, dyaw = state.pack_offset
-    model.body_pos[pack] = pack_pos + np.array([dx, dy, 0.0])
     q = np.zeros(4)
     mujoco.mju_mulQuat(q, _yaw_quat(dyaw), pack_quat)
-    model.body_quat[pack] = q
+    # The tilt turns the pack about the centre of its cover's top (pivot), after the yaw.
+    tilt = _quat_from_rotvec(np.array([state.pack_tilt[0], state.pack_tilt[1], 0.0]))
+    pivot = np.zeros(3)
+    mujoco.mju_rotVecQuat(pivot, np.array([0.0, 0.0, nom.cover_top]), q)
+    turned = np.zeros(3)
+    mujoco.mju_rotVecQuat(turned, -pivot, tilt)
+    qt = np.zeros(4)
+    mujoco.mju_mulQuat(qt, tilt, q)
+    model.body_pos[pack] = pack_pos + np.array([dx, dy, state.pack_lift]) + pivot + turned
+    model.body_quat[pack] = qt
     if state.hex_angles is not None and len(state.hex_angles) < len(nom.screws):
         raise ValueError(
             f"state has {len(state.hex_angles)} hex angles for {len(nom.screws)} screws"
         )
+    # The screws stay upright: each is turned back by the tilt, so its axis stays vertical while
+    # its position follows the tilted cover. Why: the twin's screw rides a slide joint along its
+    # axis even once it is out of its thread, and a tool lifting straight up jams a freed screw
+    # on a rail tilted by as little as 0.25° (a real freed screw rides in the socket). What the
+    # tilt does to a task, each head at its own height, is kept.
+    untilt = np.zeros(4)
+    if any(state.pack_tilt):
+        upright, inverse = np.zeros(4), np.zeros(4)
+        mujoco.mju_negQuat(inverse, qt)
+        mujoco.mju_mulQuat(upright, inverse, q)  # (tilt · q)⁻¹ · q: pack frame -> upright frame
+        untilt = upright
     for k, (b, quat) in enumerate(nom.screws):
-        model.body_quat[b] = quat if state.hex_angles is None else _yaw_quat(state.hex_angles[k])
+        local = quat if state.hex_angles is None else _yaw_quat(state.hex_angles[k])
+        if any(state.pack_tilt):
+            turned_back = np.zeros(4)
+            mujoco.mju_mulQuat(turned_back, untilt, local)
+            local = turned_back
+        model.body_quat[b] = local
