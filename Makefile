@@ -10,7 +10,7 @@ export PYOPENGL_PLATFORM ?= egl
 # Ray: no usage stats, no dashboard, nothing leaves loopback.
 export RAY_USAGE_STATS_ENABLED := 0
 
-.PHONY: run compare test lint format bench reliability venv clean chromium shipped-models
+.PHONY: run reproduce compare test lint format bench reliability venv clean chromium shipped-models
 
 # The install: uv (from the registry, into the venv) resolves the same pins as pip in a sixth of
 # the time (23 s against 141 s on the session-10 machine, the same versions). torch 2.13.0 CPU
@@ -31,17 +31,26 @@ $(STAMP): pyproject.toml constraints.txt
 
 venv: $(STAMP)
 
-# The main job: the paper's closed-loop experiment on the calibrated default scenario ("all")
-# until its four iterations (0 on the pretrained models, then each update), and the report.
-# The pretrained models are the ones shipped in the package (what `nesytamp pretrain` makes
-# with seed 0; `make shipped-models` re-makes them), installed into runs/pretrain when it has
-# none. Updates start at 25 new samples, not the paper's 75, so that the four iterations fit
-# the 15 min budget with the install (~250 tasks); at 75 they take ~550 tasks
-# (docs/experiments.md: `nesytamp experiment --max-tasks 700`).
+# The main job: the paper's protocol as written (threshold 75, n_th 10, iterations 0-3) on the
+# default scenario ("all"), seed 0, in paper mode and in the improved mode side by side on a
+# local Ray with two workers; each run's Table IV beside the paper's, then one comparison
+# report (runs/experiment/report.html). The pretrained models are the ones shipped in the
+# package (`make shipped-models` re-makes them). --max-tasks bounds a run that would not reach
+# its last iteration in time (the README's footnote names it).
 run: $(STAMP)
 	$(BIN)/nesytamp plan
-	$(BIN)/nesytamp experiment --threshold 25 --max-tasks 400 --out runs/experiment
-	$(BIN)/nesytamp report runs/experiment
+	$(BIN)/nesytamp experiment --ablations paper,improved --workers 2 --max-tasks 500 \
+		--out runs/experiment
+
+# The headline table: the evaluation seeds 100-109, paper and improved mode, the paper's
+# protocol (threshold 75), updates waited for (bit-reproducible), and the same 600 tasks for
+# both modes (the last iteration runs on to the bound). Resumable: a finished run whose
+# config and code match is kept, an unfinished one is run again. Writes summary.json and the
+# report into runs/reproduce.
+reproduce: $(STAMP)
+	$(BIN)/nesytamp experiment --ablations paper,improved --seeds 100-109 --workers 2 \
+		--threshold 75 --sync-updates --iterations 4 --tasks-last-iteration 600 \
+		--max-tasks 600 --out runs/reproduce
 
 # Beyond the paper, measured against it (issue 7): paper vs improved mode, same seed, on the
 # default scenario then a return to nominal (forgetting) and with both modalities disturbed;

@@ -218,7 +218,9 @@ def experiment(
 
     Several seeds, scenarios or ablations make several runs, under `OUT/<scenario>/<ablation>/
     seed<k>`, one after the other here or on Ray with `--workers` / `--ray-address`, and one
-    comparison report over them in OUT (`make compare`: paper vs improved mode).
+    comparison report over them in OUT (`make compare`: paper vs improved mode). With two
+    seeds or more, the figures over seeds (mean and 95 % bootstrap interval per iteration,
+    the seeds that collapse) are printed and written to `OUT/summary.json`.
     """
     from rich.console import Console
 
@@ -247,10 +249,11 @@ def experiment(
         raise _fail(str(exc)) from exc
     specs = plan_from_cli(config, scenario, seed_list, ablations, out, explicit_fields(ctx))
     if len(specs) > 1 or workers is not None or ray_address is not None:
-        from nesytamp.experiments.cli import report_runs
+        from nesytamp.experiments.cli import report_runs, summarise_batch
 
         console = Console()
         outcomes = run_specs(specs, workers, ray_address, max_retries, rerun, console)
+        summarise_batch(outcomes, out)  # several seeds: OUT/summary.json, printed
         ok = [Path(o.out) for o in outcomes if o.status != "failed"]
         if len(ok) > 1:  # several runs: one comparison report over them, into --out
             files = report_runs(ok, out, episode=True, refilm=False)
@@ -265,9 +268,10 @@ def experiment(
 
 
 def _register_experiment_commands() -> None:
-    from nesytamp.experiments.cli import ablations_command, report_command
+    from nesytamp.experiments.cli import ablations_command, calibrate_command, report_command
 
     app.command("ablations")(ablations_command)
+    app.command("calibrate")(calibrate_command)
     app.command("report")(report_command)
 
 

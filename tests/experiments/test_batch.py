@@ -52,8 +52,15 @@ def test_plain_batch_runs_each_directory_once(tiny_pretrained: Path, tmp_path: P
     assert (tmp_path / "r" / "tasks.jsonl").read_bytes() == tasks
 
     other = _spec(tiny_pretrained, tmp_path / "r", seed=3, max_tasks=1, n_th=3)
-    (clash,) = run_batch([other])  # another configuration in the same directory
-    assert clash.status == "failed" and "another configuration" in clash.error
+    (clash,) = run_batch([other])  # another configuration in the same directory: run again
+    assert clash.status == "done" and "configuration differs" in clash.replaced
+    (back,) = run_batch([spec])
+    assert back.status == "done" and back.replaced
+    # Another code version (here: a forged digest on disk) is run again, never reused.
+    complete = json.loads((tmp_path / "r" / COMPLETE_FILE).read_text())
+    (tmp_path / "r" / COMPLETE_FILE).write_text(json.dumps(complete | {"source": "0" * 16}))
+    (stale,) = run_batch([spec])
+    assert stale.status == "done" and "code differs" in stale.replaced
 
     # An interrupted run (records but no complete.json) starts afresh, counted as attempt 2.
     (tmp_path / "r" / COMPLETE_FILE).unlink()

@@ -11,9 +11,10 @@ behaviour):
   the first centred on the current estimate, the others on a circle of ``radius_m`` around it
   at evenly spaced angles with a random phase (the task's rng): more touches over a wider area;
 - with ``z_from_coarse`` (default) the probes are made at the pack layout's head height (the
-  task's coarse pose z, from CAD: coarse-pose errors are lateral, the pack's height is fixed)
-  instead of the estimate's: an estimate off in height (a displaced camera puts vision's z
-  15-20 mm high on the twin) would otherwise put every touch in the air;
+  task's coarse pose z, off the true head by at most ~4.5 mm: the coarse pose errs in height
+  and tilt too, well inside the probe's top-touch search of +15 / -12 mm) instead of the
+  estimate's: an estimate off in height (a displaced camera puts vision's z 15-20 mm high on
+  the twin) would otherwise put every touch in the air;
 - each probe is estimated by f_F; the estimate kept is the **medoid**, the one whose summed
   planar distance to the others is smallest (ties: the earlier probe), so one outlier probe
   cannot move the tool. It is the model's own output for one stored input, so the backward flow

@@ -102,9 +102,10 @@ class PrimitiveConfig:
     min_rise_per_turn_m: float = 0.0002
     explore_after_failed_alignments: int = 0
     explore: ExploreConfig = field(default_factory=ExploreConfig)
-    # Insert's descent reaches at least the pack's CAD head height (the task's coarse pose z:
-    # coarse-pose errors are lateral, the pack's height is fixed), see ``Insert``. Off = the
-    # paper's behaviour (insert at the estimate as it is).
+    # Insert's descent reaches at least the pack's CAD head height (the task's coarse pose z,
+    # within ~4.5 mm of the true head: a layout height below the head only makes the guarded
+    # descent end on the seat force sooner), see ``Insert``. Off = the paper's behaviour (insert
+    # at the estimate as it is).
     insert_floor_from_coarse: bool = False
     # Mate_vision looks again from the aligned view this many times (see ``MateVision``). 0 =
     # the paper's primitive: one frame from the hover pose above the previous estimate.

@@ -11,9 +11,10 @@ so runs never share files and the worker count cannot change what a run writes: 
 records depend on its ``RunConfig`` (seed included) alone.
 
 Idempotent run directories: a finished run leaves ``complete.json`` (its configuration, the
-attempt that finished it); planning the same run again finds it and does not run it twice
-(status ``existing``), a different configuration in the same directory is an error unless
-``overwrite``. A run interrupted before ``complete.json`` (a worker killed, a crash) is started
+digest of the code that ran it (``source_digest``), the attempt that finished it); planning the
+same run again finds it and does not run it twice (status ``existing``) when both its
+configuration and its code match; otherwise the run is run again in its directory (``replaced``
+in its outcome says why). A run interrupted before ``complete.json`` (a worker killed, a crash) is started
 afresh in the same directory; ``worker.json`` records the worker's pid and attempt number.
 
 Ray (``workers`` or ``ray_address`` given): a local Ray is started with ``num_cpus=workers``
@@ -78,6 +79,7 @@ class RunOutcome:
     error: str = ""
     tasks: int = 0
     iterations: list[dict[str, Any]] = field(default_factory=list)
+    replaced: str = ""  # why a finished run found on disk was run again (config or code differ)
     removed_rate: dict[str, float] = field(default_factory=dict)
     wall_s: float = 0.0
     cpu_s: float = 0.0  # CPU time of the run's process while it ran (all its threads)
@@ -165,17 +167,22 @@ def _write_atomic(path: Path, data: dict[str, Any]) -> None:
 
 def execute_run(spec: RunSpec, overwrite: bool = False) -> RunOutcome:
     """Run ``spec`` to its end in this process (see the module docstring for idempotence).
-    Raises what the run raises; ``RunError`` if the directory holds another finished run."""
+    Raises what the run raises."""
     os.environ.setdefault("MUJOCO_GL", "egl")  # before mujoco is first imported in a worker
-    from nesytamp.experiments.closed_loop import ClosedLoopRun, RunError
+    from nesytamp.experiments.closed_loop import ClosedLoopRun
+    from nesytamp.perception.checkpoint import source_digest
 
     out = Path(spec.out)
     done = read_complete(out)
+    replaced = ""
     if done is not None and not overwrite:
-        if done.get("config") == config_dict(spec.config):
+        same_config = done.get("config") == config_dict(spec.config)
+        if same_config and done.get("source") == source_digest():
             return _from_disk(spec, "existing", int(done.get("attempt", 1)), 0.0)
-        raise RunError(
-            f"{out} holds a finished run of another configuration; pass overwrite to replace it"
+        replaced = (
+            "its configuration differs"
+            if not same_config
+            else f"its code differs (source {done.get('source')} → {source_digest()})"
         )
     attempt = 1
     with contextlib.suppress(OSError, ValueError, KeyError, TypeError):  # no earlier attempt
@@ -191,13 +198,16 @@ def execute_run(spec: RunSpec, overwrite: bool = False) -> RunOutcome:
         {
             "key": spec.key,
             "config": config_dict(spec.config),
+            "source": source_digest(),
             "attempt": attempt,
             "finished": time.time(),
             "wall_s": wall,
             "cpu_s": cpu,
         },
     )
-    return _from_disk(spec, "done", attempt, wall, cpu)
+    outcome = _from_disk(spec, "done", attempt, wall, cpu)
+    outcome.replaced = replaced
+    return outcome
 
 
 def _failed(spec: RunSpec, exc: BaseException) -> RunOutcome:

@@ -1,9 +1,11 @@
 """What ``nesytamp experiment`` (several runs), ``nesytamp ablations`` and ``nesytamp report``
 do, kept out of ``nesytamp/cli.py``: parse the run options into planned runs, run them (here or
-on Ray), print the outcome table, write reports."""
+on Ray), print the outcome table and, for several seeds, the summary over seeds (written to
+``OUT/summary.json``), write reports."""
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Collection, Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Annotated
@@ -33,6 +35,10 @@ CLI_FIELDS = {
     "sync_updates": "sync_updates",
     "return_nominal": "return_nominal",
 }
+
+
+# A batch of at most this many runs prints each run's Table IV beside the paper's.
+_TABLES_PER_RUN_MAX = 4
 
 
 def fail(message: str) -> typer.Exit:
@@ -124,14 +130,51 @@ def run_specs(
 
     def progress(o: RunOutcome) -> None:
         extra = f": {o.error}" if o.error else ""
+        extra += f" (finished run found, run again: {o.replaced})" if o.replaced else ""
         console.print(f"  {o.status:<8} {o.key}{extra}", markup=False, highlight=False)
 
     try:
         outcomes = run_batch(specs, workers, ray_address, max_retries, rerun, progress)
     except BatchError as exc:
         raise fail(str(exc)) from exc
-    console.print(format_outcomes(outcomes), markup=False, highlight=False)
+    # Tables go out through typer.echo, never wrapped: a Markdown table printed to a pipe or a
+    # file must stay one row per line.
+    typer.echo(format_outcomes(outcomes))
+    if len(specs) <= _TABLES_PER_RUN_MAX:
+        from nesytamp.experiments.metrics import IterationRow, format_table
+
+        for o in outcomes:
+            if o.status != "failed" and o.iterations:
+                rows = [IterationRow(**r) for r in o.iterations]
+                typer.echo(f"\n{o.key} ({o.tasks} tasks):\n{format_table(rows)}")
     return outcomes
+
+
+def summarise_batch(outcomes: Sequence[RunOutcome], out: Path) -> Path | None:
+    """When some (scenario, mode) of the finished runs has two seeds or more: write
+    ``OUT/summary.json`` and print ``format_summary`` (``nesytamp.experiments.summary``);
+    its path, or None (nothing written) for single-seed batches."""
+    from nesytamp.experiments.results import ResultsError, RunResults
+    from nesytamp.experiments.summary import (
+        SummaryError,
+        format_summary,
+        has_seed_groups,
+        save_summary,
+        summarise,
+    )
+
+    try:
+        runs = [RunResults.load(o.out) for o in outcomes if o.status != "failed"]
+        if not has_seed_groups(runs):
+            return None
+        summary = summarise(runs)
+    except (ResultsError, SummaryError) as exc:
+        raise fail(f"cannot summarise the runs over seeds: {exc}") from exc
+    path = save_summary(summary, out / "summary.json")
+    # typer.echo, not rich: the tables must not wrap when piped.
+    typer.echo(f"\nAcross seeds:\n\n{format_summary(summary)}")
+    typer.echo(f"summary over seeds: {path}")
+    return path
 
 
 def ablations_command(
@@ -178,7 +221,8 @@ def ablations_command(
 ) -> None:
     """Every ablation on the same seed(s) and scenario(s), then one comparison report.
 
-    Runs go to `OUT/<scenario>/<ablation>/seed<k>`; finished ones are not run again.
+    Runs go to `OUT/<scenario>/<ablation>/seed<k>`; finished ones are not run again. With two
+    seeds or more, the figures over seeds are printed and written to `OUT/summary.json`.
     """
     from rich.console import Console
 
@@ -200,6 +244,7 @@ def ablations_command(
     specs = plan_from_cli(base, scenario, seed_list, ablations, out, explicit_fields(ctx))
     console = Console()
     outcomes = run_specs(specs, workers, ray_address, max_retries, rerun, console)
+    summarise_batch(outcomes, out)
     ok = [o for o in outcomes if o.status != "failed"]
     if report and ok:
         files = report_runs([Path(o.out) for o in ok], out, episode=True, refilm=False)
@@ -260,12 +305,75 @@ def report_command(
     typer.echo(f"report of {len(dirs)} run(s): {files.markdown} and {files.html}")
 
 
+def calibrate_command(
+    scenario: Annotated[
+        str, typer.Option(help="The scenario to calibrate (a name or a .toml file).")
+    ] = "all",
+    seeds: Annotated[str, typer.Option(help="Seeds of the scale variants (development).")] = "0-9",
+    knock_seeds: Annotated[
+        str, typer.Option(help="Seeds of the other knock directions (development).")
+    ] = "0-4",
+    scales: Annotated[
+        str, typer.Option(help="Scales of the events' magnitudes, comma-separated.")
+    ] = "0.8,1,1.2",
+    knocks: Annotated[
+        bool, typer.Option(help="Also run the four other knock directions at scale 1.")
+    ] = True,
+    max_tasks: Annotated[int, typer.Option(help="Tasks per run (frozen: iteration 0).")] = 100,
+    workers: Annotated[
+        int | None, typer.Option(help="Run on a local Ray with this many worker processes.")
+    ] = None,
+    pretrained: Annotated[
+        Path, typer.Option(help="Pretraining output; the shipped models if missing.")
+    ] = Path("runs/pretrain"),
+    out: Annotated[Path, typer.Option(help="Root of the run directories.")] = Path(
+        "runs/calibration"
+    ),
+) -> None:
+    """Calibrate a scenario's iteration 0 on frozen models: its magnitudes scaled and its
+    camera knock turned to other directions, each over development seeds; prints the table
+    (mean SUS and n̄ with 95 % intervals) and writes OUT/calibration.md."""
+    from rich.console import Console
+
+    from nesytamp.experiments.batch import BatchError, plan_runs
+    from nesytamp.experiments.calibration import row_from_runs, variants, write_calibration
+    from nesytamp.experiments.closed_loop import RunConfig
+    from nesytamp.experiments.scenarios import ScenarioError, load_scenario
+
+    try:
+        base_scenario = load_scenario(scenario)
+        scale_list = [float(x) for x in scales.split(",") if x.strip()]
+        all_variants = variants(base_scenario, scale_list, knocks)
+        config = RunConfig(learning=False, max_tasks=max_tasks, pretrained=str(pretrained))
+        seed_lists = {0: parse_seeds(seeds), 1: parse_seeds(knock_seeds)}
+        plans = []
+        for v in all_variants:
+            run_seeds = seed_lists[0 if v.knock == 0 else 1]
+            specs = plan_runs(config, [v.scenario], run_seeds, None, out / "_")
+            # plan_runs puts a single run in ``out`` itself: place every run by its variant.
+            specs = [
+                dataclasses.replace(s, out=str(out / v.scenario.name / "base" / f"seed{s.seed}"))
+                for s in specs
+            ]
+            plans.append((v, specs))
+    except (ScenarioError, BatchError, ValueError) as exc:
+        raise fail(str(exc)) from exc
+    console = Console()
+    outcomes = run_specs([s for _, specs in plans for s in specs], workers, None, 2, False, console)
+    if any(o.status == "failed" for o in outcomes):
+        raise typer.Exit(code=1)
+    rows = [row_from_runs(v, [Path(s.out) for s in specs]) for v, specs in plans]
+    typer.echo(write_calibration(rows, out, max_tasks))
+
+
 __all__ = [
     "ablations_command",
+    "calibrate_command",
     "expand_run_dirs",
     "explicit_fields",
     "parse_seeds",
     "plan_from_cli",
     "report_command",
     "run_specs",
+    "summarise_batch",
 ]

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import io
 from collections.abc import Mapping, Sequence
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from matplotlib.backends.backend_agg import FigureCanvasAgg
@@ -17,6 +17,9 @@ from matplotlib.figure import Figure
 from matplotlib.ticker import MaxNLocator
 
 from nesytamp.experiments.metrics import PAPER_TABLE_IV
+
+if TYPE_CHECKING:
+    from nesytamp.experiments.summary import GroupSummary
 
 _DPI = 100
 _COLOURS = {"vision": "#1f77b4", "force": "#d62728", "symbolic": "#7f7f7f"}
@@ -55,6 +58,46 @@ def sus_and_replans(rows: Sequence[Mapping[str, Any]], label: str = "this run") 
         ax.legend(fontsize=8)
     ax_sus.set_title("task success rate")
     ax_n.set_title("mean replans per task")
+    return _png(fig)
+
+
+_MODE_COLOURS = ("#2a7", "#1f77b4", "#d62728", "#9467bd", "#ff7f0e", "#8c564b", "#e377c2")
+
+
+def across_seeds(groups: Sequence[GroupSummary], title: str = "") -> bytes:
+    """SUS (%) and n̄ per iteration of each group (one line per mode): the mean over seeds,
+    the 95 % interval as a shaded band, beside the paper's Table IV."""
+    fig = Figure(figsize=(8.0, 3.4), layout="constrained")
+    ax_sus, ax_n = fig.subplots(1, 2)
+    paper = [(r[0], r[2], r[3]) for r in PAPER_TABLE_IV]
+    # Not just "paper": that is also the name of a mode drawn beside it.
+    tab = "paper's Table IV"
+    ax_sus.plot([p[0] for p in paper], [p[1] for p in paper], "s--", color="#999", label=tab)
+    ax_n.plot([p[0] for p in paper], [p[2] for p in paper], "s--", color="#999", label=tab)
+    for k, g in enumerate(groups):
+        colour = _MODE_COLOURS[k % len(_MODE_COLOURS)]
+        label = f"{g.mode} ({len(g.seeds)} seeds)"
+        its = [r.iteration for r in g.iterations]
+        for ax, scale, get in (
+            (ax_sus, 100.0, lambda r: r.sus),
+            (ax_n, 1.0, lambda r: r.mean_replans),
+        ):
+            mean = [scale * get(r).mean for r in g.iterations]
+            lo = [scale * get(r).lo for r in g.iterations]
+            hi = [scale * get(r).hi for r in g.iterations]
+            ax.fill_between(its, lo, hi, color=colour, alpha=0.2, linewidth=0)
+            ax.plot(its, mean, "o-", color=colour, label=label)
+    ax_sus.set(xlabel="iteration (model updates applied)", ylabel="SUS (%)", ylim=(-2, 102))
+    ax_n.set(xlabel="iteration (model updates applied)", ylabel="n̄ (mean replans)")
+    ax_n.set_ylim(bottom=0)
+    for ax in (ax_sus, ax_n):
+        ax.xaxis.set_major_locator(MaxNLocator(integer=True))
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=8)
+    ax_sus.set_title("task success rate, mean over seeds")
+    ax_n.set_title("mean replans per task, mean over seeds")
+    if title:
+        fig.suptitle(title)
     return _png(fig)
 
 
@@ -139,4 +182,4 @@ def label_precision(precision: Mapping[str, Mapping[str, int]]) -> bytes:
     return _png(fig)
 
 
-__all__ = ["label_precision", "pose_errors", "replans_histogram", "sus_and_replans"]
+__all__ = ["across_seeds", "label_precision", "pose_errors", "replans_histogram", "sus_and_replans"]

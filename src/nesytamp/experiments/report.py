@@ -19,6 +19,12 @@ return to nominal the forgetting figures (``forgetting_section``), and for a mod
 transition priors the decisions they turned (oracle-graded) out of the values they were fused
 into.
 
+When some scenario and mode hold runs of two seeds or more, "Across seeds" follows
+(``nesytamp.experiments.summary``): per scenario a figure of SUS and n̄ per iteration per mode,
+the mean over seeds with its 95 % interval as a band; per (scenario, mode) the table of task
+count, SUS and n̄ per iteration with their intervals beside the paper's, the share of seeds that
+collapse and the n̄ of the last 40 tasks; and every seed's own row.
+
 Files: ``report.md`` (figures as files under ``report_assets/``) and ``report.html`` (the same
 content, every image embedded as a base64 data URI: no external asset, opens anywhere).
 """
@@ -37,6 +43,17 @@ from typing import Any
 from nesytamp.experiments import plots
 from nesytamp.experiments.metrics import IterationRow, format_table
 from nesytamp.experiments.results import RunResults
+from nesytamp.experiments.summary import (
+    ITERATION_HEADER,
+    SummaryError,
+    group_note,
+    group_title,
+    has_seed_groups,
+    iteration_rows,
+    safe_name,
+    seed_table,
+    summarise,
+)
 from nesytamp.sim.disturbances import DisturbanceConfig
 
 ASSETS = "report_assets"
@@ -535,6 +552,44 @@ def comparison_section(runs: Sequence[RunResults]) -> list[Block]:
     return [Heading("Comparison"), Para(note), table]
 
 
+def seeds_section(runs: Sequence[RunResults], out: Path) -> list[Block]:
+    """ "Across seeds" (``nesytamp.experiments.summary``): per scenario a figure of SUS and n̄
+    per iteration per mode (mean over seeds, 95 % band); per group its table beside the
+    paper's; every seed's own row. Empty when no (scenario, mode) has two seeds or more."""
+    if not has_seed_groups(runs):
+        return []
+    blocks: list[Block] = [Heading("Across seeds")]
+    try:
+        summary = summarise(runs)
+    except SummaryError as exc:  # e.g. one seed twice in a group: no figure is better than one
+        return [*blocks, Para(f"Not summarised: {exc}.")]
+    blocks.append(
+        Para(
+            "Runs grouped by scenario and mode; per iteration the mean over the seeds with "
+            f"tasks in it and its {100 * summary.level:g} % interval ({summary.method}). A run "
+            f"**collapses** when SUS falls below {100 * summary.collapse_threshold:g} % over "
+            f"{summary.collapse_window} consecutive tasks starting at or after the disturbance "
+            f"onset; the last {summary.last_tasks} tasks are each run's last by index."
+        )
+    )
+    for scenario in sorted({g.scenario for g in summary.groups}):
+        groups = [g for g in summary.groups if g.scenario == scenario]
+        data = plots.across_seeds(groups, f"scenario {scenario}")
+        rel = _asset(out, f"across_seeds_{safe_name(scenario)}.png", data)
+        caption = (
+            f"Scenario {scenario}: SUS and n̄ per iteration, mean over seeds (line) with the "
+            f"{100 * summary.level:g} % interval (band), beside the paper's Table IV (grey)."
+        )
+        blocks.append(Image(rel, data, "image/png", f"across seeds: {scenario}", caption))
+    for g in summary.groups:
+        blocks.append(Heading(group_title(g), 3))
+        blocks.append(Table(ITERATION_HEADER, iteration_rows(g)))
+        blocks.append(Para(group_note(g, summary)))
+    header, rows = seed_table(summary)
+    blocks += [Heading("Every seed", 3), Table(header, rows)]
+    return blocks
+
+
 @dataclass
 class ReportFiles:
     markdown: Path
@@ -572,6 +627,7 @@ def write_report(
     blocks: list[Block] = []
     if len(runs) > 1:
         blocks += comparison_section(runs)
+        blocks += seeds_section(runs, out)
     for i, r in enumerate(runs):
         prefix = "" if len(runs) == 1 else f"run{i}_"
         blocks += run_section(r, out, prefix, heading=len(runs) > 1)
@@ -586,4 +642,4 @@ def write_report(
     return ReportFiles(md, page, assets)
 
 
-__all__ = ["ReportFiles", "default_out", "tasks_until_full_sus", "write_report"]
+__all__ = ["ReportFiles", "default_out", "seeds_section", "tasks_until_full_sus", "write_report"]

@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import contextlib
 import datetime as dt
+import functools
 import hashlib
 import json
 import math
@@ -171,6 +172,21 @@ def code_version() -> str:
         if len(head) == 40:
             return f"{base}+git.{head[:12]}"
     return base
+
+
+@functools.cache
+def source_digest() -> str:
+    """SHA-256 (first 16 hex digits) of every file of the installed ``nesytamp`` package (its
+    code, scenario files and shipped models, ``__pycache__`` left out): what a run's records
+    depend on besides its config. Unlike ``code_version`` it changes with an uncommitted edit
+    and not with a commit that touches only docs. Computed once per process."""
+    root = Path(nesytamp.__file__).resolve().parent
+    h = hashlib.sha256()
+    for f in sorted(root.rglob("*")):
+        if f.is_file() and "__pycache__" not in f.parts:
+            h.update(str(f.relative_to(root)).encode() + b"\0")
+            h.update(hashlib.sha256(f.read_bytes()).digest())
+    return h.hexdigest()[:16]
 
 
 def utc_now() -> str:
