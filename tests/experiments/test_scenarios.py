@@ -48,6 +48,20 @@ def test_a_file_overrides_its_base_preset_and_carries_run_options(tmp_path: Path
     assert dict(s.run) == {"max_tasks": 7, "mode": "improved", "learning": False}
 
 
+def test_a_file_fixes_the_events_switch_tasks_and_directions(tmp_path: Path):
+    f = tmp_path / "events.toml"
+    f.write_text(
+        'base = "lighting"\n[disturbance]\nlight_switch_prob = 0.0\n'
+        "light_switch_tasks = [10, 40]\nlight_schedule_seed = 3\n"
+        "camera_shift_direction = [1, 0, 0]\ncamera_rotation_axis = [0, 1, 0]\n"
+        "tool_wear_direction = [0, 1]\n"
+    )
+    d = load_scenario(str(f)).disturbance
+    assert d.light_switch_tasks == (10, 40) and d.light_schedule_seed == 3
+    assert d.camera_shift_direction == (1.0, 0.0, 0.0) and d.camera_rotation_axis == (0.0, 1.0, 0.0)
+    assert d.tool_wear_direction == (0.0, 1.0)
+
+
 @pytest.mark.parametrize(
     ("text", "key", "problem"),
     [
@@ -62,6 +76,14 @@ def test_a_file_overrides_its_base_preset_and_carries_run_options(tmp_path: Path
         ("[disturbance]\ncoarse_sigma_mm = -1", "disturbance.coarse_sigma_mm", "out of range"),
         ("[disturbance]\ntool_wear_mm_per_task = 0.1", "disturbance.tool_wear_mm_per_task",
          "out of range"),
+        ("[disturbance]\nlight_switch_tasks = [3.5]", "disturbance.light_switch_tasks",
+         "array of integers"),
+        ("[disturbance]\nlight_switch_tasks = [9, 4]", "disturbance.light_switch_tasks",
+         "out of range"),
+        ("[disturbance]\ncamera_rotation_axis = [0, 0, 0]", "disturbance.camera_rotation_axis",
+         "out of range"),
+        ("[disturbance]\ntool_wear_direction = [1, 0, 0]", "disturbance.tool_wear_direction",
+         "array of 2"),
         ("[run]\nmax_tasks = 0", "run.max_tasks", "invalid"),
         ('[run]\nmode = "fancy"', "run.mode", "unknown learning mode"),
         ('[run]\nsensing = "sonar"', "run.sensing", "unknown sensing variant"),

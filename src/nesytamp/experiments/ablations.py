@@ -18,6 +18,16 @@ probabilistic   mode=probabilistic                               paper rules →
                                                                  blame
 improved        mode=improved                                    the project's rule set, gate,
                                                                  replay, exploratory fallback
+improved_       mode=improved_primitives, learning=False         the improved primitives
+primitives_                                                      alone (decomposition)
+frozen
+improved_       mode=improved_primitives_priors, learning=False  + transition priors
+primitives_
+priors_frozen
+improved_       mode=improved_primitives                         + the paper's learning
+primitives
+improved_       mode=improved_learning                           the paper's primitives, the
+learning                                                         improved learning
 ==============  ===============================================  ===========================
 
 ``paper``, ``geometric``, ``probabilistic`` and ``improved`` are the backward-flow modes of
@@ -87,6 +97,32 @@ ABLATIONS: dict[str, Ablation] = {
             "improved",
             "backward flow: the improved mode (rules, gate, replay, exploration)",
             **{**_PAPER, "mode": "improved"},
+        ),
+        # The decomposition of the improved mode's gain (docs/experiments.md).
+        _ablation(
+            "improved_primitives_frozen",
+            "the improved primitives, learning and transition priors off",
+            **{**_PAPER, "mode": "improved_primitives", "learning": False},
+        ),
+        _ablation(
+            "improved_primitives_priors_frozen",
+            "the improved primitives with transition priors, no model update",
+            **{**_PAPER, "mode": "improved_primitives_priors", "learning": False},
+        ),
+        _ablation(
+            "improved_primitives",
+            "the improved primitives with the paper's learning",
+            **{**_PAPER, "mode": "improved_primitives"},
+        ),
+        _ablation(
+            "improved_primitives_priors",
+            "the improved primitives and transition priors with the paper's learning",
+            **{**_PAPER, "mode": "improved_primitives_priors"},
+        ),
+        _ablation(
+            "improved_learning",
+            "the paper's primitives with the improved learning (and transition priors)",
+            **{**_PAPER, "mode": "improved_learning"},
         ),
     )
 }

@@ -142,6 +142,12 @@ def _check_value(file: Path, key: str, value: Any, default: Any) -> Any:
         if not isinstance(value, str):
             raise wrong("a string")
         return value
+    if isinstance(default, tuple) and key.endswith("_tasks"):  # a list of task indices
+        if not isinstance(value, list) or any(
+            isinstance(x, bool) or not isinstance(x, int) for x in value
+        ):
+            raise wrong("an array of integers (task indices)")
+        return tuple(value)
     if isinstance(default, tuple):
         if not isinstance(value, list) or len(value) != len(default):
             raise wrong(f"an array of {len(default)} numbers")

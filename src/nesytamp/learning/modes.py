@@ -17,6 +17,13 @@ improved       improved        on     on      300     exploratory Mate_force aft
                                                       probe that failed restarts from the
                                                       layout's pose; vision preconditions
                                                       fused with learnt transition priors
+improved_      paper           off    off     off     improved's (decomposition)
+primitives
+improved_      paper           off    off     off     improved's + transition priors
+primitives_                                           (decomposition)
+priors
+improved_      improved        on     on      300     the paper's + transition priors
+learning                                              (decomposition)
 =============  ==============  =====  ======  ======  ========================================
 
 What the harness passes in (``rule_options``): the run's ``SensorStore`` (the geometric rules
@@ -79,6 +86,15 @@ class LearningMode:
     transition_priors: bool = False
 
 
+# What the improved mode changes in the primitives (with its exploratory Mate_force after 2
+# failed alignments, given as ``explore_after_failed_alignments``).
+_IMPROVED_PRIMITIVES = dict(
+    trust_exploration=True,
+    insert_floor_from_coarse=True,
+    vision_refinements=1,
+    reprobe_from_coarse=True,
+)
+
 MODES: dict[str, LearningMode] = {
     m.name: m
     for m in (
@@ -102,6 +118,41 @@ MODES: dict[str, LearningMode] = {
             insert_floor_from_coarse=True,
             vision_refinements=1,
             reprobe_from_coarse=True,
+            transition_priors=True,
+        ),
+        # The decomposition of the improved mode's gain (docs/experiments.md): its primitives
+        # with the paper's learning, the same with the transition priors, and the paper's
+        # primitives with its learning.
+        LearningMode(
+            "improved_primitives",
+            "paper",
+            False,
+            False,
+            2,
+            "the improved mode's primitives (exploratory Mate_force, Insert floor, second look, "
+            "re-probe), the paper's rules (decomposition)",
+            **_IMPROVED_PRIMITIVES,
+        ),
+        LearningMode(
+            "improved_primitives_priors",
+            "paper",
+            False,
+            False,
+            2,
+            "the improved mode's primitives and transition priors, the paper's rules "
+            "(decomposition)",
+            **_IMPROVED_PRIMITIVES,
+            transition_priors=True,
+        ),
+        LearningMode(
+            "improved_learning",
+            "improved",
+            True,
+            True,
+            0,
+            "the improved mode's learning (rules, gate, replay, anchor, transition priors) with "
+            "the paper's primitives (decomposition)",
+            anchor_per_model=300,
             transition_priors=True,
         ),
     )
