@@ -176,7 +176,7 @@ def test_a_tilted_lifted_pack_moves_its_heads_and_keeps_the_screws_upright(rig):
     mujoco.mj_forward(m, d)
     lay = rig.layout
     for sid in lay.screw_ids:
-        x, y, z, _ = rig.oracle.screw_pose(sid)
+        x, _, z, _ = rig.oracle.screw_pose(sid)
         # A turn about world x through the cover's top centre: a head's height changes by
         # y·sin(tilt) (y from the pack's centre), and the whole pack rises by the lift.
         dy = before[sid][1] - lay.centre_y

@@ -14,8 +14,9 @@ Idempotent run directories: a finished run leaves ``complete.json`` (its configu
 digest of the code that ran it (``source_digest``), the attempt that finished it); planning the
 same run again finds it and does not run it twice (status ``existing``) when both its
 configuration and its code match; otherwise the run is run again in its directory (``replaced``
-in its outcome says why). A run interrupted before ``complete.json`` (a worker killed, a crash) is started
-afresh in the same directory; ``worker.json`` records the worker's pid and attempt number.
+in its outcome says why). A run interrupted before ``complete.json`` (a worker killed, a crash)
+is started afresh in the same directory; ``worker.json`` records the worker's pid and attempt
+number.
 
 Ray (``workers`` or ``ray_address`` given): a local Ray is started with ``num_cpus=workers``
 on loopback only, without dashboard or usage statistics, and stopped afterwards; or the batch

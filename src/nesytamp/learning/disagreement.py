@@ -37,8 +37,9 @@ when any of these holds, each giving a reason:
    ``InsertRecord``'s ``final_tcp``) nor the lowest TCP of the confirmed Disassemble (its
    ``UnscrewRecord``'s ``tcp_log``: the spindle's axial press can seat a socket the Insert left
    on the chamfer), read from the sensor store when one is given, is ``engage_depth_m`` less
-   ``layout_height_tol_m`` below the layout's head top. An engaged socket sits over the head (~3-4 mm down for M6); one that
-   stayed in the air or on top of the head cannot have turned the screw, whatever the force
+   ``layout_height_tol_m`` below the layout's head top. An engaged socket sits over the head
+   (~3-4 mm down for M6); one that stayed in the air or on top of the head cannot have turned
+   the screw, whatever the force
    classifiers said.
 
 Checks 5 and 6 catch a false "success" (a ``socketed`` false positive) that the estimates alone

@@ -21,9 +21,10 @@ twin):
   in x and y, ``coarse_sigma_deg`` of yaw about the pack's origin, ``coarse_sigma_z_mm`` in
   height and ``coarse_sigma_tilt_deg`` of tilt about each horizontal axis through the centre of
   the cover's top; normal, clipped at 3σ), and optionally every screw head is re-drawn at a
-  uniform random hex angle (a freshly fastened pack). This is done physically, by moving the pack's bodies: the task's coarse pose is the
-  layout's nominal pose unchanged (``PackLayout.nominal_pose``), and the truth (``PackOracle``)
-  differs from it by what the pack really does. Images, contacts and oracles all agree.
+  uniform random hex angle (a freshly fastened pack). This is done physically, by moving the
+  pack's bodies: the task's coarse pose is the layout's nominal pose unchanged
+  (``PackLayout.nominal_pose``), and the truth (``PackOracle``) differs from it by what the pack
+  really does. Images, contacts and oracles all agree.
 - **F/T noise increase**: from task ``ft_noise_onset_task`` on, the wrist F/T sensor's noise
   standard deviations are ``1 + ft_noise_gain`` times their nominal values (a damaged cable, a
   drive's interference) and stay so. The twin applies it to its sensor at ``new_task``
@@ -35,7 +36,8 @@ the config alone: the same for every seed. The seed draws only per-task noise: t
 the hex angles and the lighting jitter here, sensor and contact noise in the twin.
 ``DisturbanceSchedule(config, seed).at(i)`` is a pure function of (config, seed, i): every draw
 comes from a generator seeded by (seed, kind, i), or, for the lighting regimes and the drawn
-switch tasks, by (``light_schedule_seed``, kind, i), so states can be computed in any order. ``apply_disturbance(model, state)`` writes a state into a compiled
+switch tasks, by (``light_schedule_seed``, kind, i), so states can be computed in any order.
+``apply_disturbance(model, state)`` writes a state into a compiled
 model; the first call on a model records its nominal values, and every later call starts from
 them, so applying ``DisturbanceState.nominal()`` restores the model exactly. Apply it between
 tasks, not during contact: moving the pack or the tool teleports them.
