@@ -211,6 +211,10 @@ def experiment(
     rerun: Annotated[
         bool, typer.Option(help="Several runs: rerun those already finished on disk.")
     ] = False,
+    finetune: Annotated[
+        str,
+        typer.Option(help="Update training policy: default, epochs_5, epochs_1 or lr_x0.1."),
+    ] = "default",
 ) -> None:
     """The paper's experiment (Table IV) on the twin: pretrain if needed, run tasks under the
     scenario with continual learning for the given iterations, print the table beside the
@@ -240,6 +244,7 @@ def experiment(
         sensing=sensing,
         sync_updates=sync_updates,
         return_nominal=return_nominal,
+        finetune=finetune,
     )
     from nesytamp.experiments.cli import explicit_fields, parse_seeds, plan_from_cli, run_specs
 

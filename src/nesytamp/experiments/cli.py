@@ -34,6 +34,7 @@ CLI_FIELDS = {
     "sensing": "sensing",
     "sync_updates": "sync_updates",
     "return_nominal": "return_nominal",
+    "finetune": "finetune",
 }
 
 

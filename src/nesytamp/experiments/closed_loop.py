@@ -65,6 +65,7 @@ from nesytamp.perception.checkpoint import code_version
 from nesytamp.perception.neural import NeuralPerception
 from nesytamp.perception.registry import ModelRegistry
 from nesytamp.perception.store import SensorStore
+from nesytamp.perception.training import finetune_policy
 from nesytamp.planning.planner import UPPlanner
 from nesytamp.sim.disturbances import DisturbanceConfig, preset
 from nesytamp.sim.twin import Twin
@@ -93,7 +94,9 @@ class RunConfig:
     new version no longer depends on wall time (runs become bit-reproducible whatever the
     machine's load; off = the paper's background updates). ``return_nominal``: after the run,
     this many tasks on the nominal twin with the pretrained and then with the final models,
-    frozen, to measure forgetting (``nesytamp.experiments.forgetting``; 0 = not measured)."""
+    frozen, to measure forgetting (``nesytamp.experiments.forgetting``; 0 = not measured).
+    ``finetune`` names the update's training policy (epochs, rate per model kind) in
+    ``nesytamp.perception.training.FINETUNE_POLICIES``."""
 
     seed: int = 0
     scenario: str = "all"
@@ -109,6 +112,7 @@ class RunConfig:
     sensing: str = "both"
     sync_updates: bool = False
     return_nominal: int = 0
+    finetune: str = "default"  # a row of perception.training.FINETUNE_POLICIES
 
     def __post_init__(self) -> None:
         for name in ("iterations", "tasks_last_iteration", "max_tasks", "n_th", "threshold"):
@@ -121,6 +125,7 @@ class RunConfig:
                 raise ValueError(f"RunConfig.{name} must be an int >= 0, got {v!r}")
         learning_mode(self.mode)  # KeyError listing the modes
         sensing_variant(self.sensing)  # KeyError listing the variants
+        finetune_policy(self.finetune)  # KeyError listing the policies
         for name in ("learning", "sync_updates"):
             if not isinstance(getattr(self, name), bool):
                 raise ValueError(f"RunConfig.{name} must be a bool, got {getattr(self, name)!r}")
@@ -231,6 +236,7 @@ class ClosedLoopRun:
                 self.store,
                 threshold=config.threshold,
                 gate=self.mode.gate,
+                cfg=finetune_policy(config.finetune),
                 seed=config.seed,
                 replay=replay,
                 anchor=anchor,

@@ -129,6 +129,33 @@ class FinetunePolicy:
         return self.classifier if spec.task is TaskType.CLASSIFIER else self.pose
 
 
+# Named fine-tuning policies (``RunConfig.finetune``): ``default`` is the one above; the others
+# are gentler readings of the paper's "incremental model update" (which names no epochs or
+# rate), to measure whether paper mode's fate depends on how hard an update trains.
+FINETUNE_POLICIES: dict[str, FinetunePolicy] = {
+    "default": FinetunePolicy(),
+    "epochs_5": FinetunePolicy(
+        pose=FinetuneConfig(epochs=5, lr=3e-3), classifier=FinetuneConfig(epochs=5, lr=3e-4)
+    ),
+    "epochs_1": FinetunePolicy(
+        pose=FinetuneConfig(epochs=1, lr=3e-3), classifier=FinetuneConfig(epochs=1, lr=3e-4)
+    ),
+    "lr_x0.1": FinetunePolicy(
+        pose=FinetuneConfig(epochs=40, lr=3e-4), classifier=FinetuneConfig(epochs=20, lr=3e-5)
+    ),
+}
+
+
+def finetune_policy(name: str) -> FinetunePolicy:
+    """The policy called ``name``; KeyError listing the names."""
+    try:
+        return FINETUNE_POLICIES[name]
+    except KeyError:
+        raise KeyError(
+            f"unknown fine-tuning policy {name!r}; known: {sorted(FINETUNE_POLICIES)}"
+        ) from None
+
+
 @dataclass(frozen=True)
 class ArrayDataset:
     """Featurised inputs ``x`` (N, *input_shape) float32 and targets ``y``: (N, output_dim)
