@@ -235,22 +235,25 @@ PRESETS["coarse"] = DisturbanceConfig(**_COARSE)
 PRESETS["lighting"] = DisturbanceConfig(**_COARSE, **_LIGHTING)
 PRESETS["camera"] = DisturbanceConfig(**_COARSE, **_CAMERA)
 PRESETS["tool_wear"] = DisturbanceConfig(**_COARSE, **_TOOL_WEAR)
-# The default scenario of `nesytamp experiment`, calibrated (docs/experiments.md,
-# "Calibration") so that iteration 0 on the pretrained models lands near the paper's: every
-# disturbance at once, each milder than its own preset, and stationary once it has set in, so
-# that what changes across iterations is the models, not the conditions: the camera displaced
-# 2.075 mm / 1.0375° from task 15 (just past the 2 mm / 1° of mounting offsets the vision
-# classifiers are pretrained on: from ~2.5 mm / 1.25° target_aim rejects most correct
-# alignments and nothing is left to learn from), lighting jitter per task without regime
-# switches (random switches every ~20 tasks made each iteration face lighting its predecessor
-# never saw), tool wear growing to 0.5 mm by task 50 and staying there (a drift without bound
+# The default scenario of `nesytamp experiment`, calibrated over the development seeds 0-9
+# (docs/experiments.md, "Calibration of iteration 0") so that iteration 0 on the shipped models
+# lands near the paper's: every disturbance at once, each stationary once it has set in, so
+# that what changes across iterations is the models, not the conditions. The camera is knocked
+# 0.3 mm / 0.15° from task 15: frozen, the share of tasks after the knock that succeed falls
+# from 99 % unknocked to ~80 % at 0.25 mm and ~63 % at 0.35 mm, then flattens (~62 % at
+# 0.5 mm, ~48 % at 1.25 mm): the vision classifiers, pretrained on mountings up to 3 mm /
+# 1.5°, are mounting-invariant on average but not at target_aim's 1 mm boundary, so a fixed
+# knock of a few tenths of a millimetre already biases their judgement of a force-aligned
+# socket; 0.3 mm keeps scales 0.8 and 1.2 on the slope, off the plateau. Lighting jitters per
+# task without regime switches (switches made each iteration face lighting its predecessor
+# never saw); the tool wear grows to 0.5 mm by task 50 and stays there (a drift without bound
 # outran the paper's learner, which needs 75 samples per update and gets none from failed
 # tasks).
 _ALL = dict(
     _LIGHTING,
     light_switch_prob=0.0,
-    camera_shift_mm=2.075,
-    camera_rotation_deg=1.0375,
+    camera_shift_mm=0.3,
+    camera_rotation_deg=0.15,
     camera_onset_task=15,
     tool_wear_mm_per_task=0.01,
     tool_wear_max_mm=0.5,
