@@ -62,12 +62,13 @@ def test_plain_batch_runs_each_directory_once(tiny_pretrained: Path, tmp_path: P
     (stale,) = run_batch([spec])
     assert stale.status == "done" and "code differs" in stale.replaced
 
-    # An interrupted run (records but no complete.json) starts afresh, counted as attempt 2.
+    # An interrupted run (records but no complete.json) starts afresh, counted as one more
+    # attempt in its directory (every start there counts, the replacements above included).
     (tmp_path / "r" / COMPLETE_FILE).unlink()
     with open(tmp_path / "r" / "tasks.jsonl", "a") as f:
         f.write('{"index": 1, "partial": true}\n')
     (redo,) = run_batch([spec])
-    assert redo.status == "done" and redo.attempt == 2
+    assert redo.status == "done" and redo.attempt == stale.attempt + 1
     assert _records(tmp_path / "r") == records  # the same single task, recorded once
 
     with pytest.raises(BatchError, match="would share the directory"):

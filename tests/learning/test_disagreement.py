@@ -119,12 +119,13 @@ def test_a_false_success_is_caught_by_the_layout_height_and_the_engagement_depth
         assert a.engaged_depth_m == pytest.approx(-0.005)
         assert assess(trace).trusted  # without the store the record cannot be read
         assert assess(trace, TrustConfig(engage_depth_m=None), store).trusted
-        # A final pose 4 mm above the layout's head top: implausible.
+        # A final pose 7 mm above the layout's head top: implausible (beyond the 2 mm height
+        # tolerance plus the 4.5 mm the layout itself may be off).
         trace, _ = geo_cases.worked_case(DOMAIN, store, task_id="z")
-        lifted = replace(trace.final_pose, pose=(*trace.final_pose.pose[:2], 0.054, 0.1))
+        lifted = replace(trace.final_pose, pose=(*trace.final_pose.pose[:2], 0.057, 0.1))
         a = assess(replace(trace, final_pose=lifted))
         assert not a.trusted and "final pose implausible" in a.reasons[0]
-        assert a.final_height_error_m == pytest.approx(0.004)
+        assert a.final_height_error_m == pytest.approx(0.007)
         assert assess(replace(trace, final_pose=lifted), TrustConfig(height_tol_m=None)).trusted
 
 

@@ -141,7 +141,7 @@ def test_a_scenario_is_a_fixed_event_and_the_seed_only_noise():
         assert sa.lights != sb.lights  # the jitter about the same regime
     assert a.switch_tasks(200) == b.switch_tasks(200) != []
     # The knock of "all" is the documented default direction, whatever the seed.
-    on = a.at(15)
+    on = a.at(cfg.camera_onset_task)
     unit = np.array(cfg.camera_shift_direction) / np.linalg.norm(cfg.camera_shift_direction)
     assert np.array(on.camera_shift) == pytest.approx(unit * cfg.camera_shift_mm * 1e-3)
     # Another lighting schedule is another scenario: its own schedule seed.
