@@ -54,7 +54,7 @@ def _run(root: Path, seed: int, sus: float, nbar: float) -> Path:
     d.mkdir(parents=True)
     row = {"iteration": 0, "tasks": 100, "sus": sus, "mean_replans": nbar, "faulted": 0}
     (d / "metrics.json").write_text(json.dumps({"tasks": 100, "iterations": [row]}))
-    (d / "config.json").write_text(json.dumps({"seed": seed}))
+    (d / "config.json").write_text(json.dumps({"config": {"seed": seed}, "code_version": "x"}))
     return d
 
 
@@ -77,3 +77,22 @@ def test_a_run_that_learnt_is_no_calibration_run(tmp_path: Path):
     v = Variant(load_scenario("all"), 1.0, 0)
     with pytest.raises(ValueError, match="frozen"):
         row_from_runs(v, [d])
+
+
+def test_a_row_reads_the_seed_of_a_real_frozen_run(tiny_pretrained: Path, tmp_path: Path):
+    """The row reads what ClosedLoopRun writes (not a hand-made stand-in of its files)."""
+    from nesytamp.experiments.closed_loop import ClosedLoopRun, RunConfig
+
+    base = load_scenario("coarse")
+    for seed in (4, 7):
+        config = RunConfig(
+            seed=seed,
+            scenario="coarse",
+            learning=False,
+            max_tasks=1,
+            n_th=2,
+            pretrained=str(tiny_pretrained),
+        )
+        ClosedLoopRun(config, tmp_path / f"seed{seed}").run()
+    row = row_from_runs(Variant(base, 1.0, 0), [tmp_path / "seed4", tmp_path / "seed7"])
+    assert row.seeds == [4, 7] and len(row.sus) == 2

@@ -103,7 +103,10 @@ def row_from_runs(variant: Variant, run_dirs: Sequence[Path]) -> CalibrationRow:
         rows = metrics["iterations"]
         if [r["iteration"] for r in rows] != [0]:
             raise ValueError(f"{d}: a calibration run is frozen (iteration 0 only), got {rows}")
-        seeds.append(int(config.get("seed", config.get("run", {}).get("seed", -1))))
+        try:  # config.json as ClosedLoopRun writes it: {"config": RunConfig fields, ...}
+            seeds.append(int(config["config"]["seed"]))
+        except (KeyError, TypeError, ValueError) as exc:
+            raise ValueError(f"{d / 'config.json'}: no run seed in it ({exc!r})") from None
         sus.append(float(rows[0]["sus"]))
         nbar.append(float(rows[0]["mean_replans"]))
     return CalibrationRow(
