@@ -45,3 +45,17 @@ def test_table_shows_the_paper_beside_the_run():
     text = format_table(rows)
     assert "| 0 | 1 | 100.00% | 1.000 | 131 | 81.68% | 3.389 |" in text
     assert PAPER_TABLE_IV[3] == (3, 39, 100.00, 1.128)
+
+
+def test_the_footnote_names_the_settings_and_a_bound_that_stopped_the_run():
+    from nesytamp.experiments.closed_loop import RunConfig
+    from nesytamp.experiments.metrics import IterationRow, table_footnote
+
+    rows = [IterationRow(0, 100, 0.8, 3.0, 0), IterationRow(1, 400, 0.9, 1.0, 0)]
+    note = table_footnote(RunConfig(max_tasks=500, threshold=75), 500, rows)
+    assert "seed 0" in note and "update threshold 75" in note and "n_th 10" in note
+    assert "stopped at the bound of 500 tasks in iteration 1 (of 4 asked)" in note
+    # A run that ended its iterations before the bound names no bound.
+    assert "bound" not in table_footnote(RunConfig(max_tasks=600), 500, rows)
+    frozen = table_footnote(RunConfig(learning=False, finetune="epochs_1"), 100, rows[:1])
+    assert "paper, frozen mode" in frozen and "fine-tuning epochs_1" in frozen

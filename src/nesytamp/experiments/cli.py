@@ -142,12 +142,14 @@ def run_specs(
     # file must stay one row per line.
     typer.echo(format_outcomes(outcomes))
     if len(specs) <= _TABLES_PER_RUN_MAX:
-        from nesytamp.experiments.metrics import IterationRow, format_table
+        from nesytamp.experiments.metrics import IterationRow, format_table, table_footnote
 
+        by_key = {s.key: s for s in specs}
         for o in outcomes:
             if o.status != "failed" and o.iterations:
                 rows = [IterationRow(**r) for r in o.iterations]
-                typer.echo(f"\n{o.key} ({o.tasks} tasks):\n{format_table(rows)}")
+                note = table_footnote(by_key[o.key].config, o.tasks, rows)
+                typer.echo(f"\n{o.key} ({o.tasks} tasks):\n{format_table(rows)}\n\n{note}")
     return outcomes
 
 

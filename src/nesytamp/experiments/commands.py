@@ -11,7 +11,7 @@ from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 
 from nesytamp.experiments.closed_loop import ClosedLoopRun, RunConfig, TaskRecord
 from nesytamp.experiments.forgetting import FORGETTING_FILE
-from nesytamp.experiments.metrics import IterationRow, format_table
+from nesytamp.experiments.metrics import IterationRow, format_table, table_footnote
 from nesytamp.trace import StepKind, Trace, trace_from_dict
 
 
@@ -170,7 +170,8 @@ def run_experiment(config: RunConfig, out: Path, console: Console) -> list[Itera
 
         summary = run.run(progress)
     rows = [IterationRow(**r) for r in summary["iterations"]]
-    console.print(format_table(rows), markup=False, highlight=False)
+    console.print(format_table(rows), markup=False, highlight=False, soft_wrap=True)
+    console.print(table_footnote(config, summary["tasks"], rows), markup=False, highlight=False)
     console.print(
         f"{summary['tasks']} tasks, {summary['sim_s']:.0f} s robot time in "
         f"{time.perf_counter() - t0:.0f} s wall; results in {out}"

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
+from typing import Any
 
 
 @dataclass(frozen=True)
@@ -69,6 +70,32 @@ def per_iteration(outcomes: Iterable[TaskOutcome], n_th: int) -> list[IterationR
             )
         )
     return rows
+
+
+def table_footnote(config: Any, tasks: int, rows: Sequence[IterationRow]) -> str:
+    """The settings that shape a run's Table IV, as a footnote line: the run's seed, scenario,
+    learning mode and update threshold, n_th, and the task bound (``max_tasks``) where the run
+    stopped at it before its last iteration ended."""
+    learning = config.mode if config.learning else f"{config.mode}, frozen"
+    notes = [
+        f"seed {config.seed}",
+        f"scenario {config.scenario}",
+        f"{learning} mode",
+        f"update threshold {config.threshold}",
+        f"n_th {config.n_th}",
+        f"last iteration {config.tasks_last_iteration} tasks",
+    ]
+    if config.finetune != "default":
+        notes.append(f"fine-tuning {config.finetune}")
+    reached = 1 + max((r.iteration for r in rows), default=-1)
+    if tasks >= config.max_tasks and config.learning and reached < config.iterations:
+        notes.append(
+            f"stopped at the bound of {config.max_tasks} tasks in iteration {reached - 1} "
+            f"(of {config.iterations} asked)"
+        )
+    elif tasks >= config.max_tasks:
+        notes.append(f"bounded at {config.max_tasks} tasks")
+    return "Settings: " + "; ".join(notes) + "."
 
 
 def format_table(rows: Sequence[IterationRow], with_paper: bool = True) -> str:
