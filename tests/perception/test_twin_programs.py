@@ -100,3 +100,36 @@ def test_vision_mount_frames_move_the_camera_for_that_frame_only(twin):
         return float(np.abs(a.record.frame.depth - nominal.record.frame.depth).mean())
 
     assert moved(mounted) > 5 * moved(again), (moved(mounted), moved(again))
+
+
+def test_an_insert_whose_program_cannot_finish_is_drawn_again(twin, monkeypatch):
+    """A push test that times out gives no sample: the task is set up afresh and another
+    target drawn from the same rng; when every draw fails, the motion error is raised."""
+    import pytest
+
+    from nesytamp.execution.backend import MotionResult, MotionStatus
+    from nesytamp.execution.probes import ProbeMotionError
+
+    real, calls = datagen.run_insert, []
+
+    def timeout(backend) -> ProbeMotionError:
+        result = MotionResult(MotionStatus.TIMEOUT, backend.tcp_pose(), 0.0, 0.0, "settle")
+        return ProbeMotionError("push 0 return", result)
+
+    def flaky(backend, pose):
+        calls.append(pose)
+        if len(calls) == 1:
+            raise timeout(backend)
+        return real(backend, pose)
+
+    monkeypatch.setattr(datagen, "run_insert", flaky)
+    sample = datagen.insert_sample(twin, np.random.default_rng(5), 3)
+    assert len(calls) == 2 and calls[0] != calls[1]  # a second, other target
+    assert sample.labels["socketed"] in ((0.0,), (1.0,))
+
+    def broken(backend, pose):
+        raise timeout(backend)
+
+    monkeypatch.setattr(datagen, "run_insert", broken)
+    with pytest.raises(ProbeMotionError, match="push 0 return"):
+        datagen.insert_sample(twin, np.random.default_rng(5), 3)

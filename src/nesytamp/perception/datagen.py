@@ -240,16 +240,31 @@ def _insert_pose(rng: np.random.Generator, sp, near: float) -> tuple[float, ...]
     )
 
 
+# Draws of an Insert target before an insert sample gives up (``insert_sample``).
+INSERT_ATTEMPTS = 3
+
+
 def insert_sample(
     twin: Twin, rng: np.random.Generator, task_index: int, near: float = 0.5
 ) -> LabelledRecord:
-    """One Insert (with push test) at a target sampled by ``_insert_pose``."""
-    task = twin.new_task(task_index)
-    sid = task.screw_id
-    sp = twin.oracle.screw_pose(sid)
-    pose = _insert_pose(rng, sp, near)
-    place_tool(twin, TcpPose(pose[0], pose[1], sp[2] + 0.02, pose[3]))
-    rec = run_insert(twin.backend, pose)
+    """One Insert (with push test) at a target sampled by ``_insert_pose``.
+
+    A target whose program cannot finish (a motion of the push test that times out, as a
+    socket wedged on a tilted or worn head can make it) yields no record: the task is set up
+    afresh and another target drawn from the same ``rng`` (so the data stay a function of the
+    seed), up to ``INSERT_ATTEMPTS`` draws; then the last ``ProbeMotionError`` is raised."""
+    for attempt in range(INSERT_ATTEMPTS):
+        task = twin.new_task(task_index)
+        sid = task.screw_id
+        sp = twin.oracle.screw_pose(sid)
+        pose = _insert_pose(rng, sp, near)
+        place_tool(twin, TcpPose(pose[0], pose[1], sp[2] + 0.02, pose[3]))
+        try:
+            rec = run_insert(twin.backend, pose)
+            break
+        except ProbeMotionError:
+            if attempt == INSERT_ATTEMPTS - 1:
+                raise
     truth = {
         "target_error_m": math.hypot(pose[0] - sp[0], pose[1] - sp[1]),
         **_tip_truth(twin, sid),
