@@ -207,9 +207,12 @@ held out; regressing the 1-mm boundary's geometry first reaches ~98-99 %. Fine-t
 relabelled predicates has no geometry and trains the same network by cross-entropy.
 
 The classifiers also train on 1,500 frames taken with the camera off its mounting (up to
-2 mm / 1°, `vision_mount` in `perception.datagen`): whether the socket, which is in view, is
-over the screw does not depend on where the camera sits, and without those frames a 0.5 mm /
-0.25° displacement made target_aim reject every correct alignment. The pose estimator sees the
+3 mm / 1.5°, `vision_mount` in `perception.datagen`): whether the socket, which is in view, is
+over the screw does not depend on where the camera sits. The invariance they learn holds on
+average, not at target_aim's 1 mm boundary: one fixed knock of 0.5 mm / 0.25° (scenario
+`all`'s direction) fails about 40 % of the tasks after it with frozen models, most of them
+because target_aim rejects a socket that force has aligned (docs/experiments.md, "Calibration
+of iteration 0"); that is what continual learning has to repair. The pose estimator sees the
 nominal mounting only: its output (the screw relative to the TCP) rests on the camera's
 extrinsics, so a displaced camera biases it, as it would a calibrated hand-eye pose.
 
