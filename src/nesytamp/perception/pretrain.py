@@ -5,7 +5,7 @@ Pretraining condition: the twin's ``coarse`` scenario, i.e. nominal sensing (no 
 no camera displacement, no tool wear) with the task variation every scenario has (the pack off
 its drawing by a few mm, a fresh hex angle per screw per task). The disturbances are what the
 continual-learning loop later adapts to. One exception: the ``vision_mount`` frames
-(``n_vision_mount``) are taken with the camera off its nominal mounting by up to 2 mm / 1°, and
+(``n_vision_mount``) are taken with the camera off its nominal mounting by up to 3 mm / 1.5°, and
 train only the two vision classifiers, which judge a relation the frame shows whatever the
 mounting (``perception.datagen``); the pose estimator sees the nominal mounting only.
 
