@@ -38,6 +38,7 @@ def test_report_is_written_from_the_files_alone(reported: Path):
     assert "| Iterations | Task Count | SUS | n̄ | paper: Task Count | paper: SUS | paper: n̄ |" in md
     assert "| 0 | 2 |" in md and "| 131 | 81.68% | 3.389 |" in md
     assert "Oracle-graded removal rate" in md and "Update log" in md
+    assert "Settings: seed " in md and "update threshold" in md  # the table's footnote
     for name in ("sus", "replans", "pose", "precision"):
         png = reported / "report_assets" / f"{name}.png"
         assert f"(report_assets/{name}.png)" in md

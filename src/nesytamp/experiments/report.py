@@ -41,7 +41,7 @@ from pathlib import Path
 from typing import Any
 
 from nesytamp.experiments import plots
-from nesytamp.experiments.metrics import IterationRow, format_table
+from nesytamp.experiments.metrics import IterationRow, format_table, table_footnote
 from nesytamp.experiments.results import RunResults
 from nesytamp.experiments.summary import (
     ITERATION_HEADER,
@@ -282,6 +282,7 @@ def run_section(r: RunResults, out: Path, prefix: str, heading: bool) -> list[Bl
     head = tuple(c.strip() for c in table[0].strip("|").split("|"))
     body = tuple(tuple(c.strip() for c in line.strip("|").split("|")) for line in table[2:])
     blocks.append(Table(head, body))
+    blocks.append(Para(table_footnote(r.run_config(), len(r.tasks), rows)))
     rate, false = removal(r.tasks)
     per_it = ", ".join(
         f"iteration {k}: {_pct(v)}" for k, v in sorted(m.get("removed_rate", {}).items())
