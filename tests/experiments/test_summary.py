@@ -314,6 +314,7 @@ def test_write_summary_holds_means_intervals_and_every_seeds_rows(batch: Path, t
     assert [(r["iteration"], r["tasks"]) for r in runs[0]["iterations"]] == [(0, 30), (1, 30)]
     assert runs[0]["iterations"][1]["sus"] == pytest.approx(24 / 30)
     assert [runs[s]["promoted_updates"] for s in (0, 1, 2)] == [1, 2, None]
+    assert [runs[s]["fate"] for s in (0, 1, 2)] == ["collapses", "completes", "never starts"]
     assert runs[0]["run"] == str(batch / "all/paper/seed0")
 
     # One seed: its interval has zero width.
@@ -394,12 +395,12 @@ def test_report_has_an_across_seeds_section_for_several_seeds(batch: Path, tmp_p
     assert "### all / paper: seeds 0, 1, 2" in md and "### Every seed" in md
     assert "| Iterations | seeds | Task Count (mean [95% CI]) | SUS | n̄ |" in md
     # Every seed's row: seed, iterations, tasks, per-iteration figures, last 40, collapsed,
-    # promoted updates.
+    # promoted updates, fate.
     assert "| all / paper | 0 | 2 | 60 | 30 / 30 | 33.3% / 80.0% |" in md
-    assert "| yes (35.0% from task 10) | 1 |" in md
+    assert "| yes (35.0% from task 10) | 1 | collapses |" in md
     assert (
         "| all / paper | 2 | 1 | 50 | 50 | 80.0% |" in md
-        and "| no (75.0% from task 10) | – |" in md
+        and "| no (75.0% from task 10) | – | never starts |" in md
     )
     png = tmp_path / "report" / "report_assets" / "across_seeds_all.png"
     assert "(report_assets/across_seeds_all.png)" in md
@@ -412,3 +413,14 @@ def test_report_has_an_across_seeds_section_for_several_seeds(batch: Path, tmp_p
     # One seed per (scenario, mode): no such section.
     single = [RunResults.load(batch / "all" / m / "seed0") for m in ("paper", "improved")]
     assert seeds_section(single, tmp_path / "one") == []
+
+
+def test_a_runs_fate_is_read_in_order_frozen_collapse_no_update_iterations():
+    from nesytamp.experiments.summary import run_fate
+
+    assert run_fate(False, 4, 1, None, True) == "frozen"
+    assert run_fate(True, 4, 4, 3, True) == "collapses"  # a collapse outweighs the rest
+    assert run_fate(True, 4, 1, 0, False) == "never starts"
+    assert run_fate(True, 4, 1, None, False) == "never starts"  # no updates.json
+    assert run_fate(True, 4, 4, 3, False) == "completes"
+    assert run_fate(True, 4, 3, 2, False) == "starves"

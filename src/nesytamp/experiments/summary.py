@@ -211,6 +211,28 @@ class SeedSummary:
     last_mean_replans: float
     collapse: Collapse
     promoted_updates: int | None
+    fate: str  # run_fate
+
+
+# What became of a run's learning (``run_fate``), in the order the checks are made.
+FATES = ("frozen", "collapses", "never starts", "completes", "starves")
+
+
+def run_fate(
+    learning: bool, asked: int, reached: int, promoted: int | None, collapsed: bool
+) -> str:
+    """What became of a run's learning: ``frozen`` (no continual learning), ``collapses`` (a
+    window after the onset below the collapse threshold, whatever else happened), ``never
+    starts`` (no update was ever promoted), ``completes`` (it reached all ``asked`` iterations)
+    or ``starves`` (updates came, then none more before the task bound: fewer iterations
+    reached than asked). ``promoted`` None (no updates.json) counts as none."""
+    if not learning:
+        return "frozen"
+    if collapsed:
+        return "collapses"
+    if not promoted:
+        return "never starts"
+    return "completes" if reached >= asked else "starves"
 
 
 def _replans(task: Mapping[str, Any], n_th: int) -> int:
@@ -230,6 +252,10 @@ def seed_summary(
     n_th = int(r.config.get("n_th", 10))
     tail = sorted(r.tasks, key=lambda t: int(t["index"]))[-last:]
     has_updates = (r.path / "updates.json").exists()
+    promoted = sum(e.get("status") == "promoted" for e in r.updates) if has_updates else None
+    collapse = detect_collapse(
+        r.tasks, disturbance_onset(r.config.get("disturbance") or {}), window, threshold
+    )
     return SeedSummary(
         seed=int(r.config["seed"]),
         run=str(r.path),
@@ -238,11 +264,14 @@ def seed_summary(
         last_tasks=len(tail),
         last_sus=sum(t["status"] == "success" for t in tail) / len(tail),
         last_mean_replans=sum(_replans(t, n_th) for t in tail) / len(tail),
-        collapse=detect_collapse(
-            r.tasks, disturbance_onset(r.config.get("disturbance") or {}), window, threshold
-        ),
-        promoted_updates=(
-            sum(e.get("status") == "promoted" for e in r.updates) if has_updates else None
+        collapse=collapse,
+        promoted_updates=promoted,
+        fate=run_fate(
+            bool(r.config.get("learning", True)),
+            int(r.config.get("iterations", 4)),
+            len(r.metrics["iterations"]),
+            promoted,
+            collapse.collapsed,
         ),
     )
 
@@ -497,12 +526,14 @@ def group_title(g: GroupSummary) -> str:
 
 
 def group_note(g: GroupSummary, s: Summary) -> str:
-    """The collapse share and the last-tasks figures of a group, in one line."""
+    """The collapse share, the runs' fates and the last-tasks figures of a group, in one line."""
+    fates = [r.fate for r in g.runs]
+    counted = ", ".join(f"{f} {fates.count(f)}" for f in FATES if f in fates)
     return (
         f"collapsed: {g.collapsed}/{len(g.seeds)} seeds (SUS < "
         f"{100 * s.collapse_threshold:g} % over {s.collapse_window} consecutive tasks from the "
         f"disturbance onset); last {s.last_tasks} tasks: n̄ {fmt_replans(g.last_mean_replans)}, "
-        f"SUS {fmt_pct(g.last_sus)}"
+        f"SUS {fmt_pct(g.last_sus)}; fates: {counted}"
     )
 
 
@@ -536,6 +567,7 @@ def seed_table(summary: Summary) -> tuple[tuple[str, ...], tuple[tuple[str, ...]
         f"last {summary.last_tasks}: SUS",
         "collapsed (worst window)",
         "promoted updates",
+        "fate",
     )
     rows = []
     for g in summary.groups:
@@ -561,6 +593,7 @@ def seed_table(summary: Summary) -> tuple[tuple[str, ...], tuple[tuple[str, ...]
                     f"{100 * s.last_sus:.1f}%",
                     worst,
                     "–" if s.promoted_updates is None else str(s.promoted_updates),
+                    s.fate,
                 )
             )
     return header, tuple(rows)
@@ -573,6 +606,7 @@ def safe_name(text: str) -> str:
 
 __all__ = [
     "Collapse",
+    "FATES",
     "GroupSummary",
     "Interval",
     "IterationSummary",
@@ -589,6 +623,7 @@ __all__ = [
     "interval_method",
     "iteration_rows",
     "mode_label",
+    "run_fate",
     "save_summary",
     "seed_table",
     "summarise",
