@@ -605,8 +605,8 @@ def safe_name(text: str) -> str:
 
 
 __all__ = [
-    "Collapse",
     "FATES",
+    "Collapse",
     "GroupSummary",
     "Interval",
     "IterationSummary",
