@@ -196,7 +196,7 @@ def write_run(
             "replans": n,
             "removed": status == "success",
             "plans": [["Move", "Mate_vision", "Insert", "Disassemble"]],
-            "served": {"target_aim": "v0"},
+            "served": {"target_aim": f"v{it}"},  # iteration k runs on the k-th version
             "samples": 1,
             "sim_s": 1.0,
             "wall_s": 0.5,
@@ -314,7 +314,9 @@ def test_write_summary_holds_means_intervals_and_every_seeds_rows(batch: Path, t
     assert [(r["iteration"], r["tasks"]) for r in runs[0]["iterations"]] == [(0, 30), (1, 30)]
     assert runs[0]["iterations"][1]["sus"] == pytest.approx(24 / 30)
     assert [runs[s]["promoted_updates"] for s in (0, 1, 2)] == [1, 2, None]
-    assert [runs[s]["fate"] for s in (0, 1, 2)] == ["collapses", "completes", "never starts"]
+    # Seed 0's collapse window starts before its first update (task 30), and from there on
+    # fewer than 40 tasks ran: the dip is the pretrained models', so its learning completes.
+    assert [runs[s]["fate"] for s in (0, 1, 2)] == ["completes", "completes", "never starts"]
     assert runs[0]["run"] == str(batch / "all/paper/seed0")
 
     # One seed: its interval has zero width.
@@ -397,7 +399,7 @@ def test_report_has_an_across_seeds_section_for_several_seeds(batch: Path, tmp_p
     # Every seed's row: seed, iterations, tasks, per-iteration figures, last 40, collapsed,
     # promoted updates, fate.
     assert "| all / paper | 0 | 2 | 60 | 30 / 30 | 33.3% / 80.0% |" in md
-    assert "| yes (35.0% from task 10) | 1 | collapses |" in md
+    assert "| yes (35.0% from task 10) | 1 | completes |" in md
     assert (
         "| all / paper | 2 | 1 | 50 | 50 | 80.0% |" in md
         and "| no (75.0% from task 10) | – | never starts |" in md
@@ -424,3 +426,26 @@ def test_a_runs_fate_is_read_in_order_frozen_collapse_no_update_iterations():
     assert run_fate(True, 4, 1, None, False) == "never starts"  # no updates.json
     assert run_fate(True, 4, 4, 3, False) == "completes"
     assert run_fate(True, 4, 3, 2, False) == "starves"
+
+
+def test_a_collapse_after_the_first_update_is_the_learners():
+    from nesytamp.experiments.summary import first_updated_task
+
+    def task(i: int, ok: bool, version: str) -> dict:
+        return {"index": i, "status": "success" if ok else "failed", "served": {"m": version}}
+
+    tasks = [task(i, True, "v1") for i in range(20)] + [task(i, False, "v2") for i in range(20, 70)]
+    assert first_updated_task(tasks) == 20
+    assert first_updated_task(tasks[:20]) is None
+    assert first_updated_task([]) is None
+
+
+def test_a_run_that_fails_after_its_update_collapses(tmp_path: Path):
+    from nesytamp.experiments.summary import seed_summary
+
+    # Onset at task 10 (the fixture's config); the update serves from task 30 (iteration 1),
+    # after which 45 tasks fail in a row.
+    tasks = [(0, "success", 0)] * 30 + [(1, "failed", N_TH)] * 45
+    d = write_run(tmp_path / "run", 0, "paper", tasks, [_event("promoted", 1)])
+    s = seed_summary(RunResults.load(d))
+    assert s.collapse.collapsed and s.fate == "collapses"

@@ -218,11 +218,23 @@ class SeedSummary:
 FATES = ("frozen", "collapses", "never starts", "completes", "starves")
 
 
+def first_updated_task(tasks: Sequence[Mapping[str, Any]]) -> int | None:
+    """The index of the first task served a model version other than the first task's (the
+    first task after a promoted update), or None if every task ran on the same versions."""
+    ordered = sorted(tasks, key=lambda t: int(t["index"]))
+    if not ordered:
+        return None
+    first = ordered[0].get("served")
+    return next((int(t["index"]) for t in ordered if t.get("served") != first), None)
+
+
 def run_fate(
     learning: bool, asked: int, reached: int, promoted: int | None, collapsed: bool
 ) -> str:
     """What became of a run's learning: ``frozen`` (no continual learning), ``collapses`` (a
-    window after the onset below the collapse threshold, whatever else happened), ``never
+    window below the collapse threshold *after its first update*: ``collapsed`` is judged from
+    the later of the disturbance's onset and the first task on an updated model, so a window
+    the pretrained models ran below it is the scenario's, not the learner's), ``never
     starts`` (no update was ever promoted), ``completes`` (it reached all ``asked`` iterations)
     or ``starves`` (updates came, then none more before the task bound: fewer iterations
     reached than asked). ``promoted`` None (no updates.json) counts as none."""
@@ -253,8 +265,13 @@ def seed_summary(
     tail = sorted(r.tasks, key=lambda t: int(t["index"]))[-last:]
     has_updates = (r.path / "updates.json").exists()
     promoted = sum(e.get("status") == "promoted" for e in r.updates) if has_updates else None
-    collapse = detect_collapse(
-        r.tasks, disturbance_onset(r.config.get("disturbance") or {}), window, threshold
+    onset = disturbance_onset(r.config.get("disturbance") or {})
+    collapse = detect_collapse(r.tasks, onset, window, threshold)
+    updated = first_updated_task(r.tasks)
+    after_update = (
+        detect_collapse(r.tasks, max(onset, updated), window, threshold).collapsed
+        if updated is not None
+        else False
     )
     return SeedSummary(
         seed=int(r.config["seed"]),
@@ -271,7 +288,7 @@ def seed_summary(
             int(r.config.get("iterations", 4)),
             len(r.metrics["iterations"]),
             promoted,
-            collapse.collapsed,
+            after_update,
         ),
     )
 
@@ -618,6 +635,7 @@ __all__ = [
     "detect_collapse",
     "disturbance_onset",
     "find_run_dirs",
+    "first_updated_task",
     "format_summary",
     "has_seed_groups",
     "interval_method",
