@@ -316,7 +316,7 @@ class MateForce:
     nothing (the Mate_force then fails instead of returning an estimate of no contact), and a
     later Mate_force of the task whose centre is one of those starts from the layout's x, y, z
     instead: the same probe from the same centre fails the same way, and the flow would repeat
-    it to n_th (the improved mode's `both_disturbed` failures of session 9: 6 of 7)."""
+    it to n_th (6 of 7 of the improved mode's failures in a measured `both_disturbed` run)."""
 
     config: PrimitiveConfig
     name: str = "Mate_force"
@@ -403,7 +403,7 @@ class Insert:
     estimate's z and the pack's CAD head height. Why: Insert aims ``depth_m`` below the height
     it is given and lets the seat force end the descent, which seats an estimate up to ~4 mm
     too high; a displaced camera puts vision's z higher than that (6.5-10.6 mm in the six
-    improved-mode tasks of the session-9 long run that failed this way). The socket then
+    improved-mode tasks of a 720-task long run that failed this way). The socket then
     grips the head by its top 1-2 mm only: enough for ``socketed`` and to turn the screw out,
     but the unscrew record (the tool sinking onto the head at breakaway, then back down once
     the thread is out) is unlike any the ``disassembled`` classifier learnt, it reads false

@@ -3,11 +3,11 @@
 ``nesytamp pretrain`` (seed 0, the default ``PretrainConfig``) is deterministic: the same data
 and the same weights for the same seed, with any number of workers, and across machines of
 one floating-point path (the cards' ``training_data_hash`` and every tensor agreed between the
-AVX2 EPYCs of 2026-12-19 and 2026-12-20; the machine of the first six sessions, with other
-floating-point paths, made other models). Shipping one set makes every clone start from the
-same models, in seconds instead of minutes. (Re-made at 9cbc55c, after a released screw got a
-loose screw's armature: five of the six models came out tensor for tensor the same as the set
-before, ``disassembled``, whose unscrew records changed after the release, a little different.)
+AVX2 EPYCs of 2026-12-19 and 2026-12-20; a machine with other floating-point paths made other
+models). Shipping one set makes every clone start from the same models, in seconds instead
+of minutes. They are what the current pretraining makes: ``make shipped-models`` re-makes them,
+and a test fails when a model spec or the pretraining data changes without that.
+
 The models (1.4 MB of safetensors) are shipped in ``nesytamp/perception/pretrained/``, laid out
 as a pretraining run without its 600 MB of data::
 

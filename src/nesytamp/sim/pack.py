@@ -37,8 +37,8 @@ ROT_ARMATURE = 1e-3  # kg·m²
 # Once the thread lets go, the screw is a few grams spinning in the socket, not a screw turning
 # in a thread; its armature drops so (``PackMechanics``). With the threaded screw's 1e-3 a loose
 # screw carried at 2 turns/s stores enough momentum to slam its corners into the socket's flats
-# each time the spindle stops: 15-22 N on the tool after every release, once (task 83 of the
-# session-10 comparison) a single-step contact impulse of ~7 kN that tripped the protective stop
+# each time the spindle stops: 15-22 N on the tool after every release, and once in a measured
+# comparison run a single-step contact impulse of ~7 kN that tripped the protective stop
 # with the screw already out. At 1e-5 the force after release stays at the 8 N press force.
 RELEASED_ROT_ARMATURE = 1e-5  # kg·m²
 # Dry friction (breakaway, running torque) is MuJoCo's frictionloss, a soft constraint that lets

@@ -17,8 +17,8 @@ belief is wrong somewhere. The handler builds S0' by the smallest retraction tha
 4. if still none, retract a perceived positive neural atom that no executed step produced (the
    walk-back cannot reach it), least confident first, held until the next motion as in step 3:
    e.g. target_aim seen right after Move and then ¬above_screw, where neither Mate applies
-   and Insert cannot run (before this step such a task failed at once: 5 tasks in the ~4,000
-   of sessions 12–13's runs, in both modes);
+   and Insert cannot run (without this step such a task fails at once: 5 tasks in ~4,000
+   measured runs, in both modes);
 5. if still none, there is no S0' and the task fails.
 
 For the paper's worked case this gives exactly its S0' at step 1: after Insert, force observes
