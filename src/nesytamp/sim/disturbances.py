@@ -94,8 +94,10 @@ class DisturbanceConfig:
     # Direction of the shift in the frame of ``wrist_cam_mount`` (the tool frame: z up the tool
     # axis, x from the tool axis towards the camera), and the rotation's axis in the camera's
     # own frame (normalised on use). The defaults are the directions of the calibrated knock of
-    # ``all`` (docs/experiments.md, "Calibration"): a shift mostly sideways and down, a turn
-    # mostly about the camera's x axis, which moves the image of the head across the frame.
+    # ``all`` (docs/experiments.md, "Calibration of iteration 0"): a shift mostly sideways and
+    # down the tool axis (towards the screw: of five directions tried, the two with a downward
+    # part were the ones that disturb the vision classifiers), a turn mostly about the camera's
+    # x axis, which moves the image of the head across the frame.
     camera_shift_direction: tuple[float, float, float] = (-0.104, 0.657, -0.746)
     camera_rotation_axis: tuple[float, float, float] = (0.916, -0.229, 0.328)
     # --- tool wear (TCP drift growing with the task index) ------------------------------------
