@@ -258,19 +258,14 @@ def ablations_command(
 
 def expand_run_dirs(paths: Sequence[Path]) -> list[Path]:
     """Each path as a run directory (it holds ``config.json``), or, for a directory of runs
-    (a batch's ``--out``), every finished run below it in sorted order."""
-    found: list[Path] = []
-    for p in paths:
-        if (p / "config.json").exists():
-            found.append(p)
-            continue
-        runs = {c.parent for c in p.rglob("metrics.json") if (c.parent / "config.json").exists()}
-        # A run's own sub-runs (its return_nominal/ frozen runs) belong to its report section.
-        below = sorted(r for r in runs if not any(a in runs for a in r.parents))
-        if not below:
-            raise fail(f"{p}: neither a run directory (no config.json) nor a directory of runs")
-        found += below
-    return list(dict.fromkeys(found))
+    (a batch's ``--out``), every finished run below it in sorted order
+    (``summary.find_run_dirs``); a path that is neither is a clean CLI error."""
+    from nesytamp.experiments.summary import SummaryError, find_run_dirs
+
+    try:
+        return find_run_dirs(paths)
+    except SummaryError as exc:
+        raise fail(str(exc)) from exc
 
 
 def report_runs(run_dirs: Sequence[Path], out: Path | None, episode: bool, refilm: bool):

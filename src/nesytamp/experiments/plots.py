@@ -49,6 +49,12 @@ def sus_and_replans(rows: Sequence[Mapping[str, Any]], label: str = "this run") 
     if rows:
         ax_sus.plot(its, [100 * r["sus"] for r in rows], "o-", color="#2a7", label=label)
         ax_n.plot(its, [r["mean_replans"] for r in rows], "o-", color="#2a7", label=label)
+    _iteration_axes(ax_sus, ax_n, "")
+    return _png(fig)
+
+
+def _iteration_axes(ax_sus, ax_n, title_suffix: str) -> None:
+    """Labels, limits, integer ticks, grid and legend of the SUS and n̄ per-iteration axes."""
     ax_sus.set(xlabel="iteration (model updates applied)", ylabel="SUS (%)", ylim=(-2, 102))
     ax_n.set(xlabel="iteration (model updates applied)", ylabel="n̄ (mean replans)")
     ax_n.set_ylim(bottom=0)
@@ -56,9 +62,8 @@ def sus_and_replans(rows: Sequence[Mapping[str, Any]], label: str = "this run") 
         ax.xaxis.set_major_locator(MaxNLocator(integer=True))
         ax.grid(alpha=0.3)
         ax.legend(fontsize=8)
-    ax_sus.set_title("task success rate")
-    ax_n.set_title("mean replans per task")
-    return _png(fig)
+    ax_sus.set_title(f"task success rate{title_suffix}")
+    ax_n.set_title(f"mean replans per task{title_suffix}")
 
 
 _MODE_COLOURS = ("#2a7", "#1f77b4", "#d62728", "#9467bd", "#ff7f0e", "#8c564b", "#e377c2")
@@ -87,15 +92,7 @@ def across_seeds(groups: Sequence[GroupSummary], title: str = "") -> bytes:
             hi = [scale * get(r).hi for r in g.iterations]
             ax.fill_between(its, lo, hi, color=colour, alpha=0.2, linewidth=0)
             ax.plot(its, mean, "o-", color=colour, label=label)
-    ax_sus.set(xlabel="iteration (model updates applied)", ylabel="SUS (%)", ylim=(-2, 102))
-    ax_n.set(xlabel="iteration (model updates applied)", ylabel="n̄ (mean replans)")
-    ax_n.set_ylim(bottom=0)
-    for ax in (ax_sus, ax_n):
-        ax.xaxis.set_major_locator(MaxNLocator(integer=True))
-        ax.grid(alpha=0.3)
-        ax.legend(fontsize=8)
-    ax_sus.set_title("task success rate, mean over seeds")
-    ax_n.set_title("mean replans per task, mean over seeds")
+    _iteration_axes(ax_sus, ax_n, ", mean over seeds")
     if title:
         fig.suptitle(title)
     return _png(fig)
