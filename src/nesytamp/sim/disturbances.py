@@ -241,15 +241,17 @@ PRESETS["tool_wear"] = DisturbanceConfig(**_COARSE, **_TOOL_WEAR)
 # (docs/experiments.md, "Calibration of iteration 0") so that iteration 0 on the shipped models
 # lands near the paper's: every disturbance at once, each stationary once it has set in, so
 # that what changes across iterations is the models, not the conditions. The camera is knocked
-# 0.75 mm / 0.375° at task 40. Frozen, the share of tasks after a knock in this direction that
+# 0.75 mm / 0.375° at task 50. Frozen, the share of tasks after a knock in this direction that
 # succeed falls from 99 % unknocked to 98 % at 0.2 mm, ~80 % at 0.25 mm and ~63 % at 0.35 mm,
 # then flattens (~60 % at 0.5 mm, ~49 % at 1.25 mm): the vision classifiers, pretrained on
 # mountings up to 3 mm / 1.5°, are mounting-invariant on average but not at target_aim's 1 mm
 # boundary, so a fixed knock of a few tenths of a millimetre already biases their judgement of
 # a force-aligned socket, the same way for every task. That edge is a cliff (0.8 and 1.2 times
 # 0.25 mm give 98 % and ~74 %); on the plateau scaling moves little, and 0.75 mm keeps both
-# scales on it. The onset at task 40 sets the level: with ~60 % after the knock, 40 tasks
-# before it put iteration 0 near the paper's 81.68 %. Lighting jitters per task without
+# scales on it. The onset sets the level of iteration 0's 100 calibration tasks, since tasks
+# before the knock succeed ~99 % of the time and those after it ~55 %: with the knock at task 40
+# the mean over seeds 0-9 was 72.9 % (×1.2: 63.5 %), below the band's 75 % (65 %); at task 50,
+# half the tasks precede it. Lighting jitters per task without
 # regime switches (switches made each iteration face lighting its predecessor never saw); the
 # tool wear grows to 0.5 mm by task 50 and stays there (a drift without bound outran the
 # paper's learner, which needs 75 samples per update and gets none from failed tasks).
@@ -258,7 +260,7 @@ _ALL = dict(
     light_switch_prob=0.0,
     camera_shift_mm=0.75,
     camera_rotation_deg=0.375,
-    camera_onset_task=40,
+    camera_onset_task=50,
     tool_wear_mm_per_task=0.01,
     tool_wear_max_mm=0.5,
 )
