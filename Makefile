@@ -45,12 +45,13 @@ run: $(STAMP)
 # The headline table: the evaluation seeds 100-109, paper and improved mode, the paper's
 # protocol (threshold 75), updates waited for (bit-reproducible), and the same 400 tasks for
 # both modes (the paper's four iterations took 394; the last iteration runs on to the bound). Resumable: a finished run whose
-# config and code match is kept, an unfinished one is run again. Writes summary.json and the
-# report into runs/reproduce.
+# config and code match is kept, an unfinished one is run again. Writes summary.json, summary.md
+# and the report into runs/reproduce, and the headline table into README.md.
 reproduce: $(STAMP)
 	$(BIN)/nesytamp experiment --ablations paper,improved --seeds 100-109 --workers 2 \
 		--threshold 75 --sync-updates --iterations 4 --tasks-last-iteration 400 \
 		--max-tasks 400 --out runs/reproduce
+	$(BIN)/nesytamp summarize runs/reproduce --headline README.md --command "make reproduce"
 
 # Beyond the paper, measured against it (issue 7): paper vs improved mode, same seed, on the
 # default scenario then a return to nominal (forgetting) and with both modalities disturbed;

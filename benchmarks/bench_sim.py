@@ -38,7 +38,7 @@ import numpy as np
 import torch
 
 from nesytamp.execution.backend import TcpPose
-from nesytamp.execution.primitive import TaskContext
+from nesytamp.execution.context import TaskContext
 from nesytamp.execution.primitives import make_primitives
 from nesytamp.sim.disturbances import preset
 from nesytamp.sim.rendering import add_noise

@@ -7,10 +7,12 @@ activation and gradient tensors of a few MiB, so after the first update blocks o
 from the heap instead, which fragments: each later update leaves a few tens of MB of free but
 unreturnable heap behind (measured: docs/reliability.md, "Memory across updates").
 
-Setting the threshold explicitly turns the dynamic adjustment off. ``ClosedLoopRun`` calls
-``fix_mmap_threshold()`` when it is built; ``MALLOC_MMAP_THRESHOLD_`` in the environment does
-the same from process start (the Makefile exports it). On a C library other than glibc nothing
-is changed and the call says so.
+Setting the threshold explicitly turns the dynamic adjustment off. It is done where a process
+starts: the ``nesytamp`` command's entry (``nesytamp.cli.main``), each batch run as a Ray worker
+(or the local batch) starts it (``experiments.batch.execute_run``), and a program that uses the
+Python API calls ``fix_mmap_threshold()`` itself, first (README.md shows it). The Makefile sets
+nothing; ``MALLOC_MMAP_THRESHOLD_=131072`` in the environment does the same from process start.
+On a C library other than glibc nothing is changed and the call says so.
 """
 
 from __future__ import annotations

@@ -11,6 +11,7 @@ from typing import Annotated
 
 import typer
 
+from nesytamp.allocator import fix_mmap_threshold
 from nesytamp.domain import DomainError, load_domain
 from nesytamp.domain.literals import parse_literals
 from nesytamp.perception.cli import eval_command, pretrain_command
@@ -35,6 +36,9 @@ def main() -> None:
     Start with `nesytamp plan` (the plan for the paper's initial state S0), then run
     `nesytamp COMMAND --help` for the options of any command below.
     """
+    # Every command's process starts here: fix the allocator before any model is trained
+    # (``nesytamp.allocator``).
+    fix_mmap_threshold()
 
 
 def _fail(message: str) -> typer.Exit:
@@ -273,10 +277,16 @@ def experiment(
 
 
 def _register_experiment_commands() -> None:
-    from nesytamp.experiments.cli import ablations_command, calibrate_command, report_command
+    from nesytamp.experiments.cli import (
+        ablations_command,
+        calibrate_command,
+        report_command,
+        summarize_command,
+    )
 
     app.command("ablations")(ablations_command)
     app.command("calibrate")(calibrate_command)
+    app.command("summarize")(summarize_command)
     app.command("report")(report_command)
 
 

@@ -31,8 +31,10 @@ from dataclasses import dataclass
 from typing import Protocol
 
 from nesytamp.domain.model import Domain
+from nesytamp.errors import NesytampError
 from nesytamp.execution.backend import SensorFault
-from nesytamp.execution.primitive import OutcomeStatus, Primitive, TaskContext, TaskSpec
+from nesytamp.execution.context import TaskContext, TaskSpec
+from nesytamp.execution.primitive import OutcomeStatus, Primitive
 from nesytamp.planning.result import Planner, PlanResult
 from nesytamp.trace import EffectCheck, StepKind, StepRecord, TaskStatus, Trace
 from nesytamp.values import PredicateValue, SymbolicState
@@ -40,7 +42,7 @@ from nesytamp.verification.abnormal import recover
 from nesytamp.verification.checks import check_effects, check_preconditions
 
 
-class FlowError(RuntimeError):
+class FlowError(NesytampError, RuntimeError):
     """The flow cannot start: the domain and the registered primitives disagree."""
 
 

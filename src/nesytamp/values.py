@@ -14,6 +14,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from nesytamp.errors import UnknownNameError
+
 
 class Modality(enum.StrEnum):
     """Which sensing modality produced a value."""
@@ -128,7 +130,7 @@ class SymbolicState(Mapping[str, bool]):
         values = dict(self.values)
         for name, upd in updates.items():
             if name not in truth:
-                raise KeyError(f"unknown predicate {name!r}; known: {sorted(truth)}")
+                raise UnknownNameError("predicate", name, sorted(truth))
             if isinstance(upd, PredicateValue):
                 truth[name] = upd.value
                 values[name] = upd

@@ -12,6 +12,7 @@ import math
 import numpy as np
 import pytest
 
+from nesytamp.execution.context import TaskContext
 from nesytamp.execution.exploration import (
     MATE_COUNT_LOG,
     ExploreConfig,
@@ -19,7 +20,7 @@ from nesytamp.execution.exploration import (
     medoid,
     probe_centres,
 )
-from nesytamp.execution.primitive import OutcomeStatus, TaskContext
+from nesytamp.execution.primitive import OutcomeStatus
 from nesytamp.execution.primitives import PrimitiveConfig, make_primitives
 from nesytamp.execution.probes import ForceProbe
 from nesytamp.values import Modality, PoseEstimate

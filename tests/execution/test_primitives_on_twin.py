@@ -9,7 +9,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from nesytamp.execution.primitive import OutcomeStatus, TaskContext
+from nesytamp.execution.context import TaskContext
+from nesytamp.execution.primitive import OutcomeStatus
 from nesytamp.execution.primitives import PrimitiveConfig, make_primitives
 from nesytamp.execution.probes import InsertRecord, UnscrewRecord
 from nesytamp.values import Modality, PoseEstimate

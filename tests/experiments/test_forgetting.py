@@ -10,6 +10,7 @@ import pytest
 
 from nesytamp.experiments.closed_loop import ClosedLoopRun, RunConfig
 from nesytamp.experiments.forgetting import FIRST_TASK, ForgettingError, perception_scores
+from nesytamp.experiments.protocol import run_protocol
 from nesytamp.perception.registry import ModelRegistry
 from nesytamp.perception.specs import MODEL_SPECS
 
@@ -34,7 +35,7 @@ def test_frozen_run_forgets_nothing(pretrained: Path, tmp_path: Path) -> None:
         seed=2, scenario="camera", max_tasks=1, n_th=3, learning=False,
         pretrained=str(pretrained), return_nominal=2,
     )  # fmt: skip
-    ClosedLoopRun(config, tmp_path / "run").run()
+    run_protocol(ClosedLoopRun(config, tmp_path / "run"))
     result = json.loads((tmp_path / "run" / "forgetting.json").read_text())
     assert result["tasks"] == 2 and result["first_task"] == FIRST_TASK
     assert result["before"]["loop"]["tasks"] == result["after"]["loop"]["tasks"] == 2
@@ -63,7 +64,7 @@ def test_after_scores_the_final_versions(pretrained: Path, tmp_path: Path) -> No
         seed=3, scenario="camera", max_tasks=4, n_th=3, threshold=1, sync_updates=True,
         pretrained=str(pretrained), return_nominal=1,
     )  # fmt: skip
-    ClosedLoopRun(config, tmp_path / "run").run()
+    run_protocol(ClosedLoopRun(config, tmp_path / "run"))
     result = json.loads((tmp_path / "run" / "forgetting.json").read_text())
     final = ModelRegistry(tmp_path / "run" / "models")
     pre = ModelRegistry(pretrained / "models")

@@ -4,6 +4,7 @@ from pathlib import Path
 
 import pytest
 
+from nesytamp.errors import UnknownNameError
 from nesytamp.experiments.closed_loop import RunConfig
 from nesytamp.experiments.scenarios import (
     ScenarioError,
@@ -108,7 +109,7 @@ def test_a_bad_file_names_file_key_and_problem(tmp_path: Path, text, key, proble
 
 
 def test_unknown_name_and_missing_file_are_scenario_errors(tmp_path: Path):
-    with pytest.raises(ScenarioError, match=r"unknown scenario 'nope'.*known:.*camera_early"):
+    with pytest.raises(UnknownNameError, match=r"unknown scenario 'nope'.*known:.*camera_early"):
         load_scenario("nope")
     with pytest.raises(ScenarioError, match="no such scenario file"):
         load_scenario(str(tmp_path / "absent.toml"))

@@ -449,3 +449,40 @@ def test_a_run_that_fails_after_its_update_collapses(tmp_path: Path):
     d = write_run(tmp_path / "run", 0, "paper", tasks, [_event("promoted", 1)])
     s = seed_summary(RunResults.load(d))
     assert s.collapse.collapsed and s.fate == "collapses"
+
+
+def test_summarize_writes_the_headline_table_into_a_file_between_its_markers(
+    batch: Path, tmp_path: Path
+):
+    import datetime as dt
+
+    from typer.testing import CliRunner
+
+    from nesytamp.cli import app
+    from nesytamp.experiments.summary import HEADLINE_END, HEADLINE_START
+
+    readme = tmp_path / "README.md"
+    readme.write_text(f"# title\n\nbefore\n{HEADLINE_START}\nold table\n{HEADLINE_END}\nafter\n")
+    r = CliRunner().invoke(
+        app,
+        ["summarize", str(batch), "--headline", str(readme), "--command", "make reproduce"],
+    )
+    assert r.exit_code == 0, r.output
+    text = readme.read_text()
+    assert "old table" not in text
+    assert text.startswith("# title\n\nbefore\n") and text.endswith(f"{HEADLINE_END}\nafter\n")
+    today = dt.datetime.now(dt.UTC).date().isoformat()
+    caption = f"*`make reproduce`, {today}; code test; seeds 0, 1, 2.*"
+    assert caption in text and "**all / paper: seeds 0, 1, 2**" in text
+    assert (batch / "summary.json").is_file() and caption in (batch / "summary.md").read_text()
+    # A second run replaces the block, it does not stack it.
+    assert (
+        CliRunner().invoke(app, ["summarize", str(batch), "--headline", str(readme)]).exit_code == 0
+    )
+    assert readme.read_text().count(HEADLINE_START) == 1 and caption not in readme.read_text()
+
+    bare = tmp_path / "bare.md"
+    bare.write_text("no markers here\n")
+    r = CliRunner().invoke(app, ["summarize", str(batch), "--headline", str(bare)])
+    assert r.exit_code != 0 and "headline markers" not in r.output
+    assert "needs the lines" in r.output and bare.read_text() == "no markers here\n"

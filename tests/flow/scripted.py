@@ -9,7 +9,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from nesytamp.execution.primitive import OutcomeStatus, PrimitiveOutcome, TaskContext, TaskSpec
+from nesytamp.execution.context import TaskContext, TaskSpec
+from nesytamp.execution.primitive import OutcomeStatus, PrimitiveOutcome
 from nesytamp.values import Modality, PoseEstimate, PredicateValue
 
 MODALITY = {

@@ -5,6 +5,7 @@ from __future__ import annotations
 import pytest
 
 from nesytamp.domain import load_domain
+from nesytamp.errors import UnknownNameError
 from nesytamp.execution.primitive import OutcomeStatus
 from nesytamp.learning.backward import (
     CROSS_MODAL,
@@ -278,7 +279,7 @@ def test_same_trace_same_corrections() -> None:
 
 
 def test_unknown_rule_set_lists_known_ones() -> None:
-    with pytest.raises(ValueError, match=r"unknown rule set 'nope'.*'paper'"):
+    with pytest.raises(UnknownNameError, match=r"unknown rule set 'nope'.*'paper'"):
         BackwardFlow(DOMAIN, rules="nope")
     with pytest.raises(TypeError, match="no options"):
         BackwardFlow(DOMAIN, rules="paper", threshold=0.9)

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 import torch
 
-from nesytamp.execution.primitive import TaskContext, TaskSpec
+from nesytamp.execution.context import TaskContext, TaskSpec
 from nesytamp.perception.neural import NeuralPerception, PerceptionInputError
 from nesytamp.perception.registry import ModelRegistry, NoModelError
 from nesytamp.perception.specs import MODEL_SPECS

@@ -8,7 +8,7 @@ import pytest
 import torch
 
 from nesytamp.execution.backend import TcpPose
-from nesytamp.execution.primitive import TaskContext
+from nesytamp.execution.context import TaskContext
 from nesytamp.perception import datagen
 from nesytamp.perception.neural import NeuralPerception
 from nesytamp.perception.registry import Candidate, ModelRegistry

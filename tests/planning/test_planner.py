@@ -7,6 +7,7 @@ import threading
 import pytest
 
 from nesytamp.domain import DomainError
+from nesytamp.errors import UnknownNameError
 from nesytamp.planning.cache import PlanCache
 from nesytamp.planning.planner import ENGINES, UPPlanner, make_planner
 from nesytamp.planning.result import PlanStatus
@@ -113,7 +114,7 @@ def test_lru_eviction():
 
 
 def test_bad_arguments(domain, planner):
-    with pytest.raises(ValueError, match=r"unknown planning engine 'lama'.*'fast-downward'"):
+    with pytest.raises(UnknownNameError, match=r"unknown planning engine 'lama'.*'fast-downward'"):
         UPPlanner(domain, "lama")
     with pytest.raises(ValueError, match="timeout_s"):
         UPPlanner(domain, timeout_s=0)

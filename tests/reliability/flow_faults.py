@@ -87,7 +87,7 @@ def flow_fault_family(cases: int = 25, seed: int = 0, models: Path = PRETRAINED)
         )
         return result
     from nesytamp.domain import load_domain
-    from nesytamp.execution.primitive import TaskContext
+    from nesytamp.execution.context import TaskContext
     from nesytamp.execution.primitives import PrimitiveConfig, make_primitives
     from nesytamp.forward_flow import FlowConfig, ForwardFlow
     from nesytamp.perception.neural import NeuralPerception

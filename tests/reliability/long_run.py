@@ -156,9 +156,11 @@ def long_run_family(
     """Run the long run (module docstring) and count what it measured. ``scenario``: a preset
     or packaged scenario name (``nesytamp.experiments.scenarios.load_scenario``); the fast
     subset runs ``camera_up``, whose every task replans once, so that a few tasks learn."""
+    from nesytamp.allocator import fix_mmap_threshold
     from nesytamp.experiments.closed_loop import ClosedLoopRun, RunConfig
     from nesytamp.experiments.scenarios import load_scenario
 
+    fix_mmap_threshold()  # the long run is its own process's work: fix the allocator first
     sc = load_scenario(scenario)
 
     result = FamilyResult(FAMILY)

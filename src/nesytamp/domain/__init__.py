@@ -4,7 +4,8 @@
 ``disassembly.json`` (neural or not, modality, goal, verified effects).
 """
 
+from nesytamp.domain.action import ActionSchema
 from nesytamp.domain.errors import DomainError
-from nesytamp.domain.model import ActionSchema, Domain, PredicateInfo, load_domain
+from nesytamp.domain.model import Domain, PredicateInfo, load_domain
 
 __all__ = ["ActionSchema", "Domain", "DomainError", "PredicateInfo", "load_domain"]

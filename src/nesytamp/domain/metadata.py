@@ -20,13 +20,11 @@ from __future__ import annotations
 import json
 from collections.abc import Mapping
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
+from nesytamp.domain.action import ActionSchema
 from nesytamp.domain.errors import DomainError
 from nesytamp.values import Modality
-
-if TYPE_CHECKING:
-    from nesytamp.domain.model import ActionSchema
 
 # Where a non-neural predicate's value comes from: the task data (the pack layout), the robot's
 # own kinematics, or the forward flow's memory of what it did.

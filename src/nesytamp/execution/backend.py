@@ -21,6 +21,8 @@ from typing import Protocol, runtime_checkable
 
 import numpy as np
 
+from nesytamp.errors import NesytampError
+
 
 @dataclass(frozen=True)
 class TcpPose:
@@ -108,7 +110,7 @@ class RGBDFrame:
     stamp_s: float
 
 
-class SensorFault(RuntimeError):
+class SensorFault(NesytampError, RuntimeError):
     """A sensor gave no valid data: a camera frame that did not arrive (or arrived empty,
     black, with non-finite depth), an F/T reading that is not finite. Raised by
     ``RobotBackend.capture_rgbd`` / ``read_wrench`` instead of returning a stale or invalid

@@ -47,7 +47,7 @@ import numpy as np
 
 from nesytamp.domain.model import Domain
 from nesytamp.execution.backend import MotionResult
-from nesytamp.execution.primitive import TaskContext
+from nesytamp.execution.context import TaskContext
 from nesytamp.execution.probes import ForceProbe, ProbeMotionError, run_force_probe
 from nesytamp.values import Modality, PoseEstimate
 

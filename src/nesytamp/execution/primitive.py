@@ -1,50 +1,15 @@
-"""Primitives: motion programs bound to PDDL action names, and the context they run in."""
+"""Primitives: motion programs bound to PDDL action names, and what they report."""
 
 from __future__ import annotations
 
 import enum
 from collections.abc import Callable
-from dataclasses import dataclass, field
-from typing import TYPE_CHECKING, Any, Protocol
+from dataclasses import dataclass
+from typing import Protocol
 
-import numpy as np
-
-from nesytamp.execution.backend import RobotBackend, TcpPose
+from nesytamp.execution.backend import TcpPose
+from nesytamp.execution.context import TaskContext
 from nesytamp.values import PoseEstimate
-
-if TYPE_CHECKING:
-    from nesytamp.perception.interface import Perception
-
-
-@dataclass(frozen=True)
-class TaskSpec:
-    """One task = remove one screw. ``coarse_pose`` is what the pack layout says (world frame,
-    [x, y, z, θ]); the real screw may sit several millimetres away from it."""
-
-    task_id: str
-    screw_id: str
-    coarse_pose: tuple[float, float, float, float]
-
-
-@dataclass
-class TaskContext:
-    """Mutable per-task blackboard shared by primitives and perception during one task.
-
-    ``pose_estimate`` is the screw pose the tool is currently aligned to (set by Move from the
-    coarse pose, then by Mate_vision / Mate_force). ``logs`` keeps the last sensor records each
-    primitive left behind (e.g. the Insert F/T trace that the socketed classifier reads), keyed
-    by primitive name. ``executed`` lists the primitives the flow has executed in this task, in
-    order (the last one is the motion that put the tool where it is). The oracles of a
-    simulator are never reachable from here.
-    """
-
-    task: TaskSpec
-    backend: RobotBackend
-    perception: Perception
-    rng: np.random.Generator
-    pose_estimate: PoseEstimate | None = None
-    logs: dict[str, Any] = field(default_factory=dict)
-    executed: list[str] = field(default_factory=list)
 
 
 class OutcomeStatus(enum.StrEnum):

@@ -36,6 +36,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from nesytamp.execution.backend import MotionResult, MotionStatus, SensorFault, TcpPose
+from nesytamp.execution.context import TaskContext
 from nesytamp.execution.exploration import (
     EXPLORED_LOG,
     ExploreConfig,
@@ -43,12 +44,7 @@ from nesytamp.execution.exploration import (
     explore_force,
     failed_alignments,
 )
-from nesytamp.execution.primitive import (
-    OutcomeStatus,
-    Primitive,
-    PrimitiveOutcome,
-    TaskContext,
-)
+from nesytamp.execution.primitive import OutcomeStatus, Primitive, PrimitiveOutcome
 from nesytamp.execution.probes import (
     ProbeMotionError,
     UnscrewRecord,

@@ -28,6 +28,7 @@ from typing import Any, ClassVar
 
 import numpy as np
 
+from nesytamp.errors import NesytampError
 from nesytamp.execution.backend import (
     MotionResult,
     MotionStatus,
@@ -282,7 +283,7 @@ class ForceProbe:
         )
 
 
-class ProbeMotionError(RuntimeError):
+class ProbeMotionError(NesytampError, RuntimeError):
     """A motion inside a probing program ended in a way the program cannot continue from.
 
     ``step`` names the motion (e.g. ``"side touch 3"``), ``status`` the backend's

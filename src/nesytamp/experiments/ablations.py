@@ -44,6 +44,8 @@ from dataclasses import dataclass
 from types import MappingProxyType
 from typing import Any
 
+from nesytamp.errors import UnknownNameError
+
 
 @dataclass(frozen=True)
 class Ablation:
@@ -134,9 +136,8 @@ def ablation(name: str) -> Ablation:
     try:
         return ABLATIONS[ALIASES.get(name, name)]
     except KeyError:
-        raise KeyError(
-            f"unknown ablation {name!r}; known: {list(ABLATIONS)} (aliases: {ALIASES}; "
-            "'all' = every one)"
+        raise UnknownNameError(
+            "ablation", name, ABLATIONS, f"aliases: {ALIASES}; 'all' = every one"
         ) from None
 
 

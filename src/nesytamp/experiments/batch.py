@@ -41,7 +41,9 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
+from nesytamp.allocator import fix_mmap_threshold
 from nesytamp.atomic import write_text_atomic
+from nesytamp.errors import NesytampError
 
 if TYPE_CHECKING:
     from nesytamp.experiments.ablations import Ablation
@@ -51,7 +53,7 @@ COMPLETE_FILE = "complete.json"
 WORKER_FILE = "worker.json"
 
 
-class BatchError(RuntimeError):
+class BatchError(NesytampError, RuntimeError):
     """The batch cannot be planned or started (two runs in one directory, a bad Ray address)."""
 
 
@@ -168,9 +170,12 @@ def _write_atomic(path: Path, data: dict[str, Any]) -> None:
 
 def execute_run(spec: RunSpec, overwrite: bool = False) -> RunOutcome:
     """Run ``spec`` to its end in this process (see the module docstring for idempotence).
-    Raises what the run raises."""
+    Raises what the run raises. This is where a Ray worker's process starts working: the
+    allocator is fixed here (``nesytamp.allocator``; idempotent)."""
     os.environ.setdefault("MUJOCO_GL", "egl")  # before mujoco is first imported in a worker
+    fix_mmap_threshold()
     from nesytamp.experiments.closed_loop import ClosedLoopRun
+    from nesytamp.experiments.protocol import run_protocol
     from nesytamp.perception.checkpoint import source_digest
 
     out = Path(spec.out)
@@ -192,7 +197,7 @@ def execute_run(spec: RunSpec, overwrite: bool = False) -> RunOutcome:
     run = ClosedLoopRun(spec.config, out, overwrite=True)
     worker = {"pid": os.getpid(), "host": socket.gethostname(), "attempt": attempt}
     _write_atomic(out / WORKER_FILE, worker | {"started": time.time()})
-    run.run()
+    run_protocol(run)
     wall, cpu = time.perf_counter() - t0, time.process_time() - c0
     _write_atomic(
         out / COMPLETE_FILE,

@@ -303,6 +303,57 @@ def report_command(
     typer.echo(f"report of {len(dirs)} run(s): {files.markdown} and {files.html}")
 
 
+def summarize_command(
+    run_dirs: Annotated[
+        list[Path], typer.Argument(help="Run directories (or directories of runs).")
+    ],
+    out: Annotated[
+        Path | None,
+        typer.Option(help="Where summary.json and summary.md go (default: the first path)."),
+    ] = None,
+    headline: Annotated[
+        Path | None,
+        typer.Option(
+            help="Also paste the table into this file between its headline markers "
+            "(README.md for make reproduce)."
+        ),
+    ] = None,
+    command: Annotated[
+        str, typer.Option(help="The command that made the runs, for the table's caption.")
+    ] = "nesytamp experiment",
+) -> None:
+    """Summarise finished runs over seeds (nothing is rerun): summary.json, and summary.md with
+    the table under a caption of command, date and code version."""
+    import datetime as dt
+
+    from nesytamp.experiments.results import ResultsError, RunResults
+    from nesytamp.experiments.summary import (
+        SummaryError,
+        find_run_dirs,
+        headline_markdown,
+        paste_headline,
+        save_summary,
+        summarise,
+    )
+
+    target = out if out is not None else run_dirs[0]
+    try:
+        runs = [RunResults.load(d) for d in find_run_dirs(run_dirs)]
+        summary = summarise(runs)
+        date = dt.datetime.now(dt.UTC).date().isoformat()
+        block = headline_markdown(summary, (r.code_version for r in runs), command, date)
+        save_summary(summary, target / "summary.json")
+        (target / "summary.md").write_text(block)
+        if headline is not None:
+            paste_headline(headline, block)
+    except (ResultsError, SummaryError, OSError) as exc:
+        raise fail(f"cannot summarise: {exc}") from exc
+    typer.echo(block)
+    typer.echo(f"summary of {len(runs)} runs: {target / 'summary.json'}, {target / 'summary.md'}")
+    if headline is not None:
+        typer.echo(f"headline table written into {headline}")
+
+
 def calibrate_command(
     scenario: Annotated[
         str, typer.Option(help="The scenario to calibrate (a name or a .toml file).")
@@ -333,10 +384,11 @@ def calibrate_command(
     (mean SUS and n̄ with 95 % intervals) and writes OUT/calibration.md."""
     from rich.console import Console
 
-    from nesytamp.experiments.batch import BatchError, plan_runs
+    from nesytamp.errors import NesytampError
+    from nesytamp.experiments.batch import plan_runs
     from nesytamp.experiments.calibration import row_from_runs, variants, write_calibration
     from nesytamp.experiments.closed_loop import RunConfig
-    from nesytamp.experiments.scenarios import ScenarioError, load_scenario
+    from nesytamp.experiments.scenarios import load_scenario
 
     try:
         base_scenario = load_scenario(scenario)
@@ -354,7 +406,7 @@ def calibrate_command(
                 for s in specs
             ]
             plans.append((v, specs))
-    except (ScenarioError, BatchError, ValueError) as exc:
+    except (NesytampError, ValueError) as exc:
         raise fail(str(exc)) from exc
     console = Console()
     outcomes = run_specs([s for _, specs in plans for s in specs], workers, None, 2, False, console)

@@ -37,9 +37,9 @@ from typing import Any
 
 import numpy as np
 
-from nesytamp.allocator import fix_mmap_threshold
+from nesytamp.errors import NesytampError
+from nesytamp.execution.context import TaskContext
 from nesytamp.execution.exploration import ExplorationTrust
-from nesytamp.execution.primitive import TaskContext
 from nesytamp.execution.primitives import PrimitiveConfig, make_primitives
 from nesytamp.experiments.grading import GradingHook
 from nesytamp.experiments.metrics import TaskOutcome, per_iteration
@@ -74,7 +74,7 @@ from nesytamp.trace import TaskStatus, trace_to_dict
 DEFAULT_PRETRAINED = Path("runs/pretrain")
 
 
-class RunError(RuntimeError):
+class RunError(NesytampError, RuntimeError):
     """The run cannot start (missing pretrained models, output directory in use...)."""
 
 
@@ -183,9 +183,6 @@ class ClosedLoopRun:
     """Builds every part of one run and runs its tasks (see the module docstring)."""
 
     def __init__(self, config: RunConfig, out: Path | str, overwrite: bool = False) -> None:
-        # A run lives for thousands of tasks and dozens of updates: keep freed tensor memory
-        # returnable to the system (see ``nesytamp.allocator``).
-        fix_mmap_threshold()
         self.config = config
         self.out = Path(out)
         if (self.out / "tasks.jsonl").exists() and not overwrite:
@@ -329,8 +326,9 @@ class ClosedLoopRun:
     def run(
         self, progress: Callable[[TaskRecord], None] | None = None, start: int = 0
     ) -> dict[str, Any]:
-        """Run tasks ``start``, ``start + 1``, ... until ``done``; write the summary (and,
-        with ``config.return_nominal``, the forgetting measurement) and return the summary."""
+        """Run tasks ``start``, ``start + 1``, ... until ``done``; write and return the summary.
+        (``nesytamp.experiments.protocol.run_protocol`` adds the return to nominal that
+        ``config.return_nominal`` asks for.)"""
         index = start
         try:
             while not self.done():
@@ -342,12 +340,7 @@ class ClosedLoopRun:
             if self.updater is not None:
                 self.updater.close(timeout=120)
             self.twin.close()
-        summary = self.write_summary()
-        if self.config.return_nominal > 0:
-            from nesytamp.experiments.forgetting import measure_forgetting
-
-            measure_forgetting(self.config, self.out)
-        return summary
+        return self.write_summary()
 
     def write_summary(self) -> dict[str, Any]:
         n_th = self.config.n_th

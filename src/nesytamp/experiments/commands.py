@@ -12,6 +12,7 @@ from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 from nesytamp.experiments.closed_loop import ClosedLoopRun, RunConfig, TaskRecord
 from nesytamp.experiments.forgetting import FORGETTING_FILE
 from nesytamp.experiments.metrics import IterationRow, format_table, table_footnote
+from nesytamp.experiments.protocol import run_protocol
 from nesytamp.trace import StepKind, Trace, trace_from_dict
 
 
@@ -168,7 +169,7 @@ def run_experiment(config: RunConfig, out: Path, console: Console) -> list[Itera
                 f"last n={r.replans} · updates {run.iteration}",
             )
 
-        summary = run.run(progress)
+        summary = run_protocol(run, progress)
     rows = [IterationRow(**r) for r in summary["iterations"]]
     console.print(format_table(rows), markup=False, highlight=False, soft_wrap=True)
     console.print(table_footnote(config, summary["tasks"], rows), markup=False, highlight=False)

@@ -30,6 +30,8 @@ from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
+from nesytamp.errors import NesytampError
+from nesytamp.experiments.closed_loop import ClosedLoopRun, RunConfig
 from nesytamp.perception.evaluate import score_model
 from nesytamp.perception.pretrain import model_rows
 from nesytamp.perception.registry import ModelRegistry
@@ -44,7 +46,7 @@ NOMINAL_SCENARIO = "coarse"
 FORGETTING_FILE = "forgetting.json"
 
 
-class ForgettingError(RuntimeError):
+class ForgettingError(NesytampError, RuntimeError):
     """The return to nominal cannot be measured (no pretraining data, no models)."""
 
 
@@ -85,11 +87,11 @@ def loop_scores(run_dir: Path) -> dict[str, Any]:
     }
 
 
-def frozen_nominal_run(config: Any, pretrained: Path, out: Path, tasks: int) -> dict[str, Any]:
+def frozen_nominal_run(
+    config: RunConfig, pretrained: Path, out: Path, tasks: int
+) -> dict[str, Any]:
     """``tasks`` nominal tasks with the models of ``pretrained/models`` frozen (``config``: the
     adapted run's ``RunConfig``; its mode, sensing, seed and n_th are kept)."""
-    from nesytamp.experiments.closed_loop import ClosedLoopRun
-
     cfg = dataclasses.replace(
         config,
         scenario=NOMINAL_SCENARIO,
@@ -123,7 +125,7 @@ def points(before: Mapping[str, Any], after: Mapping[str, Any]) -> dict[str, flo
     return out
 
 
-def measure_forgetting(config: Any, run_dir: Path) -> dict[str, Any]:
+def measure_forgetting(config: RunConfig, run_dir: Path) -> dict[str, Any]:
     """Score the pretrained and the final models of the finished run in ``run_dir`` on the
     return to nominal (module docstring); writes and returns ``forgetting.json``'s content."""
     pretrained = Path(config.pretrained)

@@ -14,10 +14,11 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from nesytamp.errors import NesytampError
 from nesytamp.sim.disturbances import DisturbanceConfig
 
 
-class ResultsError(ValueError):
+class ResultsError(NesytampError, ValueError):
     """A run directory is missing a file or holds one that cannot be read; names the file."""
 
 

@@ -41,6 +41,7 @@ from pathlib import Path
 from types import MappingProxyType
 from typing import Any
 
+from nesytamp.errors import UnknownNameError
 from nesytamp.sim.disturbances import PRESETS, DisturbanceConfig, DisturbanceConfigError
 
 _TOP_KEYS = ("name", "description", "base", "disturbance", "run")
@@ -105,11 +106,8 @@ def load_scenario(spec: str | Path) -> Scenario:
         return load_scenario_file(packaged[text])
     if text.endswith(".toml"):
         return load_scenario_file(Path(text))
-    raise ScenarioError(
-        None,
-        None,
-        f"unknown scenario {text!r}: not a preset, not a packaged scenario, not a .toml file; "
-        f"known: {scenario_names()}",
+    raise UnknownNameError(
+        "scenario", text, scenario_names(), "not a preset, a packaged scenario or a .toml file"
     )
 
 

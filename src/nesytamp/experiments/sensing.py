@@ -40,6 +40,7 @@ from typing import Any
 
 from nesytamp.domain import Domain, load_domain
 from nesytamp.domain.model import DEFAULT_METADATA, DEFAULT_PDDL
+from nesytamp.errors import UnknownNameError
 from nesytamp.execution.primitive import Primitive
 from nesytamp.execution.primitives import MateForce, MateVision, PrimitiveConfig
 from nesytamp.values import Modality
@@ -133,4 +134,4 @@ def sensing_variant(name: str) -> SensingVariant:
     try:
         return SENSING[name]
     except KeyError:
-        raise KeyError(f"unknown sensing variant {name!r}; known: {sorted(SENSING)}") from None
+        raise UnknownNameError("sensing variant", name, sorted(SENSING)) from None

@@ -35,6 +35,7 @@ from typing import Any
 import numpy as np
 
 from nesytamp.atomic import write_text_atomic
+from nesytamp.errors import NesytampError
 from nesytamp.experiments.ablations import ABLATIONS
 from nesytamp.experiments.metrics import PAPER_TABLE_IV
 from nesytamp.experiments.results import RunResults
@@ -47,7 +48,7 @@ COLLAPSE_THRESHOLD = 0.5
 LAST_TASKS = 40
 
 
-class SummaryError(ValueError):
+class SummaryError(NesytampError, ValueError):
     """The runs cannot be summarised (no runs, a seed twice in one group, a run without tasks);
     the message names the runs."""
 
@@ -567,6 +568,40 @@ def format_summary(summary: Summary) -> str:
     level = f"{100 * summary.level:g} %"
     out.append(f"Intervals: {level}, {summary.method}; seeds = runs with tasks in the iteration.")
     return "\n".join(out)
+
+
+HEADLINE_START = "<!-- headline table: written by `nesytamp summarize --headline`; do not edit -->"
+HEADLINE_END = "<!-- end of headline table -->"
+
+
+def headline_markdown(
+    summary: Summary, code_versions: Iterable[str], command: str, date: str
+) -> str:
+    """``format_summary`` under a caption naming the command that made the runs, the date and
+    the code version(s) that ran them."""
+    versions = sorted({str(v) for v in code_versions})
+    seeds = sorted({s for g in summary.groups for s in g.seeds})
+    caption = (
+        f"*`{command}`, {date}; code {', '.join(versions)}; seeds {', '.join(map(str, seeds))}.*"
+    )
+    return f"{caption}\n\n{format_summary(summary)}\n"
+
+
+def paste_headline(path: Path | str, block: str) -> Path:
+    """Put ``block`` between ``HEADLINE_START`` and ``HEADLINE_END`` in the text file ``path``
+    (its other text untouched), atomically. SummaryError naming the file when the markers are
+    not there exactly once each, in order."""
+    p = Path(path)
+    text = p.read_text()
+    i, j = text.find(HEADLINE_START), text.find(HEADLINE_END)
+    if text.count(HEADLINE_START) != 1 or text.count(HEADLINE_END) != 1 or j < i:
+        raise SummaryError(
+            f"{p}: needs the lines {HEADLINE_START!r} and {HEADLINE_END!r}, once each and in "
+            "that order, around the place for the headline table"
+        )
+    head, tail = text[: i + len(HEADLINE_START)], text[j:]
+    write_text_atomic(p, f"{head}\n{block.rstrip()}\n{tail}")
+    return p
 
 
 def seed_table(summary: Summary) -> tuple[tuple[str, ...], tuple[tuple[str, ...], ...]]:

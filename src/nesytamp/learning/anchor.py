@@ -36,6 +36,7 @@ from typing import Any
 
 import numpy as np
 
+from nesytamp.errors import NesytampError
 from nesytamp.learning.replay import ReplayError, Store, copy_inputs, pretrain_slice
 from nesytamp.learning.samples import Sample
 
@@ -43,7 +44,7 @@ ANCHOR_RULE = "anchor.pretrain"
 """``source_rule`` of the anchor's samples (their labels are the pretraining oracle's)."""
 
 
-class AnchorError(ValueError):
+class AnchorError(NesytampError, ValueError):
     """An anchor that cannot be built (no pretraining labels, bad tolerances)."""
 
 

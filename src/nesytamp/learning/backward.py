@@ -49,6 +49,7 @@ from dataclasses import dataclass, field
 from typing import Any, Protocol
 
 from nesytamp.domain import Domain
+from nesytamp.errors import UnknownNameError
 from nesytamp.learning.samples import Sample, check_label, model_kinds, pose_model
 from nesytamp.trace import StepKind, StepRecord, TaskStatus, Trace
 from nesytamp.values import Modality, PoseEstimate, PredicateValue
@@ -156,7 +157,7 @@ class BackwardFlow:
         if rules not in RULE_SETS:
             load_builtin_rule_sets()
         if rules not in RULE_SETS:
-            raise ValueError(f"unknown rule set {rules!r}; known: {sorted(RULE_SETS)}")
+            raise UnknownNameError("rule set", rules, sorted(RULE_SETS))
         self.domain = domain
         self.models = model_kinds(domain.neural())
         self.rule_set: RuleSet = RULE_SETS[rules](domain, **options)

@@ -42,6 +42,7 @@ from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
+from nesytamp.errors import NesytampError, UnknownNameError
 from nesytamp.learning.samples import LabelKind, Sample, check_label
 
 SCHEMA_VERSION = 2  # 2: updates keyed by (model, version)
@@ -79,15 +80,12 @@ CREATE TABLE IF NOT EXISTS updates (
 """
 
 
-class SampleBufferError(Exception):
+class SampleBufferError(NesytampError):
     """Base of the sample buffer's errors."""
 
 
-class UnknownModelError(SampleBufferError, KeyError):
+class UnknownModelError(SampleBufferError, UnknownNameError):
     """A sample or query names a model the buffer was not created for."""
-
-    def __str__(self) -> str:  # KeyError would quote the message
-        return str(self.args[0])
 
 
 class InvalidSampleError(SampleBufferError, ValueError):
@@ -213,9 +211,7 @@ class SampleBuffer:
             raise InvalidSampleError(f"expected a Sample, got {type(s).__name__}")
         kind = self.models.get(s.model)
         if kind is None:
-            raise UnknownModelError(
-                f"sample buffer: unknown model {s.model!r}; known: {sorted(self.models)}"
-            )
+            raise UnknownModelError("model of the sample buffer", s.model, sorted(self.models))
         # Sample validates its label at construction; check again since the row must be right
         # for the model's kind, and frozen dataclasses can be bypassed.
         problem = check_label(kind, tuple(s.label))
@@ -383,9 +379,7 @@ class SampleBuffer:
 
     def _check_model(self, model: str) -> None:
         if model not in self.models:
-            raise UnknownModelError(
-                f"sample buffer: unknown model {model!r}; known: {sorted(self.models)}"
-            )
+            raise UnknownModelError("model of the sample buffer", model, sorted(self.models))
 
     def _select(self, model: str, where: str) -> list[StoredSample]:
         self._check_model(model)

@@ -27,13 +27,14 @@ from pathlib import Path
 from typing import NamedTuple
 
 from nesytamp.atomic import write_text_atomic
+from nesytamp.errors import NesytampError
 from nesytamp.learning.buffer import StoredSample
 from nesytamp.learning.samples import POSE_MODELS, Sample
 
 HEX_PERIOD_RAD = math.pi / 3.0
 
 
-class MissingTruthError(KeyError):
+class MissingTruthError(NesytampError, KeyError):
     """A sample's input has no recorded truth for what the sample labels."""
 
     def __str__(self) -> str:

@@ -43,6 +43,7 @@ from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
+from nesytamp.errors import UnknownNameError
 from nesytamp.execution.primitives import PrimitiveConfig
 from nesytamp.learning.anchor import NominalAnchor, make_anchor
 from nesytamp.learning.buffer import SampleBuffer
@@ -164,7 +165,7 @@ def learning_mode(name: str) -> LearningMode:
     try:
         return MODES[name]
     except KeyError:
-        raise KeyError(f"unknown learning mode {name!r}; known: {sorted(MODES)}") from None
+        raise UnknownNameError("learning mode", name, sorted(MODES)) from None
 
 
 def capture_tolerance(layout: Any) -> float:

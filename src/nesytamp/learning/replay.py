@@ -31,6 +31,7 @@ from typing import Any, Protocol
 
 import numpy as np
 
+from nesytamp.errors import NesytampError
 from nesytamp.learning.buffer import SampleBuffer
 from nesytamp.learning.samples import Sample
 
@@ -38,7 +39,7 @@ PRETRAIN_RULE = "replay.pretrain"
 """``source_rule`` of the pretraining samples replayed (their labels are the oracle's)."""
 
 
-class ReplayError(ValueError):
+class ReplayError(NesytampError, ValueError):
     """Replay data that cannot be used (missing pretraining labels, an input that cannot be
     copied between stores)."""
 

@@ -78,6 +78,7 @@ from typing import Any
 
 from nesytamp.atomic import write_text_atomic
 from nesytamp.domain import Domain
+from nesytamp.errors import NesytampError
 from nesytamp.execution.primitive import OutcomeStatus
 from nesytamp.learning.backward import (
     Corrections,
@@ -100,7 +101,7 @@ Known = Mapping[tuple[str, str | None], bool]
 """(predicate, input_ref) -> True if that perceived value is known to be wrong, False if right."""
 
 
-class BlameStateError(ValueError):
+class BlameStateError(NesytampError, ValueError):
     """A saved blame state that cannot be loaded (wrong format, or priors that differ from the
     options given)."""
 

@@ -70,6 +70,7 @@ from typing import Any
 
 from nesytamp.atomic import write_text_atomic
 from nesytamp.domain import Domain
+from nesytamp.errors import NesytampError
 from nesytamp.learning.disagreement import TrustConfig, assess
 from nesytamp.learning.rules_geometric import (
     GEOMETRIC_PREDICATES,
@@ -88,7 +89,7 @@ PriorKey = tuple[str, str, str, str]
 "" stands for none (nothing executed yet, no pose, a symbolic pose without a version)."""
 
 
-class PriorStateError(ValueError):
+class PriorStateError(NesytampError, ValueError):
     """A saved prior state that cannot be loaded (wrong format or malformed entries)."""
 
 

@@ -59,6 +59,7 @@ from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any, Protocol
 
+from nesytamp.errors import NesytampError
 from nesytamp.learning.buffer import SampleBuffer, StoredSample, UpdateRecord
 from nesytamp.learning.samples import Sample
 from nesytamp.perception.training import (
@@ -153,11 +154,11 @@ class UpdateEvent:
         return len(self.train_ids)
 
 
-class UpdateError(RuntimeError):
+class UpdateError(NesytampError, RuntimeError):
     """An update cannot proceed (no served model, samples missing from the buffer, ...)."""
 
 
-class UpdateFailedError(RuntimeError):
+class UpdateFailedError(NesytampError, RuntimeError):
     """A background update raised; ``event`` records it and ``__cause__`` is the exception.
     Usually ``event.status`` is FAILED (nothing promoted or consumed); if only writing the
     lineage to the buffer failed, the event is PROMOTED/REJECTED with ``failure`` set."""

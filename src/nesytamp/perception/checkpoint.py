@@ -38,6 +38,7 @@ import safetensors.torch
 import torch
 
 import nesytamp
+from nesytamp.errors import NesytampError
 from nesytamp.perception.specs import ModelSpec
 
 WEIGHTS_FILE = "weights.safetensors"
@@ -46,7 +47,7 @@ CARD_FORMAT = 1
 _MAX_HEADER = 16 * 1024 * 1024  # a safetensors header beyond 16 MB is not one of ours
 
 
-class CheckpointError(Exception):
+class CheckpointError(NesytampError):
     """A checkpoint that must not be loaded (or cannot be saved): ``path`` and ``cause``."""
 
     def __init__(self, path: Path | str, cause: str) -> None:

@@ -45,6 +45,7 @@ from typing import Any
 import mujoco
 import numpy as np
 
+from nesytamp.errors import NesytampError
 from nesytamp.execution.backend import MotionStatus, TcpPose
 from nesytamp.execution.primitives import PrimitiveConfig
 from nesytamp.execution.probes import (
@@ -74,7 +75,7 @@ UNSCREW_STEP_RAD = math.pi / 2  # run_unscrew's default step, as Disassemble use
 UNSCREW_SPEED_RAD_S = PrimitiveConfig().unscrew_speed_rad_s
 
 
-class PlacementError(RuntimeError):
+class PlacementError(NesytampError, RuntimeError):
     """The arm cannot reach a sampled pose with the tool down (inverse kinematics failed)."""
 
 

@@ -28,10 +28,11 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
+from nesytamp.errors import NesytampError
 from nesytamp.execution.probes import PUSH_DIRECTIONS, sensor_to_world
 
 
-class FeatureError(ValueError):
+class FeatureError(NesytampError, ValueError):
     """A stored record cannot be featurised (missing field, wrong shape, non-finite value)."""
 
 

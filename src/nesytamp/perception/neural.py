@@ -12,6 +12,7 @@ from __future__ import annotations
 from collections.abc import Mapping
 from typing import TYPE_CHECKING, Any
 
+from nesytamp.errors import NesytampError
 from nesytamp.execution.backend import RGBDFrame
 from nesytamp.execution.probes import ForceProbe, VisionCapture
 from nesytamp.perception.registry import ModelRegistry
@@ -21,10 +22,10 @@ from nesytamp.values import Modality, PoseEstimate, PredicateValue
 
 if TYPE_CHECKING:
     from nesytamp.domain import Domain
-    from nesytamp.execution.primitive import TaskContext
+    from nesytamp.execution.context import TaskContext
 
 
-class PerceptionInputError(TypeError):
+class PerceptionInputError(NesytampError, TypeError):
     """A record of the wrong type where a model expects its input (e.g. ``ctx.logs["Insert"]``
     is not an ``InsertRecord``)."""
 

@@ -49,6 +49,7 @@ import numpy as np
 import torch
 
 from nesytamp.atomic import write_text_atomic
+from nesytamp.errors import NesytampError
 from nesytamp.perception.checkpoint import code_version, jsonable
 from nesytamp.perception.registry import Candidate, ModelRegistry
 from nesytamp.perception.specs import MODEL_SPECS, TaskType
@@ -78,7 +79,7 @@ MODEL_SOURCES: Mapping[str, tuple[str, ...]] = {
 }
 
 
-class PretrainError(RuntimeError):
+class PretrainError(NesytampError, RuntimeError):
     """A pretraining run cannot proceed (existing output, a failed job, unusable data)."""
 
 

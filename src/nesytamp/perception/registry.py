@@ -34,6 +34,7 @@ import torch
 from torch import nn
 
 from nesytamp.atomic import write_text_atomic
+from nesytamp.errors import NesytampError
 from nesytamp.perception.checkpoint import (
     CheckpointError,
     ModelCard,
@@ -55,7 +56,7 @@ POINTER_FILE = "CURRENT.json"
 _VERSION_RE = re.compile(r"^v(\d{4,})$")
 
 
-class NoModelError(LookupError):
+class NoModelError(NesytampError, LookupError):
     """No version of a model has been promoted in this registry (run ``nesytamp pretrain``)."""
 
     def __str__(self) -> str:
@@ -157,9 +158,7 @@ class ModelRegistry:
         try:
             return self.specs[name]
         except KeyError:
-            raise UnknownModelError(
-                f"unknown perception model {name!r}; registered: {sorted(self.specs)}"
-            ) from None
+            raise UnknownModelError("perception model", name, sorted(self.specs)) from None
 
     def versions(self, name: str) -> list[str]:
         """The complete versions of ``name``, oldest first."""

@@ -32,6 +32,7 @@ import tempfile
 from pathlib import Path
 from typing import Any
 
+from nesytamp.errors import NesytampError
 from nesytamp.perception.registry import ModelRegistry
 from nesytamp.perception.specs import MODEL_SPECS
 
@@ -41,7 +42,7 @@ SHIPPED_DIR = Path(__file__).with_name("pretrained")
 INSTALLED_MANIFEST = "shipped-manifest.json"
 
 
-class ShippedModelsError(RuntimeError):
+class ShippedModelsError(NesytampError, RuntimeError):
     """The shipped models are missing, incomplete or cannot be installed; names the cause."""
 
 

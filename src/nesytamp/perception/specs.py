@@ -20,6 +20,7 @@ import numpy as np
 import torch
 from torch import nn
 
+from nesytamp.errors import NesytampError, UnknownNameError
 from nesytamp.execution.probes import ForceProbe, InsertRecord, UnscrewRecord, VisionCapture
 from nesytamp.perception import features as fx
 from nesytamp.perception.models import GeometryClassifierNet, RGBDNet, VectorMLP
@@ -34,14 +35,11 @@ class TaskType(enum.StrEnum):
     CLASSIFIER = "classifier"  # two logits -> [p0, p1] by softmax
 
 
-class UnknownModelError(KeyError):
+class UnknownModelError(UnknownNameError):
     """A model name that is not registered; the message lists the registered ones."""
 
-    def __str__(self) -> str:
-        return str(self.args[0])
 
-
-class PerceptionConfigError(ValueError):
+class PerceptionConfigError(NesytampError, ValueError):
     """The model registry and the domain disagree (a neural predicate with no classifier of
     its modality, or a classifier for a predicate that is not neural)."""
 
@@ -349,9 +347,7 @@ def get_spec(name: str) -> ModelSpec:
     try:
         return MODEL_SPECS[name]
     except KeyError:
-        raise UnknownModelError(
-            f"unknown perception model {name!r}; registered: {sorted(MODEL_SPECS)}"
-        ) from None
+        raise UnknownModelError("perception model", name, sorted(MODEL_SPECS)) from None
 
 
 def check_domain(domain: Domain, specs: Mapping[str, ModelSpec] = MODEL_SPECS) -> None:

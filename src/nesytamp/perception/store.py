@@ -34,6 +34,8 @@ from typing import Any
 
 import numpy as np
 
+from nesytamp.errors import NesytampError
+
 _SCHEMA = """
 CREATE TABLE IF NOT EXISTS samples (
     ref TEXT PRIMARY KEY, kind TEXT NOT NULL, meta TEXT NOT NULL, created REAL NOT NULL);
@@ -43,7 +45,7 @@ CREATE INDEX IF NOT EXISTS samples_kind ON samples(kind);
 """
 
 
-class StoreError(ValueError):
+class StoreError(NesytampError, ValueError):
     """An input the store refuses (object arrays, non-JSON meta) or a corrupt stored entry."""
 
 

@@ -56,6 +56,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from nesytamp.errors import NesytampError, UnknownNameError
 from nesytamp.perception.registry import Candidate, LoadedModel, ModelRegistry
 from nesytamp.perception.specs import ModelSpec, TaskType, get_spec
 
@@ -68,7 +69,7 @@ GEOMETRY_WEIGHT = 1.0
 GEOMETRY_BETA = 0.5  # smooth-L1: quadratic below half a scale unit, linear beyond
 
 
-class TrainingError(ValueError):
+class TrainingError(NesytampError, ValueError):
     """Training data that cannot train the model (empty, wrong shapes, wrong record kind)."""
 
 
@@ -151,9 +152,7 @@ def finetune_policy(name: str) -> FinetunePolicy:
     try:
         return FINETUNE_POLICIES[name]
     except KeyError:
-        raise KeyError(
-            f"unknown fine-tuning policy {name!r}; known: {sorted(FINETUNE_POLICIES)}"
-        ) from None
+        raise UnknownNameError("fine-tuning policy", name, sorted(FINETUNE_POLICIES)) from None
 
 
 @dataclass(frozen=True)

@@ -26,13 +26,14 @@ from unified_planning.model import Problem
 from unified_planning.shortcuts import Compiler, OneshotPlanner, get_environment
 
 from nesytamp.domain import Domain
+from nesytamp.errors import NesytampError, UnknownNameError
 from nesytamp.planning.cache import PlanCache, plan_key
 from nesytamp.planning.result import PlanResult, PlanStatus
 
 ENGINES = ("pyperplan", "fast-downward")
 
 
-class PlannerError(RuntimeError):
+class PlannerError(NesytampError, RuntimeError):
     """The planner could not be set up (engine missing, compilation failed); says why."""
 
 
@@ -115,7 +116,7 @@ class UPPlanner:
         timeout_s: float = 10.0,
     ) -> None:
         if engine not in _SPECS:
-            raise ValueError(f"unknown planning engine {engine!r}; choose one of {list(ENGINES)}")
+            raise UnknownNameError("planning engine", engine, ENGINES)
         if not timeout_s > 0:
             raise ValueError(f"timeout_s must be > 0, got {timeout_s}")
         get_environment().credits_stream = None  # UP prints a credits banner per engine

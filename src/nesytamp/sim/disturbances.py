@@ -52,6 +52,8 @@ from dataclasses import dataclass, field, fields
 import mujoco
 import numpy as np
 
+from nesytamp.errors import NesytampError, UnknownNameError
+
 LIGHT_NAMES = ("key_light", "fill_light")
 CAMERA_NAME = "wrist_cam"
 SOCKET_BODY = "socket"
@@ -65,7 +67,7 @@ CLIP_SIGMA = 3.0  # coarse-pose offsets are clipped at this many standard deviat
 _DIRECTIONS = {"camera_shift_direction": 3, "camera_rotation_axis": 3, "tool_wear_direction": 2}
 
 
-class DisturbanceConfigError(ValueError):
+class DisturbanceConfigError(NesytampError, ValueError):
     """A ``DisturbanceConfig`` field is out of range; the message names the field."""
 
 
@@ -277,7 +279,7 @@ def preset(name: str) -> DisturbanceConfig:
     try:
         return PRESETS[name]
     except KeyError:
-        raise KeyError(f"unknown disturbance preset {name!r}; known: {sorted(PRESETS)}") from None
+        raise UnknownNameError("disturbance preset", name, sorted(PRESETS)) from None
 
 
 @dataclass(frozen=True)

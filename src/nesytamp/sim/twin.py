@@ -33,7 +33,7 @@ import mujoco
 import numpy as np
 
 from nesytamp.execution.backend import MotionStatus, TcpPose
-from nesytamp.execution.primitive import TaskSpec
+from nesytamp.execution.context import TaskSpec
 from nesytamp.sim.backend import BackendLimits, BackendView, MujocoBackend, WorkspaceLimits
 from nesytamp.sim.controller import CellController, ControllerConfig, Stop
 from nesytamp.sim.disturbances import (

@@ -12,8 +12,7 @@ from collections.abc import Mapping
 from dataclasses import dataclass
 
 from nesytamp.domain.model import Domain
-from nesytamp.execution.primitive import TaskContext
-from nesytamp.perception.interface import Perception
+from nesytamp.execution.context import Perception, TaskContext
 from nesytamp.trace import EffectCheck
 from nesytamp.values import PredicateValue, SymbolicState
 
