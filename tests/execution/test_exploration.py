@@ -14,7 +14,6 @@ import pytest
 
 from nesytamp.execution.context import TaskContext
 from nesytamp.execution.exploration import (
-    MATE_COUNT_LOG,
     ExploreConfig,
     failed_alignments,
     medoid,
@@ -63,7 +62,7 @@ def _ctx(twin, index, perception, mates):
     ctx = TaskContext(task, twin.backend, perception, np.random.default_rng(index))
     ctx.pose_estimate = PoseEstimate(task.coarse_pose, Modality.SYMBOLIC)
     if mates:
-        ctx.logs[MATE_COUNT_LOG] = mates
+        ctx.logs.mates = mates
     return ctx
 
 
@@ -95,7 +94,7 @@ def test_mates_count_the_alignments(twin) -> None:
     prims["Mate_force"].execute(ctx)
     assert failed_alignments(ctx) == 1
     prims["Mate_force"].execute(ctx)
-    assert ctx.logs[MATE_COUNT_LOG] == 2
+    assert ctx.logs.mates == 2
 
 
 def test_below_k_failed_alignments_mate_force_probes_once(twin) -> None:
@@ -178,7 +177,6 @@ def test_after_an_exploratory_alignment_vision_is_not_asked_until_the_next_mate(
     predicates are answered None (the flow's belief); force ones and every other moment pass."""
     from nesytamp.domain import load_domain
     from nesytamp.execution.exploration import (
-        EXPLORED_LOG,
         ExplorationTrust,
         aligned_by_exploration,
     )
@@ -195,16 +193,16 @@ def test_after_an_exploratory_alignment_vision_is_not_asked_until_the_next_mate(
     assert not aligned_by_exploration(ctx)
     assert trust.evaluate("target_aim", ctx).value is False and trust.trusted == 0
     # The exploratory one (k reached): vision is not asked; force is.
-    ctx.logs[MATE_COUNT_LOG] = 2
+    ctx.logs.mates = 2
     out = prims["Mate_force"].execute(ctx)
     assert out.status is OutcomeStatus.DONE and "exploratory" in out.message
-    assert aligned_by_exploration(ctx) and ctx.logs[EXPLORED_LOG] is out.pose_estimate
+    assert aligned_by_exploration(ctx) and ctx.logs.explored is out.pose_estimate
     asked = len(inner.asked)
     assert trust.evaluate("target_aim", ctx) is None and trust.evaluate("above_screw", ctx) is None
     assert trust.evaluate("socketed", ctx).value is True
     assert inner.asked[asked:] == ["socketed"] and trust.trusted == 2
     # Another Mate replaces the estimate: vision is asked again.
-    ctx.logs[MATE_COUNT_LOG] = 0
+    ctx.logs.mates = 0
     prims["Mate_force"].execute(ctx)
     assert not aligned_by_exploration(ctx)
     assert trust.evaluate("target_aim", ctx).value is False

@@ -69,9 +69,9 @@ def test_move_mate_insert_disassemble_removes_the_screw(twin):
     assert mate.status is OutcomeStatus.DONE and mate.pose_estimate.modality is Modality.VISION
     assert np.hypot(*twin.oracle.socket_offset(sid)[:2]) < 0.0003
     assert prims["Insert"].execute(ctx).status is OutcomeStatus.DONE
-    assert isinstance(ctx.logs["Insert"], InsertRecord)
+    assert isinstance(ctx.logs.records["Insert"], InsertRecord)
     assert prims["Disassemble"].execute(ctx).status is OutcomeStatus.DONE
-    assert isinstance(ctx.logs["Disassemble"], UnscrewRecord)
+    assert isinstance(ctx.logs.records["Disassemble"], UnscrewRecord)
     assert twin.oracle.is_removed(sid)
 
 
@@ -84,7 +84,7 @@ def test_biased_vision_insert_does_not_engage_and_unscrew_removes_nothing(twin):
     for name in ("Move", "Mate_vision", "Insert"):
         assert prims[name].execute(ctx).status is OutcomeStatus.DONE
     assert not twin.oracle.is_engaged(sid)
-    record = ctx.logs["Insert"]
+    record = ctx.logs.records["Insert"]
     assert np.abs(record.wrench_log[:, 2]).max() > 3.0  # it landed on something: contact force
     prims["Disassemble"].execute(ctx)
     assert not twin.oracle.is_removed(sid)
@@ -109,7 +109,7 @@ def test_a_seized_screw_stalls_the_spindle_and_faults_disassemble(twin):
         out = prims["Disassemble"].execute(ctx)
     assert inj.fired and out.status is OutcomeStatus.FAULT
     assert out.message.startswith("screw seized") and "10.0 N·m" in out.message
-    record = ctx.logs["Disassemble"]
+    record = ctx.logs.records["Disassemble"]
     assert record.statuses == ("torque_limit",)
     assert record.torque[0] == pytest.approx(10.0, rel=0.02)  # stopped at the tool's limit
     assert not twin.oracle.is_removed(sid)
@@ -159,9 +159,9 @@ def test_insert_floored_at_the_cad_height_seats_an_estimate_8_mm_too_high(twin):
             assert prims[name].execute(ctx).status is OutcomeStatus.DONE, name
             if name == "Insert":
                 top = twin.oracle.screw_pose(ctx.task.screw_id)[2]
-                depth[bias_z, floor] = top - ctx.logs["Insert"].final_tcp[2]
+                depth[bias_z, floor] = top - ctx.logs.records["Insert"].final_tcp[2]
         assert twin.oracle.is_removed(ctx.task.screw_id)
-        arrays, meta = ctx.logs["Disassemble"].to_arrays()
+        arrays, meta = ctx.logs.records["Disassemble"].to_arrays()
         x = disassembled.spec.featurise(arrays, meta)
         p_out[bias_z, floor] = float(np.asarray(disassembled.proba(x)).reshape(-1)[-1])
     # 8 mm too high, as is: the descent ends short (the socket grips the head's top only),
@@ -242,7 +242,6 @@ def test_vision_refinements_must_be_an_int_of_at_least_0(bad):
 
 
 def test_a_mate_force_whose_probe_touched_nothing_reprobes_from_the_layout_pose(twin):
-    from nesytamp.execution.primitives import PROBE_FAILED_LOG
     from nesytamp.perception.registry import ModelRegistry
     from nesytamp.perception.shipped import SHIPPED_DIR
 
@@ -270,7 +269,7 @@ def test_a_mate_force_whose_probe_touched_nothing_reprobes_from_the_layout_pose(
         ctx.pose_estimate = bad
         outcomes[reprobe] = [prims["Mate_force"].execute(ctx)]
         if reprobe:
-            assert ctx.logs[PROBE_FAILED_LOG] == [bad.pose]
+            assert ctx.logs.probe_failed_at == [bad.pose]
             outcomes[reprobe].append(prims["Mate_force"].execute(ctx))
         offsets[reprobe] = np.hypot(*twin.oracle.socket_offset(task.screw_id)[:2])
     # The paper's Mate_force "finds" the head where the estimate put it: nothing was touched.

@@ -55,7 +55,7 @@ class ScriptedPerception:
 
 def _ideal(predicate: str) -> Script:
     def script(k: int, ctx: TaskContext) -> float | None:
-        last = ctx.logs.get("last")
+        last = ctx.executed[-1] if ctx.executed else None
         if predicate in ("above_screw", "target_aim"):
             return 0.9 if last in ("Mate_vision", "Mate_force") else 0.1
         if predicate == "socketed":
@@ -77,8 +77,6 @@ class ScriptedPrimitive:
 
     def execute(self, ctx: TaskContext) -> PrimitiveOutcome:
         self.runs += 1
-        ctx.logs["last"] = self.name
-        ctx.logs.setdefault("executed", []).append(self.name)
         estimate = None
         if self.name in ("Mate_vision", "Mate_force"):
             modality = Modality.VISION if self.name == "Mate_vision" else Modality.FORCE

@@ -69,7 +69,7 @@ def test_paper_worked_case_end_to_end(domain, planner):
     assert trace.steps[failed.index + 1].primitive == "Mate_force"
     # The successful Insert was aligned by force: that pose is the task's final pose.
     assert trace.final_pose.modality is Modality.FORCE
-    assert ctx.logs["executed"] == ["Move", "Mate_vision", "Insert", *FORCE_PATH]
+    assert ctx.executed == ["Move", "Mate_vision", "Insert", *FORCE_PATH]
 
 
 def test_repeated_failures_alternate_modalities_through_pattern(domain, planner):
@@ -133,7 +133,7 @@ def test_disassemble_failure_realigns_with_the_other_modality(domain, planner):
     then the alignment behind it; the tool re-aligns by force and inserts again."""
 
     def unscrew(k, ctx):  # the first unscrew does not free the screw, the second does
-        runs = ctx.logs.get("executed", []).count("Disassemble")
+        runs = ctx.executed.count("Disassemble")
         return None if runs == 0 else (0.9 if runs >= 2 else 0.2)
 
     perception = ScriptedPerception({"disassembled": unscrew})
@@ -217,7 +217,7 @@ def _camera_drops(after: int):
     def script(k, ctx):
         if k >= after:
             raise SensorFault("camera", "camera frame dropout: no image arrived")
-        return 0.9 if ctx.logs.get("last") in ("Mate_vision", "Mate_force") else 0.1
+        return 0.9 if ctx.executed[-1:] in (["Mate_vision"], ["Mate_force"]) else 0.1
 
     return script
 

@@ -46,7 +46,7 @@ def test_force_predicates_read_the_primitive_logs(perception):
     ctx = _ctx()
     assert perception.evaluate("socketed", ctx) is None  # Insert has not run: nothing to say
     rec = synth.insert_record(np.random.default_rng(0))
-    ctx.logs["Insert"] = rec
+    ctx.logs.records["Insert"] = rec
     pv = perception.evaluate("socketed", ctx)
     assert pv.name == "socketed" and pv.modality is Modality.FORCE
     assert 0.0 <= pv.p_true <= 1.0 and pv.model_version == "v0001"
@@ -56,13 +56,13 @@ def test_force_predicates_read_the_primitive_logs(perception):
     spec = MODEL_SPECS["socketed"]
     p = perception.registry.current("socketed").proba(spec.featurise(stored.arrays, stored.meta))
     assert p[1] == pytest.approx(pv.p_true)
-    ctx.logs["Disassemble"] = synth.unscrew_record(np.random.default_rng(1))
+    ctx.logs.records["Disassemble"] = synth.unscrew_record(np.random.default_rng(1))
     assert perception.evaluate("disassembled", ctx).input_ref.startswith("unscrew:")
 
 
 def test_wrong_record_type_and_non_neural_predicate_are_errors(perception):
     ctx = _ctx()
-    ctx.logs["Insert"] = synth.unscrew_record(np.random.default_rng(0))
+    ctx.logs.records["Insert"] = synth.unscrew_record(np.random.default_rng(0))
     with pytest.raises(PerceptionInputError, match="UnscrewRecord, expected InsertRecord"):
         perception.evaluate("socketed", ctx)
     with pytest.raises(ValueError, match="not a neural predicate"):

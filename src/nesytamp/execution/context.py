@@ -9,7 +9,7 @@ the primitives and the perception that implements the interface.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Any, Protocol
+from typing import Protocol
 
 import numpy as np
 
@@ -28,13 +28,31 @@ class TaskSpec:
 
 
 @dataclass
+class TaskLogs:
+    """What a task's primitives left behind, for perception and for each other.
+
+    ``records``: the last sensor record each primitive left, by its PDDL name (``Mate_force`` →
+    ``ForceProbe``, ``Insert`` → ``InsertRecord``, ``Disassemble`` → ``UnscrewRecord``; see
+    ``execution.probes``); a force predicate reads its primitive's
+    (``perception.specs.ModelSpec.log_key``). ``mates``: how many Mates (vision or force) the
+    task has run. ``probe_failed_at``: the centres (x, y, z, θ; world frame, m, rad) from which
+    a Mate_force probe of the task failed. ``explored``: the estimate the last exploratory
+    Mate_force aligned the tool to (improved mode), None before one."""
+
+    records: dict[str, object] = field(default_factory=dict)
+    mates: int = 0
+    probe_failed_at: list[tuple[float, ...]] = field(default_factory=list)
+    explored: PoseEstimate | None = None
+
+
+@dataclass
 class TaskContext:
     """Mutable per-task blackboard shared by primitives and perception during one task.
 
     ``pose_estimate`` is the screw pose the tool is currently aligned to (set by Move from the
-    coarse pose, then by Mate_vision / Mate_force). ``logs`` keeps the last sensor records each
-    primitive left behind (e.g. the Insert F/T trace that the socketed classifier reads), keyed
-    by primitive name. ``executed`` lists the primitives the flow has executed in this task, in
+    coarse pose, then by Mate_vision / Mate_force). ``logs`` keeps what the primitives left
+    behind (``TaskLogs``: e.g. the Insert F/T trace that the socketed classifier reads).
+    ``executed`` lists the primitives the flow has executed in this task, in
     order (the last one is the motion that put the tool where it is). The oracles of a
     simulator are never reachable from here.
     """
@@ -44,7 +62,7 @@ class TaskContext:
     perception: Perception
     rng: np.random.Generator
     pose_estimate: PoseEstimate | None = None
-    logs: dict[str, Any] = field(default_factory=dict)
+    logs: TaskLogs = field(default_factory=TaskLogs)
     executed: list[str] = field(default_factory=list)
 
 
@@ -66,3 +84,31 @@ class Perception(Protocol):
     def estimate_pose_vision(self, frame: RGBDFrame, ctx: TaskContext) -> PoseEstimate: ...
 
     def estimate_pose_force(self, probe: object, ctx: TaskContext) -> PoseEstimate: ...
+
+
+class PerceptionWrapper:
+    """A ``Perception`` around another (``inner``): every call goes to ``inner`` unless a
+    subclass overrides it, the way Gymnasium's ``Wrapper`` wraps an environment. A wrapper
+    changes what the flow perceives (withholds a value, fuses a prior) or only watches
+    (times the calls); the order the harness stacks them in is declared in one place,
+    ``nesytamp.experiments.closed_loop.ClosedLoopRun._stack_perception``."""
+
+    def __init__(self, inner: Perception) -> None:
+        self.inner = inner
+
+    def evaluate(self, predicate: str, ctx: TaskContext) -> PredicateValue | None:
+        return self.inner.evaluate(predicate, ctx)
+
+    def estimate_pose_vision(self, frame: RGBDFrame, ctx: TaskContext) -> PoseEstimate:
+        return self.inner.estimate_pose_vision(frame, ctx)
+
+    def estimate_pose_force(self, probe: object, ctx: TaskContext) -> PoseEstimate:
+        return self.inner.estimate_pose_force(probe, ctx)
+
+    @property
+    def unwrapped(self) -> Perception:
+        """The perception at the bottom of the stack (the one that runs the models)."""
+        inner = self.inner
+        while isinstance(inner, PerceptionWrapper):
+            inner = inner.inner
+        return inner

@@ -31,7 +31,7 @@ contradicts it is the likelier one to be wrong (a camera displaced beyond the mo
 classifiers learnt rejects even correct alignments, and the task loops to n_th). Insert is
 guarded and force-capped, and ``socketed`` is verified by force after it, so a wrong consensus
 costs one Insert and a replan, as a vision rejection would. Failed alignments are
-counted per task in ``ctx.logs[MATE_COUNT_LOG]`` (by both Mates): when a Mate runs again, the
+counted per task in ``ctx.logs.mates`` (by both Mates): when a Mate runs again, the
 previous alignment failed (its Insert missed, or Insert's preconditions did not hold there;
 the domain plans a Mate only then), so the Mates run before are the failed alignments.
 """
@@ -41,20 +41,14 @@ from __future__ import annotations
 import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
-from typing import Any
 
 import numpy as np
 
 from nesytamp.domain.model import Domain
 from nesytamp.execution.backend import MotionResult
-from nesytamp.execution.context import TaskContext
+from nesytamp.execution.context import Perception, PerceptionWrapper, TaskContext
 from nesytamp.execution.probes import ForceProbe, ProbeMotionError, run_force_probe
-from nesytamp.values import Modality, PoseEstimate
-
-MATE_COUNT_LOG = "Mate.count"
-"""``ctx.logs`` key: how many Mates (vision or force) this task has run (an int)."""
-EXPLORED_LOG = "Mate_force.explored"
-"""``ctx.logs`` key: the estimate the last exploratory Mate_force aligned the tool to."""
+from nesytamp.values import Modality, PoseEstimate, PredicateValue
 
 MAX_RADIUS_M = 0.005  # the force model was pretrained on probes centred up to 5 mm off the head
 
@@ -85,12 +79,12 @@ class ExploreConfig:
 def failed_alignments(ctx: TaskContext) -> int:
     """Alignments of the current task that failed: the Mates it has run so far (call before
     ``count_alignment`` for the Mate about to run)."""
-    return int(ctx.logs.get(MATE_COUNT_LOG, 0))
+    return ctx.logs.mates
 
 
 def count_alignment(ctx: TaskContext) -> None:
     """Record that a Mate (an alignment) starts in the current task."""
-    ctx.logs[MATE_COUNT_LOG] = failed_alignments(ctx) + 1
+    ctx.logs.mates += 1
 
 
 @dataclass(frozen=True)
@@ -160,30 +154,24 @@ def explore_force(
 def aligned_by_exploration(ctx: TaskContext) -> bool:
     """Whether the tool stands where an exploratory Mate_force aligned it (no Mate since: every
     Mate replaces ``ctx.pose_estimate``)."""
-    est = ctx.logs.get(EXPLORED_LOG)
+    est = ctx.logs.explored
     return est is not None and ctx.pose_estimate is est
 
 
-class ExplorationTrust:
+class ExplorationTrust(PerceptionWrapper):
     """A ``Perception`` that answers ``None`` (the flow uses its belief) for the vision
     predicates while ``aligned_by_exploration(ctx)``, and passes everything else to ``inner``
     (module docstring: trusting the consensus). ``trusted`` counts the answers it withheld."""
 
-    def __init__(self, inner: Any, domain: Domain) -> None:
-        self.inner = inner
+    def __init__(self, inner: Perception, domain: Domain) -> None:
+        super().__init__(inner)
         self.vision = frozenset(
             p for p in domain.neural() if domain.info[p].modality is Modality.VISION
         )
         self.trusted = 0
 
-    def evaluate(self, predicate: str, ctx: TaskContext) -> Any:
+    def evaluate(self, predicate: str, ctx: TaskContext) -> PredicateValue | None:
         if predicate in self.vision and aligned_by_exploration(ctx):
             self.trusted += 1
             return None
         return self.inner.evaluate(predicate, ctx)
-
-    def estimate_pose_vision(self, frame: Any, ctx: TaskContext) -> PoseEstimate:
-        return self.inner.estimate_pose_vision(frame, ctx)
-
-    def estimate_pose_force(self, probe: Any, ctx: TaskContext) -> PoseEstimate:
-        return self.inner.estimate_pose_force(probe, ctx)

@@ -38,7 +38,6 @@ import numpy as np
 from nesytamp.execution.backend import MotionResult, MotionStatus, SensorFault, TcpPose
 from nesytamp.execution.context import TaskContext
 from nesytamp.execution.exploration import (
-    EXPLORED_LOG,
     ExploreConfig,
     count_alignment,
     explore_force,
@@ -53,9 +52,6 @@ from nesytamp.execution.probes import (
     run_unscrew,
 )
 from nesytamp.values import Modality, PoseEstimate
-
-# ctx.logs key: the centres (x, y, z, θ) from which a Mate_force probe of the task failed.
-PROBE_FAILED_LOG = "Mate_force.probe_failed_at"
 
 
 @dataclass(frozen=True)
@@ -308,7 +304,7 @@ class MateForce:
 
     A probe that stops on an unexpected contact (an estimate so far off that the top touch
     lands beside the head and the next crossing meets it) leaves its centre in
-    ``ctx.logs[PROBE_FAILED_LOG]``. With ``reprobe_from_coarse``, so does a probe that touched
+    ``ctx.logs.probe_failed_at``. With ``reprobe_from_coarse``, so does a probe that touched
     nothing (the Mate_force then fails instead of returning an estimate of no contact), and a
     later Mate_force of the task whose centre is one of those starts from the layout's x, y, z
     instead: the same probe from the same centre fails the same way, and the flow would repeat
@@ -321,7 +317,7 @@ class MateForce:
     def execute(self, ctx: TaskContext) -> PrimitiveOutcome:
         t0 = ctx.backend.time_s()
         center = ctx.pose_estimate.pose if ctx.pose_estimate else ctx.task.coarse_pose
-        failed_at = ctx.logs.setdefault(PROBE_FAILED_LOG, [])
+        failed_at = ctx.logs.probe_failed_at
         if self.config.reprobe_from_coarse and tuple(center) in failed_at:
             # The probe already failed from this centre and nothing has moved the estimate
             # since: probing from it again would fail again. The layout's pose is the other
@@ -354,7 +350,7 @@ class MateForce:
                 sim_seconds=ctx.backend.time_s() - t0,
                 tcp_after=ctx.backend.tcp_pose(),
             )
-        ctx.logs[self.name] = probe
+        ctx.logs.records[self.name] = probe
         estimate = ctx.perception.estimate_pose_force(probe, ctx)
         res = _lift_then_move(ctx, hover_pose(estimate.pose, self.config.hover_m), self.config)
         if failed := _outcome(res, "Mate_force align", ctx, t0, pose_estimate=estimate):
@@ -372,15 +368,15 @@ class MateForce:
                 lambda c: _lift_then_move(ctx, hover_pose(c, cfg.hover_m), cfg),
             )
         except ProbeMotionError as exc:
-            ctx.logs[PROBE_FAILED_LOG].append(tuple(center))
+            ctx.logs.probe_failed_at.append(tuple(center))
             return _probe_failure(exc, ctx, t0)
-        ctx.logs[self.name] = found.probe
+        ctx.logs.records[self.name] = found.probe
         estimate = found.estimate
         res = _lift_then_move(ctx, hover_pose(estimate.pose, cfg.hover_m), cfg)
         if failed := _outcome(res, "Mate_force align", ctx, t0, pose_estimate=estimate):
             return failed
         ctx.pose_estimate = estimate
-        ctx.logs[EXPLORED_LOG] = estimate
+        ctx.logs.explored = estimate
         refs = tuple(e.input_ref or "" for e in found.estimates)
         message = (
             f"exploratory: {len(refs)} probes, spread {found.spread_m * 1e3:.2f} mm, "
@@ -421,7 +417,7 @@ class Insert:
             record = run_insert(ctx.backend, (x, y, z, th))
         except ProbeMotionError as exc:
             return _probe_failure(exc, ctx, t0)
-        ctx.logs[self.name] = record
+        ctx.logs.records[self.name] = record
         return _done(ctx, t0, pose_estimate=ctx.pose_estimate)
 
 
@@ -450,7 +446,7 @@ class Disassemble:
             )
         except ProbeMotionError as exc:
             return _probe_failure(exc, ctx, t0)
-        ctx.logs[self.name] = record
+        ctx.logs.records[self.name] = record
         why = unscrew_fault(record, self.config)
         if why is not None:
             return _fault(ctx, t0, why, pose_estimate=ctx.pose_estimate)

@@ -38,7 +38,8 @@ from typing import Any
 import numpy as np
 
 from nesytamp.errors import NesytampError
-from nesytamp.execution.context import TaskContext
+from nesytamp.execution.backend import RGBDFrame
+from nesytamp.execution.context import Perception, PerceptionWrapper, TaskContext
 from nesytamp.execution.exploration import ExplorationTrust
 from nesytamp.execution.primitives import PrimitiveConfig, make_primitives
 from nesytamp.experiments.grading import GradingHook
@@ -70,6 +71,7 @@ from nesytamp.planning.planner import UPPlanner
 from nesytamp.sim.disturbances import DisturbanceConfig, preset
 from nesytamp.sim.twin import Twin
 from nesytamp.trace import TaskStatus, trace_to_dict
+from nesytamp.values import PoseEstimate, PredicateValue
 
 DEFAULT_PRETRAINED = Path("runs/pretrain")
 
@@ -155,27 +157,27 @@ class TaskRecord:
     verdicts: dict[str, int] = field(default_factory=dict)
 
 
-class _Timed:
-    """Wraps perception to measure its share of the wall time (benchmarks, reports)."""
+class TimedPerception(PerceptionWrapper):
+    """Measures perception's share of the wall time (``seconds``; benchmarks, reports)."""
 
-    def __init__(self, inner: NeuralPerception) -> None:
-        self.inner = inner
+    def __init__(self, inner: Perception) -> None:
+        super().__init__(inner)
         self.seconds = 0.0
 
-    def _time(self, fn, *args):
+    def _time(self, fn: Callable[..., Any], *args: Any) -> Any:
         t0 = time.perf_counter()
         try:
             return fn(*args)
         finally:
             self.seconds += time.perf_counter() - t0
 
-    def evaluate(self, predicate, ctx):
+    def evaluate(self, predicate: str, ctx: TaskContext) -> PredicateValue | None:
         return self._time(self.inner.evaluate, predicate, ctx)
 
-    def estimate_pose_vision(self, frame, ctx):
+    def estimate_pose_vision(self, frame: RGBDFrame, ctx: TaskContext) -> PoseEstimate:
         return self._time(self.inner.estimate_pose_vision, frame, ctx)
 
-    def estimate_pose_force(self, probe, ctx):
+    def estimate_pose_force(self, probe: object, ctx: TaskContext) -> PoseEstimate:
         return self._time(self.inner.estimate_pose_force, probe, ctx)
 
 
@@ -203,18 +205,9 @@ class ClosedLoopRun:
         self.twin = Twin.create(seed=config.seed, disturbance=config.disturbance_config())
         self.registry = ModelRegistry(self.out / "models")
         self.store = SensorStore(self.out / "sensors.sqlite")
-        self.perception = _Timed(NeuralPerception(self.registry, self.store, self.domain))
-        self.flow_perception = self.sensing.perception(self.perception, self.domain)
         self.buffer = SampleBuffer(self.out / "buffer.sqlite", model_kinds(self.domain.neural()))
         self.mode = learning_mode(config.mode)
-        self.priors: PriorFusion | None = None
-        if self.mode.transition_priors:
-            # Inside the exploration wrapper: a value it withholds is never perceived.
-            geometry = GeometryConfig(capture_tolerance_m=capture_tolerance(self.twin.layout))
-            self.priors = PriorFusion(self.flow_perception, self.domain, geometry, self.store)
-            self.flow_perception = self.priors
-        if self.mode.trust_exploration:
-            self.flow_perception = ExplorationTrust(self.flow_perception, self.domain)
+        self.perception, self.priors, self.flow_perception = self._stack_perception()
         self.updater = None
         if config.learning:
             replay = make_replay(self.mode, self.buffer, self.store, config.pretrained, config.seed)
@@ -264,11 +257,35 @@ class ClosedLoopRun:
     def iteration(self) -> int:
         return self.updater.iteration if self.updater is not None else 0
 
+    def _stack_perception(self) -> tuple[TimedPerception, PriorFusion | None, Perception]:
+        """The perception the flow uses, as a stack of wrappers, innermost first:
+
+        1. ``NeuralPerception``: the served models (every input stored first);
+        2. ``TimedPerception``: times the models' calls, and nothing above them;
+        3. the sensing variant's wrapper, if any (``vision_only`` / ``force_only`` withhold a
+           modality's predicates);
+        4. ``PriorFusion`` (modes with transition priors): fuses a learnt prior into the
+           vision preconditions it receives;
+        5. ``ExplorationTrust`` (modes that trust exploration): withholds the vision
+           preconditions while the tool stands where an exploratory Mate_force put it — outside
+           the priors, so a value it withholds is never perceived nor fused.
+
+        Returns (the timed models, the priors or None, the top of the stack)."""
+        timed = TimedPerception(NeuralPerception(self.registry, self.store, self.domain))
+        top: Perception = self.sensing.perception(timed, self.domain)
+        priors = None
+        if self.mode.transition_priors:
+            geometry = GeometryConfig(capture_tolerance_m=capture_tolerance(self.twin.layout))
+            top = priors = PriorFusion(top, self.domain, geometry, self.store)
+        if self.mode.trust_exploration:
+            top = ExplorationTrust(top, self.domain)
+        return timed, priors, top
+
     def run_task(self, index: int) -> TaskRecord:
         iteration = self.iteration
         if self.updater is not None and iteration >= self.config.iterations - 1:
             self.updater.hold()  # the last iteration evaluates the final models
-        served = dict(self.perception.inner.served_versions())
+        served = dict(self.perception.unwrapped.served_versions())
         task = self.twin.new_task(index)
         rng = np.random.default_rng([self.config.seed, index])
         ctx = TaskContext(task, self.twin.task_backend, self.flow_perception, rng)

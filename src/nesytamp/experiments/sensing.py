@@ -36,14 +36,14 @@ import json
 from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
 
 from nesytamp.domain import Domain, load_domain
 from nesytamp.domain.model import DEFAULT_METADATA, DEFAULT_PDDL
 from nesytamp.errors import UnknownNameError
+from nesytamp.execution.context import Perception, PerceptionWrapper, TaskContext
 from nesytamp.execution.primitive import Primitive
 from nesytamp.execution.primitives import MateForce, MateVision, PrimitiveConfig
-from nesytamp.values import Modality
+from nesytamp.values import Modality, PredicateValue
 
 
 @dataclass(frozen=True)
@@ -82,7 +82,7 @@ class SensingVariant:
             out["Mate_vision"] = MateForce(config, name="Mate_vision")
         return out
 
-    def perception(self, perception: Any, domain: Domain) -> Any:
+    def perception(self, perception: Perception, domain: Domain) -> Perception:
         """The perception the flow sees: ``perception`` itself, or a wrapper answering
         ``None`` for the blinded modality's predicates."""
         if self.blind is None:
@@ -90,25 +90,19 @@ class SensingVariant:
         return BlindPerception(perception, domain, self.blind)
 
 
-class BlindPerception:
+class BlindPerception(PerceptionWrapper):
     """A ``Perception`` that never perceives the neural predicates of ``blind`` (answers
     ``None``: the flow uses its belief) and passes everything else to ``inner``."""
 
-    def __init__(self, inner: Any, domain: Domain, blind: Modality) -> None:
-        self.inner = inner
+    def __init__(self, inner: Perception, domain: Domain, blind: Modality) -> None:
+        super().__init__(inner)
         self.blind = blind
         self.blinded = frozenset(p for p in domain.neural() if domain.info[p].modality is blind)
 
-    def evaluate(self, predicate: str, ctx: Any) -> Any:
+    def evaluate(self, predicate: str, ctx: TaskContext) -> PredicateValue | None:
         if predicate in self.blinded:
             return None
         return self.inner.evaluate(predicate, ctx)
-
-    def estimate_pose_vision(self, frame: Any, ctx: Any) -> Any:
-        return self.inner.estimate_pose_vision(frame, ctx)
-
-    def estimate_pose_force(self, probe: Any, ctx: Any) -> Any:
-        return self.inner.estimate_pose_force(probe, ctx)
 
 
 SENSING: dict[str, SensingVariant] = {

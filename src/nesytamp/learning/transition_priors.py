@@ -71,6 +71,7 @@ from typing import Any
 from nesytamp.atomic import write_text_atomic
 from nesytamp.domain import Domain
 from nesytamp.errors import NesytampError
+from nesytamp.execution.context import Perception, PerceptionWrapper, TaskContext
 from nesytamp.learning.disagreement import TrustConfig, assess
 from nesytamp.learning.rules_geometric import (
     GEOMETRIC_PREDICATES,
@@ -309,7 +310,7 @@ class TransitionPriors:
         return priors
 
 
-class PriorFusion:
+class PriorFusion(PerceptionWrapper):
     """A ``Perception`` wrapper fusing each vision precondition's classifier output with its
     transition prior, and a ``FlowHook`` that learns the priors after each task.
 
@@ -320,7 +321,7 @@ class PriorFusion:
 
     def __init__(
         self,
-        inner: Any,
+        inner: Perception,
         domain: Domain,
         geometry: GeometryConfig,
         store: MetaStore | None,
@@ -328,7 +329,7 @@ class PriorFusion:
         trust: TrustConfig | None = None,
         predicates: Iterable[str] = GEOMETRIC_PREDICATES,
     ) -> None:
-        self.inner = inner
+        super().__init__(inner)
         self.domain = domain
         self.geometry = geometry
         self.store = store
@@ -340,7 +341,7 @@ class PriorFusion:
         self._keys: dict[str, PriorKey] = {}  # input_ref -> key, for the task in progress
 
     # --- Perception -----------------------------------------------------------------------
-    def evaluate(self, predicate: str, ctx: Any) -> PredicateValue | None:
+    def evaluate(self, predicate: str, ctx: TaskContext) -> PredicateValue | None:
         pv = self.inner.evaluate(predicate, ctx)
         if pv is None or predicate not in self.predicates or pv.input_ref is None:
             return pv
@@ -352,12 +353,6 @@ class PriorFusion:
             if out.value != pv.value:
                 self.turned.append((pv.input_ref, predicate, out.value))
         return out
-
-    def estimate_pose_vision(self, frame: Any, ctx: Any) -> Any:
-        return self.inner.estimate_pose_vision(frame, ctx)
-
-    def estimate_pose_force(self, probe: Any, ctx: Any) -> Any:
-        return self.inner.estimate_pose_force(probe, ctx)
 
     # --- FlowHook -------------------------------------------------------------------------
     def after_preconditions(self, primitive: str, values: Any, ctx: Any) -> None:

@@ -26,8 +26,8 @@ if TYPE_CHECKING:
 
 
 class PerceptionInputError(NesytampError, TypeError):
-    """A record of the wrong type where a model expects its input (e.g. ``ctx.logs["Insert"]``
-    is not an ``InsertRecord``)."""
+    """A record of the wrong type where a model expects its input (e.g.
+    ``ctx.logs.records["Insert"]`` is not an ``InsertRecord``)."""
 
 
 def _camera_pose(backend: Any) -> tuple[float, ...] | None:
@@ -42,9 +42,9 @@ class NeuralPerception:
 
     - vision predicates (``above_screw``, ``target_aim``) capture a fresh frame from
       ``ctx.backend`` at the current TCP;
-    - force predicates read the last record of their primitive in ``ctx.logs``
-      (``socketed`` <- ``logs["Insert"]``, an ``InsertRecord``; ``disassembled`` <-
-      ``logs["Disassemble"]``, an ``UnscrewRecord``) and give ``None`` while there is none
+    - force predicates read the last record of their primitive in ``ctx.logs.records``
+      (``socketed`` <- ``records["Insert"]``, an ``InsertRecord``; ``disassembled`` <-
+      ``records["Disassemble"]``, an ``UnscrewRecord``) and give ``None`` while there is none
       (nothing was sensed that could tell);
     - ``estimate_pose_vision(frame, ctx)`` must be called with the tool still where ``frame``
       was captured (the TCP pose is read from the backend to place the estimate in the world);
@@ -93,13 +93,13 @@ class NeuralPerception:
         if spec.modality is Modality.VISION:
             record: Any = self._capture(ctx)
         else:
-            record = ctx.logs.get(spec.log_key)
+            record = ctx.logs.records.get(spec.log_key)
             if record is None:
                 return None
             if not isinstance(record, spec.record_type()):
                 raise PerceptionInputError(
-                    f"{predicate}: ctx.logs[{spec.log_key!r}] is a {type(record).__name__}, "
-                    f"expected {spec.record_type().__name__}"
+                    f"{predicate}: ctx.logs.records[{spec.log_key!r}] is a "
+                    f"{type(record).__name__}, expected {spec.record_type().__name__}"
                 )
         model, ref, _, x = self._run(predicate, record, ctx)
         p_true = float(model.proba(x)[1])

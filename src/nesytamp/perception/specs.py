@@ -76,7 +76,7 @@ class ModelSpec:
     ``record_kind`` is the sensor-store kind of its input; ``input_shape`` the featuriser's
     output for one sample (no batch axis); ``featuriser`` + ``featuriser_config`` identify the
     featurisation (stored in every checkpoint card and checked on load); ``log_key`` is the
-    ``TaskContext.logs`` key a force predicate reads its record from (``None`` for vision,
+    ``TaskContext.logs.records`` key a force predicate reads its record from (``None`` for vision,
     which captures a fresh frame). ``target_scale`` (pose models): per target component, the
     error that counts as one unit in the loss (the loss is the mean of ((output - target) /
     scale)^2), so millimetres of lateral error, centimetres of height and a few degrees of hex
