@@ -21,7 +21,7 @@ from nesytamp.execution.exploration import (
 )
 from nesytamp.execution.primitive import OutcomeStatus
 from nesytamp.execution.primitives import PrimitiveConfig, make_primitives
-from nesytamp.execution.probes import ForceProbe
+from nesytamp.execution.records import ForceProbe
 from nesytamp.values import Modality, PoseEstimate
 
 

@@ -12,7 +12,7 @@ import pytest
 from nesytamp.execution.context import TaskContext
 from nesytamp.execution.primitive import OutcomeStatus
 from nesytamp.execution.primitives import PrimitiveConfig, make_primitives
-from nesytamp.execution.probes import InsertRecord, UnscrewRecord
+from nesytamp.execution.records import InsertRecord, UnscrewRecord
 from nesytamp.values import Modality, PoseEstimate
 
 

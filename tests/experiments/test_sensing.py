@@ -8,7 +8,7 @@ from pathlib import Path
 
 import pytest
 
-from nesytamp.execution.probes import ForceProbe, VisionCapture
+from nesytamp.execution.records import ForceProbe, VisionCapture
 from nesytamp.experiments.closed_loop import ClosedLoopRun, RunConfig
 from nesytamp.experiments.sensing import sensing_variant
 from nesytamp.trace import StepKind, trace_from_dict

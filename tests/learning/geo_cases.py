@@ -15,7 +15,7 @@ import numpy as np
 
 from nesytamp.domain import Domain
 from nesytamp.execution.backend import TcpPose
-from nesytamp.execution.probes import TOUCH_SIDE, TOUCH_TOP, ForceProbe
+from nesytamp.execution.records import TOUCH_SIDE, TOUCH_TOP, ForceProbe
 from nesytamp.perception.store import SensorStore
 from nesytamp.trace import TaskStatus, Trace
 from nesytamp.values import Modality, PoseEstimate

@@ -12,7 +12,7 @@ import pytest
 import torch
 
 from nesytamp.domain import load_domain
-from nesytamp.execution.probes import PUSH_DIRECTIONS
+from nesytamp.execution.records import PUSH_DIRECTIONS
 from nesytamp.learning.buffer import SampleBuffer
 from nesytamp.learning.replay import (
     PRETRAIN_RULE,

@@ -15,7 +15,8 @@ import pytest
 
 from nesytamp.domain import load_domain
 from nesytamp.execution.backend import TcpPose
-from nesytamp.execution.probes import VisionCapture, run_force_probe, run_insert
+from nesytamp.execution.probes import run_force_probe, run_insert
+from nesytamp.execution.records import VisionCapture
 from nesytamp.learning.rules_geometric import GeometryConfig, judge, verified_axis
 from nesytamp.perception.datagen import ABOVE_MAX_M, ABOVE_MIN_M, ABOVE_RADIUS_M, place_tool
 from nesytamp.perception.store import SensorStore

@@ -11,7 +11,7 @@ import math
 import numpy as np
 
 from nesytamp.execution.backend import RGBDFrame, TcpPose
-from nesytamp.execution.probes import (
+from nesytamp.execution.records import (
     PUSH_DIRECTIONS,
     TOUCH_SIDE,
     TOUCH_TOP,

@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from nesytamp.execution.probes import ForceProbe, UnscrewRecord, sensor_to_world
+from nesytamp.execution.records import ForceProbe, UnscrewRecord, sensor_to_world
 from tests.perception import synth
 
 

@@ -11,7 +11,7 @@ import textwrap
 import numpy as np
 import pytest
 
-from nesytamp.execution.probes import VisionCapture
+from nesytamp.execution.records import VisionCapture
 from nesytamp.perception.store import SensorStore, StoreError
 from tests.perception import synth
 

@@ -7,15 +7,8 @@ import math
 import numpy as np
 
 from nesytamp.execution.backend import TcpPose
-from nesytamp.execution.probes import (
-    TOUCH_SIDE,
-    TOUCH_TOP,
-    ForceProbe,
-    InsertRecord,
-    run_force_probe,
-    run_insert,
-    run_unscrew,
-)
+from nesytamp.execution.probes import run_force_probe, run_insert, run_unscrew
+from nesytamp.execution.records import TOUCH_SIDE, TOUCH_TOP, ForceProbe, InsertRecord
 from nesytamp.perception import datagen
 
 

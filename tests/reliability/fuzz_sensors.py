@@ -8,7 +8,7 @@ transposed), a wrong dtype (str, complex, object, bool, small ints, float16), a 
 
 Entry points and their documented errors:
 
-- the record types of ``nesytamp.execution.probes`` (a field replaced, through
+- the record types of ``nesytamp.execution.records`` (a field replaced, through
   ``dataclasses.replace``, which runs the record's own validation) → ``ValueError``; an accepted
   record holds finite arrays only;
 - the featurisers, through ``ModelSpec.featurise(arrays, meta)`` on the stored form of a record
@@ -296,7 +296,7 @@ RECORD_CASES = [_record_case(kind, op) for kind in KINDS for op in RECORD_OPS]
 
 
 def fuzz_records(n: int = FUZZ_CASES, seed: int = 0) -> FamilyResult:
-    result = FamilyResult("sensor arrays → records (execution.probes)")
+    result = FamilyResult("sensor arrays → records (execution.records)")
     templates = _templates(seed)
 
     def check(case: tuple) -> None:

@@ -33,7 +33,7 @@ class TaskLogs:
 
     ``records``: the last sensor record each primitive left, by its PDDL name (``Mate_force`` →
     ``ForceProbe``, ``Insert`` → ``InsertRecord``, ``Disassemble`` → ``UnscrewRecord``; see
-    ``execution.probes``); a force predicate reads its primitive's
+    ``execution.records``); a force predicate reads its primitive's
     (``perception.specs.ModelSpec.log_key``). ``mates``: how many Mates (vision or force) the
     task has run. ``probe_failed_at``: the centres (x, y, z, θ; world frame, m, rad) from which
     a Mate_force probe of the task failed. ``explored``: the estimate the last exploratory

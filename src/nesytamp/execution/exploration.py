@@ -47,7 +47,8 @@ import numpy as np
 from nesytamp.domain.model import Domain
 from nesytamp.execution.backend import MotionResult
 from nesytamp.execution.context import Perception, PerceptionWrapper, TaskContext
-from nesytamp.execution.probes import ForceProbe, ProbeMotionError, run_force_probe
+from nesytamp.execution.probes import ProbeMotionError, run_force_probe
+from nesytamp.execution.records import ForceProbe
 from nesytamp.values import Modality, PoseEstimate, PredicateValue
 
 MAX_RADIUS_M = 0.005  # the force model was pretrained on probes centred up to 5 mm off the head

@@ -44,13 +44,8 @@ from nesytamp.execution.exploration import (
     failed_alignments,
 )
 from nesytamp.execution.primitive import OutcomeStatus, Primitive, PrimitiveOutcome
-from nesytamp.execution.probes import (
-    ProbeMotionError,
-    UnscrewRecord,
-    run_force_probe,
-    run_insert,
-    run_unscrew,
-)
+from nesytamp.execution.probes import ProbeMotionError, run_force_probe, run_insert, run_unscrew
+from nesytamp.execution.records import UnscrewRecord
 from nesytamp.values import Modality, PoseEstimate
 
 

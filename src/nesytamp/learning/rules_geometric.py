@@ -77,7 +77,7 @@ from typing import Any, Protocol
 import numpy as np
 
 from nesytamp.domain import Domain
-from nesytamp.execution.probes import ForceProbe
+from nesytamp.execution.records import ForceProbe
 from nesytamp.learning.backward import (
     Corrections,
     RuleDecision,

@@ -48,14 +48,8 @@ import numpy as np
 from nesytamp.errors import NesytampError
 from nesytamp.execution.backend import MotionStatus, TcpPose
 from nesytamp.execution.primitives import PrimitiveConfig
-from nesytamp.execution.probes import (
-    ProbeMotionError,
-    UnscrewRecord,
-    VisionCapture,
-    run_force_probe,
-    run_insert,
-    run_unscrew,
-)
+from nesytamp.execution.probes import ProbeMotionError, run_force_probe, run_insert, run_unscrew
+from nesytamp.execution.records import UnscrewRecord, VisionCapture
 from nesytamp.sim.disturbances import apply_disturbance, random_unit
 from nesytamp.sim.geometry import socket_for
 from nesytamp.sim.twin import Twin

@@ -29,7 +29,7 @@ import torch
 import torch.nn.functional as F
 
 from nesytamp.errors import NesytampError
-from nesytamp.execution.probes import PUSH_DIRECTIONS, sensor_to_world
+from nesytamp.execution.records import PUSH_DIRECTIONS, sensor_to_world
 
 
 class FeatureError(NesytampError, ValueError):

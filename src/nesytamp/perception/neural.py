@@ -14,7 +14,7 @@ from typing import TYPE_CHECKING, Any
 
 from nesytamp.errors import NesytampError
 from nesytamp.execution.backend import RGBDFrame
-from nesytamp.execution.probes import ForceProbe, VisionCapture
+from nesytamp.execution.records import ForceProbe, VisionCapture
 from nesytamp.perception.registry import ModelRegistry
 from nesytamp.perception.specs import TaskType, check_domain
 from nesytamp.perception.store import SensorStore

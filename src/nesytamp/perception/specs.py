@@ -21,7 +21,7 @@ import torch
 from torch import nn
 
 from nesytamp.errors import NesytampError, UnknownNameError
-from nesytamp.execution.probes import ForceProbe, InsertRecord, UnscrewRecord, VisionCapture
+from nesytamp.execution.records import ForceProbe, InsertRecord, UnscrewRecord, VisionCapture
 from nesytamp.perception import features as fx
 from nesytamp.perception.models import GeometryClassifierNet, RGBDNet, VectorMLP
 from nesytamp.values import Modality

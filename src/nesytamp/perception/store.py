@@ -147,7 +147,7 @@ class SensorStore:
 
     def put_record(self, record: Any, **extra_meta: Any) -> str:
         """Store a sensor record (anything with ``KIND`` and ``to_arrays()``, see
-        ``nesytamp.execution.probes``), adding ``extra_meta`` (e.g. ``task_id``) to its meta."""
+        ``nesytamp.execution.records``), adding ``extra_meta`` (e.g. ``task_id``) to its meta."""
         arrays, meta = record.to_arrays()
         clash = sorted(set(meta) & set(extra_meta))
         if clash:
