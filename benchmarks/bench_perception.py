@@ -30,7 +30,7 @@ def _load() -> float:
 
 def _records():
     """One record of each kind from the twin, with its stored (arrays, meta)."""
-    from nesytamp.perception import datagen
+    from nesytamp.pretraining import datagen
     from nesytamp.sim.disturbances import preset
     from nesytamp.sim.twin import Twin
 
@@ -126,7 +126,7 @@ def _finetune(records) -> list[str]:
 def _pretrain() -> str:
     from dataclasses import replace
 
-    from nesytamp.perception.pretrain import PretrainConfig, pretrain
+    from nesytamp.pretraining.pretrain import PretrainConfig, pretrain
 
     scale = float(os.environ.get("NESYTAMP_BENCH_PRETRAIN_SCALE", "1.0"))
     cfg = replace(PretrainConfig().scaled(scale), workers=min(2, os.cpu_count() or 1))

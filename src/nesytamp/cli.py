@@ -14,8 +14,8 @@ import typer
 from nesytamp.allocator import fix_mmap_threshold
 from nesytamp.domain import DomainError, load_domain
 from nesytamp.domain.literals import parse_literals
-from nesytamp.perception.cli import eval_command, pretrain_command
 from nesytamp.planning.planner import ENGINES, make_planner
+from nesytamp.pretraining.cli import eval_command, pretrain_command
 from nesytamp.sim.cli import app as sim_app
 
 app = typer.Typer(no_args_is_help=True, add_completion=False, rich_markup_mode="markdown")

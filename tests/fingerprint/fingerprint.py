@@ -40,8 +40,8 @@ THRESHOLD = 4  # samples per buffer that start an update: promoted updates in bo
 def install_pretrained(out: Path) -> Path:
     """The shipped models with their pretraining data regenerated beside them (the improved
     mode's replay and anchor read it)."""
-    from nesytamp.perception.pretrain import PretrainConfig, regenerate_data
     from nesytamp.perception.shipped import install_shipped, shipped_seed
+    from nesytamp.pretraining.pretrain import PretrainConfig, regenerate_data
 
     install_shipped(out)
     regenerate_data(out, PretrainConfig(), shipped_seed())

@@ -22,8 +22,8 @@ from nesytamp.learning.rules_geometric import (
     decide_target_aim,
     judge,
 )
-from nesytamp.perception.datagen import ABOVE_MAX_M, ABOVE_MIN_M, ABOVE_RADIUS_M
 from nesytamp.perception.store import SensorStore
+from nesytamp.pretraining.datagen import ABOVE_MAX_M, ABOVE_MIN_M, ABOVE_RADIUS_M
 from nesytamp.trace import TaskStatus
 
 from . import geo_cases

@@ -18,8 +18,8 @@ from nesytamp.execution.backend import TcpPose
 from nesytamp.execution.probes import run_force_probe, run_insert
 from nesytamp.execution.records import VisionCapture
 from nesytamp.learning.rules_geometric import GeometryConfig, judge, verified_axis
-from nesytamp.perception.datagen import ABOVE_MAX_M, ABOVE_MIN_M, ABOVE_RADIUS_M, place_tool
 from nesytamp.perception.store import SensorStore
+from nesytamp.pretraining.datagen import ABOVE_MAX_M, ABOVE_MIN_M, ABOVE_RADIUS_M, place_tool
 from nesytamp.trace import TaskStatus
 from nesytamp.values import Modality, PoseEstimate
 
@@ -50,8 +50,8 @@ def _engage(twin, task_index, rng):
 
 @pytest.mark.parametrize("wear_mm", [0.0, 1.5])
 def test_geometric_truth_agrees_with_the_oracle(tmp_path: Path, wear_mm: float) -> None:
+    from nesytamp.cad import socket_for
     from nesytamp.sim.disturbances import DisturbanceConfig
-    from nesytamp.sim.geometry import socket_for
     from nesytamp.sim.twin import Twin
 
     dist = DisturbanceConfig(tool_wear_mm_per_task=wear_mm / 100, tool_wear_max_mm=wear_mm)

@@ -10,17 +10,17 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from nesytamp.perception.evaluate import (
+from nesytamp.perception.registry import ModelRegistry
+from nesytamp.perception.specs import MODEL_SPECS
+from nesytamp.perception.store import SensorStore
+from nesytamp.pretraining.evaluate import (
     SCENARIOS,
     EvalConfig,
     evaluate_perception,
     markdown_report,
     wilson_interval,
 )
-from nesytamp.perception.pretrain import model_rows, pretrain
-from nesytamp.perception.registry import ModelRegistry
-from nesytamp.perception.specs import MODEL_SPECS
-from nesytamp.perception.store import SensorStore
+from nesytamp.pretraining.pretrain import model_rows, pretrain
 from tests.perception.test_pretrain import TINY
 
 TINY_EVAL = EvalConfig(n_vision=12, n_probe=2, n_insert=3, n_unscrew=1, workers=1)

@@ -19,13 +19,13 @@ from tests.perception import synth
 
 
 def test_thresholds_are_the_label_definitions():
-    from nesytamp.perception import datagen
-    from nesytamp.sim.geometry import socket_for
+    from nesytamp import regions
+    from nesytamp.cad import socket_for
     from nesytamp.sim.pack import PackLayout
 
     tol = socket_for(PackLayout().screw).capture_tolerance
     assert tol * 1e3 == pytest.approx(specs.TARGET_AIM_TOLERANCE_MM)
-    above_m = (datagen.ABOVE_RADIUS_M, datagen.ABOVE_MIN_M, datagen.ABOVE_MAX_M)
+    above_m = (regions.ABOVE_RADIUS_M, regions.ABOVE_MIN_M, regions.ABOVE_MAX_M)
     above_mm = (specs.ABOVE_RADIUS_MM, specs.ABOVE_MIN_MM, specs.ABOVE_MAX_MM)
     np.testing.assert_allclose(np.array(above_m) * 1e3, above_mm)
     assert [tol * 1e3] == pytest.approx(MODEL_SPECS["target_aim"].architecture["tau"])

@@ -9,11 +9,11 @@ import torch
 
 from nesytamp.execution.backend import TcpPose
 from nesytamp.execution.context import TaskContext
-from nesytamp.perception import datagen
 from nesytamp.perception.neural import NeuralPerception
 from nesytamp.perception.registry import Candidate, ModelRegistry
 from nesytamp.perception.specs import MODEL_SPECS
 from nesytamp.perception.store import SensorStore
+from nesytamp.pretraining import datagen
 from nesytamp.values import Modality
 
 

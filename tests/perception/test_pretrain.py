@@ -10,10 +10,10 @@ from dataclasses import replace
 import pytest
 import torch
 
-from nesytamp.perception.pretrain import PretrainConfig, PretrainError, pretrain
 from nesytamp.perception.registry import ModelRegistry
 from nesytamp.perception.specs import MODEL_SPECS
 from nesytamp.perception.training import TrainConfig
+from nesytamp.pretraining.pretrain import PretrainConfig, PretrainError, pretrain
 
 TINY = PretrainConfig(
     n_vision=16,

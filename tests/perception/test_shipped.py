@@ -13,7 +13,6 @@ import pytest
 import torch
 
 from nesytamp.perception.checkpoint import CheckpointError
-from nesytamp.perception.pretrain import PretrainConfig, PretrainError, pretrain, regenerate_data
 from nesytamp.perception.registry import ModelRegistry
 from nesytamp.perception.shipped import (
     INSTALLED_MANIFEST,
@@ -26,6 +25,7 @@ from nesytamp.perception.shipped import (
     verify_shipped,
 )
 from nesytamp.perception.specs import MODEL_SPECS
+from nesytamp.pretraining.pretrain import PretrainConfig, PretrainError, pretrain, regenerate_data
 from tests.perception.test_pretrain import TINY
 
 

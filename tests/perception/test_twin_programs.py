@@ -9,7 +9,7 @@ import numpy as np
 from nesytamp.execution.backend import TcpPose
 from nesytamp.execution.probes import run_force_probe, run_insert, run_unscrew
 from nesytamp.execution.records import TOUCH_SIDE, TOUCH_TOP, ForceProbe, InsertRecord
-from nesytamp.perception import datagen
+from nesytamp.pretraining import datagen
 
 
 def test_force_probe_brackets_the_head(twin):

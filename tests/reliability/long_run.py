@@ -121,8 +121,8 @@ def _pretrained(pretrained: Path | None, tmp: Path, note: list[str]) -> Path:
     if pretrained is not None:
         note.append(f"pretrained models from {pretrained}")
         return pretrained
-    from nesytamp.perception.pretrain import PretrainConfig, regenerate_data
     from nesytamp.perception.shipped import install_shipped
+    from nesytamp.pretraining.pretrain import PretrainConfig, regenerate_data
 
     out = tmp / "pretrain"
     install_shipped(out)

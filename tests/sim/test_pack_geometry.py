@@ -8,15 +8,8 @@ import mujoco
 import numpy as np
 import pytest
 
-from nesytamp.sim.geometry import (
-    M6,
-    M8,
-    ScrewSpec,
-    add_hex_head,
-    add_socket,
-    socket_for,
-    wrap_hex_angle,
-)
+from nesytamp.cad import M6, M8, ScrewSpec, socket_for, wrap_hex_angle
+from nesytamp.sim.geometry import add_hex_head, add_socket
 
 
 def _hexagon(apothem: float, angle: float) -> np.ndarray:

@@ -8,7 +8,7 @@ import mujoco
 import numpy as np
 import pytest
 
-from nesytamp.sim.geometry import M8
+from nesytamp.cad import M8
 from nesytamp.sim.oracles import PackOracle
 from nesytamp.sim.pack import PackLayout, build_pack, screw_placement
 from nesytamp.sim.testing import SocketRig

@@ -9,7 +9,7 @@ import mujoco
 import numpy as np
 import pytest
 
-from nesytamp.sim.geometry import M8
+from nesytamp.cad import M8
 from nesytamp.sim.mechanics import BREAKAWAY_ANGLE, ScrewPhase
 from nesytamp.sim.pack import PackLayout
 from nesytamp.sim.testing import RigConfig, SocketRig, spindle_angle_for

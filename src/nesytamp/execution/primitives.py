@@ -67,7 +67,7 @@ class PrimitiveConfig:
     hover_m: float = 0.03
     travel_speed_m_s: float = 0.15
     approach_speed_m_s: float = 0.05
-    # 7 turns, as the disassembled classifier was pretrained on (nesytamp.perception.datagen):
+    # 7 turns, as the disassembled classifier was pretrained on (nesytamp.pretraining.datagen):
     # 6 free an M6's thread, the seventh is margin. At 6.25 the record sits on the boundary
     # between the pretraining's 6.0-turn (not yet free) and 6.5-turn (free) prefixes.
     unscrew_turns: float = 7.0

@@ -35,13 +35,13 @@ def ensure_pretrained(path: Path, seed: int, console: Console, needs_data: bool 
     regenerated beside them with that seed. Every run uses them whatever its own ``seed``: a
     run's seed draws the task noise, never the models it starts from. Only a package without
     shipped models pretrains, with ``seed``."""
-    from nesytamp.perception.pretrain import PretrainConfig, pretrain, regenerate_data
     from nesytamp.perception.shipped import (
         SHIPPED_DIR,
         install_shipped,
         shipped_available,
         shipped_seed,
     )
+    from nesytamp.pretraining.pretrain import PretrainConfig, pretrain, regenerate_data
 
     has_models = (path / "models").is_dir()
     has_data = (path / "data" / "labels.jsonl").is_file()

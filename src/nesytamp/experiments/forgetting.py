@@ -32,11 +32,11 @@ from typing import Any
 
 from nesytamp.errors import NesytampError
 from nesytamp.experiments.closed_loop import ClosedLoopRun, RunConfig
-from nesytamp.perception.evaluate import score_model
-from nesytamp.perception.pretrain import model_rows
 from nesytamp.perception.registry import ModelRegistry
 from nesytamp.perception.specs import MODEL_SPECS, TaskType
 from nesytamp.perception.store import SensorStore
+from nesytamp.pretraining.evaluate import score_model
+from nesytamp.pretraining.pretrain import model_rows
 
 FIRST_TASK = 100_000
 """Index of the first return-to-nominal task: far past any run's own tasks, so the twin's

@@ -7,11 +7,9 @@ for each value's ``input_ref`` into a ``TruthLog``. Nothing in the loop reads th
 backward flow and the updater never see it; only the grading of label precision after the fact
 does (``nesytamp.learning.grading.precision``). The oracle is held by this hook alone.
 
-Truth definitions are those of the pretraining labels (``nesytamp.perception.datagen``):
-``above_screw`` = socket tip within ``ABOVE_RADIUS_M`` of the screw axis and
-``ABOVE_MIN_M``..``ABOVE_MAX_M`` above the head top; ``target_aim`` = lateral offset within the
-socket's capture tolerance; ``socketed`` = ``PackOracle.is_engaged``; ``disassembled`` =
-``PackOracle.is_removed``; poses = the true screw pose.
+Truth definitions are those of the pretraining labels: ``above_screw`` and ``target_aim`` by
+``nesytamp.regions`` of the true socket tip; ``socketed`` = ``PackOracle.is_engaged``;
+``disassembled`` = ``PackOracle.is_removed``; poses = the true screw pose.
 """
 
 from __future__ import annotations
@@ -20,9 +18,9 @@ import math
 from collections.abc import Mapping
 from typing import Any
 
+from nesytamp import regions
+from nesytamp.cad import socket_for
 from nesytamp.learning.grading import TruthLog
-from nesytamp.perception.datagen import ABOVE_MAX_M, ABOVE_MIN_M, ABOVE_RADIUS_M
-from nesytamp.sim.geometry import socket_for
 from nesytamp.sim.oracles import PackOracle
 from nesytamp.trace import StepRecord, Trace
 from nesytamp.values import PredicateValue
@@ -37,10 +35,9 @@ def predicate_truth(oracle: PackOracle, screw_id: str, name: str, capture_tol: f
     dx, dy, _ = oracle.socket_offset(screw_id)
     offset = math.hypot(dx, dy)
     if name == "target_aim":
-        return offset <= capture_tol
+        return regions.target_aim(offset, capture_tol)
     if name == "above_screw":
-        height = -oracle.insertion(screw_id)
-        return offset <= ABOVE_RADIUS_M and ABOVE_MIN_M <= height <= ABOVE_MAX_M
+        return regions.above_screw(offset, -oracle.insertion(screw_id))
     raise KeyError(f"no truth definition for predicate {name!r}")
 
 

@@ -43,6 +43,7 @@ from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
+from nesytamp.cad import socket_for
 from nesytamp.errors import UnknownNameError
 from nesytamp.execution.primitives import PrimitiveConfig
 from nesytamp.learning.anchor import NominalAnchor, make_anchor
@@ -170,10 +171,8 @@ def learning_mode(name: str) -> LearningMode:
 
 def capture_tolerance(layout: Any) -> float:
     """The socket's capture tolerance (m) for the pack's screws, from the tool's CAD data
-    (``sim.geometry.socket_for`` of the layout's screw spec): what the robot knows about its
+    (``cad.socket_for`` of the layout's screw spec): what the robot knows about its
     own socket, not a measurement of the pack."""
-    from nesytamp.sim.geometry import socket_for
-
     return float(socket_for(layout.screw).capture_tolerance)
 
 

@@ -70,7 +70,7 @@ def pretrain_slice(
     stream: str = "",
 ) -> dict[str, list[Sample]]:
     """``per_model`` samples of each model drawn (seeded, without replacement) from the
-    ``split`` rows of a pretraining run's ``data/labels.jsonl`` (``perception.pretrain``),
+    ``split`` rows of a pretraining run's ``data/labels.jsonl`` (``pretraining.pretrain``),
     leaving out the inputs in ``exclude``; fewer if the run has fewer. Inputs are refs into
     that run's ``data/sensors.sqlite``. ``rule`` is the samples' ``source_rule``; ``stream``
     salts the draw (the nominal anchor draws its own slice, ``learning.anchor``)."""

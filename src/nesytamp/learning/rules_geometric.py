@@ -5,7 +5,7 @@ When a task succeeds, the force-verified pose is known: the Insert aligned to
 ``Trace.final_pose`` engaged (``socketed`` confirmed by force). Every vision capture records
 the TCP (socket tip) pose it was taken from (``VisionCapture`` meta ``tcp`` in the sensor store).
 The truth of the vision predicates at that capture then follows from geometry, with the very
-definitions the pretraining labels use (``nesytamp.perception.datagen``, constants imported):
+definitions the pretraining labels use (``nesytamp.regions``, constants imported):
 
 - ``target_aim`` holds iff the socket tip's lateral offset from the screw axis is within the
   socket's capture tolerance (``capture_tolerance_m``: the robot knows its socket from CAD; the
@@ -101,7 +101,7 @@ from nesytamp.learning.disagreement import (
     verified_state_start,
 )
 from nesytamp.learning.samples import Sample, pose_model
-from nesytamp.perception.datagen import ABOVE_MAX_M, ABOVE_MIN_M, ABOVE_RADIUS_M
+from nesytamp.regions import ABOVE_MAX_M, ABOVE_MIN_M, ABOVE_RADIUS_M
 from nesytamp.trace import StepKind, StepRecord, Trace
 from nesytamp.values import Modality, PoseEstimate, PredicateValue
 

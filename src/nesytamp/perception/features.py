@@ -171,7 +171,7 @@ def vision_pose_decode(out: np.ndarray, meta: Mapping[str, Any]) -> tuple[float,
 
 def tip_geometry_target(truth: Mapping[str, Any], meta: Mapping[str, Any]) -> np.ndarray:
     """The geometry the vision classifiers regress on the way to their class (pretraining
-    only: it comes from the twin's oracle truth of a frame, ``perception.datagen``'s
+    only: it comes from the twin's oracle truth of a frame, ``pretraining.datagen``'s
     ``_tip_truth``): ``[u, v, h]``, the socket tip relative to the screw axis in the TCP's
     yaw-rotated frame (u, v = R(-yaw_tcp) (tip - axis), mm) and the tip's height above the head
     top (mm). The camera is fixed to the tool, so this is what a frame shows the same way at

@@ -20,6 +20,7 @@ import numpy as np
 import torch
 from torch import nn
 
+from nesytamp import regions
 from nesytamp.errors import NesytampError, UnknownNameError
 from nesytamp.execution.records import ForceProbe, InsertRecord, UnscrewRecord, VisionCapture
 from nesytamp.perception import features as fx
@@ -59,14 +60,13 @@ Target = Callable[[tuple[float, ...], Mapping[str, Any]], np.ndarray]
 Decode = Callable[[np.ndarray, Mapping[str, Any]], tuple[float, ...]]
 Geometry = Callable[[Mapping[str, Any], Mapping[str, Any]], np.ndarray]
 
-# The label definitions of the vision classifiers (perception.datagen, experiments.grading),
-# as the initial thresholds of their geometry rule (mm; learnt from there). Written out here
-# so that importing the specs does not import the simulator; a test checks them against
-# datagen's constants and the default pack's socket.
-TARGET_AIM_TOLERANCE_MM = 1.0  # the M6 socket's capture tolerance
-ABOVE_RADIUS_MM = 5.0
-ABOVE_MIN_MM = 8.0
-ABOVE_MAX_MM = 60.0
+# The label definitions of the vision classifiers (``nesytamp.regions``), as the initial
+# thresholds of their geometry rule (mm; learnt from there). The capture tolerance is the
+# default pack's M6 socket's (a test checks it against ``cad.socket_for``).
+TARGET_AIM_TOLERANCE_MM = 1.0
+ABOVE_RADIUS_MM = regions.ABOVE_RADIUS_M * 1e3
+ABOVE_MIN_MM = regions.ABOVE_MIN_M * 1e3
+ABOVE_MAX_MM = regions.ABOVE_MAX_M * 1e3
 
 
 @dataclass(frozen=True)

@@ -2,8 +2,11 @@
 
 import os
 
-# Offscreen rendering needs the GL platform chosen before mujoco is first imported: EGL works
-# headless (Mesa in software here). An explicit MUJOCO_GL in the environment wins.
+# Offscreen rendering needs the GL platform chosen before mujoco is first imported (MuJoCo reads
+# MUJOCO_GL once, at its import): EGL works headless (Mesa in software here). This package is
+# where the twin is built and every module of it imports mujoco, so its import is the one place
+# that can choose in time; the parts meant for a real cell never import it. An explicit
+# MUJOCO_GL in the environment wins.
 os.environ.setdefault("MUJOCO_GL", "egl")
 os.environ.setdefault("PYOPENGL_PLATFORM", os.environ["MUJOCO_GL"])
 

@@ -18,7 +18,7 @@ import math
 import mujoco
 import numpy as np
 
-from nesytamp.sim.geometry import socket_for, wrap_hex_angle
+from nesytamp.cad import socket_for, wrap_hex_angle
 from nesytamp.sim.mechanics import RELEASE_TOLERANCE
 from nesytamp.sim.pack import PackLayout
 

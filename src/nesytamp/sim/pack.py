@@ -28,7 +28,8 @@ from dataclasses import dataclass, field
 import mujoco
 import numpy as np
 
-from nesytamp.sim.geometry import M6, ScrewSpec, add_hex_head
+from nesytamp.cad import M6, ScrewSpec
+from nesytamp.sim.geometry import add_hex_head
 
 # --- joint parameters of the screw -----------------------------------------------------------
 # The screw itself weighs grams; armature gives its joints the effective inertia of a screw

@@ -42,7 +42,7 @@ from dataclasses import dataclass, field
 import mujoco
 import numpy as np
 
-from nesytamp.sim.geometry import socket_for
+from nesytamp.cad import socket_for
 from nesytamp.sim.mechanics import PackMechanics
 from nesytamp.sim.pack import PackLayout, build_pack
 from nesytamp.sim.tool import CameraSpec, SpindleSpec, add_tool

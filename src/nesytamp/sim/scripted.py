@@ -29,6 +29,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 
+from nesytamp.cad import ScrewSpec
 from nesytamp.execution.backend import (
     MotionResult,
     MotionStatus,
@@ -36,7 +37,6 @@ from nesytamp.execution.backend import (
     SpindleResult,
     TcpPose,
 )
-from nesytamp.sim.geometry import ScrewSpec
 
 
 @dataclass(frozen=True)

@@ -19,7 +19,8 @@ from dataclasses import dataclass
 import mujoco
 import numpy as np
 
-from nesytamp.sim.geometry import add_socket, socket_for
+from nesytamp.cad import socket_for
+from nesytamp.sim.geometry import add_socket
 from nesytamp.sim.mechanics import PackMechanics
 from nesytamp.sim.oracles import PackOracle
 from nesytamp.sim.pack import PackLayout, build_pack

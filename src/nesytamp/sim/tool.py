@@ -29,7 +29,8 @@ from dataclasses import dataclass
 import mujoco
 import numpy as np
 
-from nesytamp.sim.geometry import SocketSpec, add_socket
+from nesytamp.cad import SocketSpec
+from nesytamp.sim.geometry import add_socket
 from nesytamp.sim.ur10e import ARM_CONAFFINITY, ARM_CONTYPE
 
 FT_LENGTH = 0.035

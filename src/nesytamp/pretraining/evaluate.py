@@ -1,7 +1,7 @@
 """``nesytamp eval-perception``: accuracy of the served models on fresh oracle-labelled data,
 under nominal sensing and under each disturbance of the twin.
 
-Each scenario generates its own data with ``perception.datagen`` (a separate seed stream from
+Each scenario generates its own data with ``pretraining.datagen`` (a separate seed stream from
 pretraining, so nothing here was trained on) under a twin disturbance preset, from task indices
 at which the disturbance is in force:
 
@@ -33,10 +33,10 @@ from typing import Any
 import numpy as np
 
 from nesytamp.execution.probes import InsertConfig
-from nesytamp.perception.pretrain import PretrainConfig, generate_data, model_rows
 from nesytamp.perception.registry import LoadedModel, ModelRegistry
 from nesytamp.perception.specs import MODEL_SPECS, TaskType
 from nesytamp.perception.store import SensorStore
+from nesytamp.pretraining.pretrain import PretrainConfig, generate_data, model_rows
 
 INSERT_LEAD_RAD = InsertConfig().lead_rad
 
@@ -207,7 +207,7 @@ held out; regressing the 1-mm boundary's geometry first reaches ~98-99 %. Fine-t
 relabelled predicates has no geometry and trains the same network by cross-entropy.
 
 The classifiers also train on 1,500 frames taken with the camera off its mounting (up to
-3 mm / 1.5°, `vision_mount` in `perception.datagen`): whether the socket, which is in view, is
+3 mm / 1.5°, `vision_mount` in `pretraining.datagen`): whether the socket, which is in view, is
 over the screw does not depend on where the camera sits. The invariance they learn holds on
 average, not at target_aim's 1 mm boundary: one fixed knock of 0.5 mm / 0.25° (scenario
 `all`'s direction) fails about 40 % of the tasks after it with frozen models, most of them
@@ -220,8 +220,8 @@ Inputs are stored (SQLite WAL, `.npy` blobs, content-addressed refs: `perception
 any model reads them, so learning can relabel exactly what was seen; checkpoints are safetensors
 and a JSON card in an immutable version directory, swapped in atomically by the registry
 (`perception.checkpoint`, `perception.registry`). `nesytamp pretrain` generates oracle-labelled
-data on the twin under nominal sensing and trains all six (`perception.pretrain`: on-disk
-format in its docstring; label meanings in `perception.datagen`)."""
+data on the twin under nominal sensing and trains all six (`pretraining.pretrain`: on-disk
+format in its docstring; label meanings in `pretraining.datagen`)."""
 
 
 def wilson_interval(accuracy: float, n: int, z: float = 1.96) -> tuple[float, float]:
@@ -254,7 +254,7 @@ def markdown_report(results: Mapping[str, Any], figure: str | None, seed: int) -
         "",
         "Written by `nesytamp eval-perception` (seed "
         f"{seed}): the served models on fresh oracle-labelled twin data per scenario "
-        "(see `nesytamp.perception.evaluate` for how each scenario is generated). Versions: "
+        "(see `nesytamp.pretraining.evaluate` for how each scenario is generated). Versions: "
         + ", ".join(f"{n} {v['version']}" for n, v in sorted(versions.items()))
         + ".",
         "",

@@ -7,7 +7,7 @@ its drawing by a few mm, a fresh hex angle per screw per task). The disturbances
 continual-learning loop later adapts to. One exception: the ``vision_mount`` frames
 (``n_vision_mount``) are taken with the camera off its nominal mounting by up to 3 mm / 1.5°, and
 train only the two vision classifiers, which judge a relation the frame shows whatever the
-mounting (``perception.datagen``); the pose estimator sees the nominal mounting only.
+mounting (``pretraining.datagen``); the pose estimator sees the nominal mounting only.
 
 On-disk format of a pretraining run, under ``out`` (default ``runs/pretrain``)::
 
@@ -20,7 +20,7 @@ On-disk format of a pretraining run, under ``out`` (default ``runs/pretrain``)::
                           (job ids name the generator: vision, vision_mount, probe,
                           insert, unscrew)
                           labels follow learning.Sample: a world pose [x, y, z, θ] for a pose
-                          model, [0.0] / [1.0] for a classifier (meanings: perception.datagen)
+                          model, [0.0] / [1.0] for a classifier (meanings: pretraining.datagen)
     data/manifest.json    seed, configuration, counts, timings, code version
     models/               ModelRegistry (perception.registry): <model>/vNNNN + CURRENT.json
     report.json           per model: training metrics and held-out test metrics
@@ -48,6 +48,7 @@ from typing import Any
 import numpy as np
 import torch
 
+from nesytamp import regions
 from nesytamp.atomic import write_text_atomic
 from nesytamp.errors import NesytampError
 from nesytamp.perception.checkpoint import code_version, jsonable
@@ -220,7 +221,7 @@ def _worker_init() -> None:
 
 def run_data_job(job: DataJob, store_path: str) -> list[dict[str, Any]]:
     """Generate one job's records into the store; returns their label rows (no I/O else)."""
-    from nesytamp.perception.datagen import GENERATORS
+    from nesytamp.pretraining.datagen import GENERATORS
     from nesytamp.sim.disturbances import preset
     from nesytamp.sim.pack import PackLayout
     from nesytamp.sim.twin import Twin
@@ -280,11 +281,9 @@ def _dataset(
 
 def model_rows(name: str, rows: Sequence[Mapping[str, Any]], split: str) -> list[Mapping[str, Any]]:
     """The rows of ``split`` that train/test ``name`` (vision_pose: approach-height frames)."""
-    from nesytamp.perception.datagen import APPROACH_MAX_M, APPROACH_MIN_M
-
     out = [r for r in rows if r["split"] == split and name in r["labels"]]
     if name == "vision_pose":
-        out = [r for r in out if APPROACH_MIN_M <= r["truth"]["tip_height_m"] <= APPROACH_MAX_M]
+        out = [r for r in out if regions.at_approach_height(r["truth"]["tip_height_m"])]
     return out
 
 

@@ -35,7 +35,7 @@ def pretrain_command(
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TimeElapsedColumn
     from rich.table import Table
 
-    from nesytamp.perception.pretrain import PretrainConfig, PretrainError, pretrain
+    from nesytamp.pretraining.pretrain import PretrainConfig, PretrainError, pretrain
 
     if scale <= 0:
         raise typer.BadParameter("--scale must be > 0")
@@ -96,14 +96,14 @@ def eval_command(
     os.environ.setdefault("MUJOCO_GL", "egl")
     from rich.console import Console
 
-    from nesytamp.perception.evaluate import (
+    from nesytamp.perception.registry import ModelRegistry, NoModelError
+    from nesytamp.pretraining.evaluate import (
         EvalConfig,
         evaluate_perception,
         markdown_report,
         plot,
         write_results,
     )
-    from nesytamp.perception.registry import ModelRegistry, NoModelError
 
     if scale <= 0:
         raise typer.BadParameter("--scale must be > 0")

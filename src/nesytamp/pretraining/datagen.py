@@ -9,14 +9,11 @@ the pose models, 0.0 / 1.0 for the classifiers.
 What the labels mean (ground truth, read from the simulation after the sensing):
 
 - ``vision_pose``, ``force_pose``: the true screw pose (head top centre, hex angle); the vision
-  pose model is trained and judged on frames from approach height (socket tip
-  ``APPROACH_MIN_M``..``APPROACH_MAX_M`` = 10-50 mm above the head top), where Mate_vision
-  looks from: closer, the head leaves the view; farther, a pixel spans too much;
-- ``above_screw``: the socket tip is within ``ABOVE_RADIUS_M`` (5 mm, inside the head's outline)
-  of the screw axis and ``ABOVE_MIN_M``..``ABOVE_MAX_M`` (8-60 mm) above the head top: hovering
-  over the head at approach height, not in contact;
-- ``target_aim``: the socket tip's lateral offset from the screw axis is within the socket's
-  capture tolerance (1.0 mm for M6), so lowering would engage (Insert spins for the angle);
+  pose model is trained and judged on frames from approach height
+  (``regions.at_approach_height``: the socket tip 10-50 mm above the head top);
+- ``above_screw``, ``target_aim``: ``nesytamp.regions`` of the true socket tip (hovering over
+  the head at approach height, not in contact; within the socket's capture tolerance, so
+  lowering would engage: Insert spins for the angle);
 - ``socketed``: ``PackOracle.is_engaged`` after the Insert program and its push test;
 - ``disassembled``: ``PackOracle.is_removed`` at the end of the unscrew record.
 
@@ -45,20 +42,16 @@ from typing import Any
 import mujoco
 import numpy as np
 
+from nesytamp import regions
+from nesytamp.cad import socket_for
 from nesytamp.errors import NesytampError
 from nesytamp.execution.backend import MotionStatus, TcpPose
 from nesytamp.execution.primitives import PrimitiveConfig
 from nesytamp.execution.probes import ProbeMotionError, run_force_probe, run_insert, run_unscrew
 from nesytamp.execution.records import UnscrewRecord, VisionCapture
 from nesytamp.sim.disturbances import apply_disturbance, random_unit
-from nesytamp.sim.geometry import socket_for
 from nesytamp.sim.twin import Twin
 
-APPROACH_MIN_M = 0.010
-APPROACH_MAX_M = 0.050
-ABOVE_RADIUS_M = 0.005
-ABOVE_MIN_M = 0.008
-ABOVE_MAX_M = 0.060
 # The camera-mounting offsets of vision_mount frames: up to 3 mm and 1.5° (uniform magnitudes,
 # directions uniform on the sphere).
 MOUNT_SHIFT_MAX_M = 0.003
@@ -183,13 +176,10 @@ def vision_sample(
     capture = VisionCapture(frame, twin.backend.tcp_pose())
     truth = _tip_truth(twin, sid)
     cap_tol = socket_for(twin.layout.screw).capture_tolerance
-    above = (
-        truth["tip_offset_m"] <= ABOVE_RADIUS_M
-        and ABOVE_MIN_M <= truth["tip_height_m"] <= ABOVE_MAX_M
-    )
+    above = regions.above_screw(truth["tip_offset_m"], truth["tip_height_m"])
     labels = {
         "above_screw": (float(above),),
-        "target_aim": (float(truth["tip_offset_m"] <= cap_tol),),
+        "target_aim": (float(regions.target_aim(truth["tip_offset_m"], cap_tol)),),
     }
     if not mounting:
         labels["vision_pose"] = tuple(sp)
