@@ -4,12 +4,15 @@ deliberate change of behaviour)."""
 
 from __future__ import annotations
 
+import json
+import subprocess
+import sys
 from pathlib import Path
 from typing import Any
 
 import pytest
 
-from tests.fingerprint.fingerprint import MODES, dumps, fingerprint, load_reference
+from tests.fingerprint.fingerprint import MODES, load_reference
 
 
 def _first_difference(a: Any, b: Any, path: str = "") -> str | None:
@@ -54,11 +57,14 @@ def test_the_reference_covers_what_it_must_guard():
 
 @pytest.mark.slow
 def test_the_run_matches_the_reference(tmp_path: Path):
-    got = fingerprint(tmp_path)
-    ref = load_reference()
-    # Through JSON, as the reference was written (tuples become lists).
-    import json
-
-    got = json.loads(dumps(got))
-    diff = _first_difference(got, ref)
+    out = tmp_path / "fingerprint.json"
+    root = Path(__file__).resolve().parents[2]
+    subprocess.run(
+        [sys.executable, "-m", "tests.fingerprint.regenerate", "--out", str(out)],
+        cwd=root,
+        check=True,
+        capture_output=True,
+        timeout=1800,
+    )
+    diff = _first_difference(json.loads(out.read_text()), load_reference())
     assert diff is None, f"behaviour changed at {diff}"

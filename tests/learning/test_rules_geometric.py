@@ -23,7 +23,7 @@ from nesytamp.learning.rules_geometric import (
     judge,
 )
 from nesytamp.perception.store import SensorStore
-from nesytamp.pretraining.datagen import ABOVE_MAX_M, ABOVE_MIN_M, ABOVE_RADIUS_M
+from nesytamp.regions import ABOVE_MAX_M, ABOVE_MIN_M, ABOVE_RADIUS_M
 from nesytamp.trace import TaskStatus
 
 from . import geo_cases

@@ -19,7 +19,8 @@ from nesytamp.execution.probes import run_force_probe, run_insert
 from nesytamp.execution.records import VisionCapture
 from nesytamp.learning.rules_geometric import GeometryConfig, judge, verified_axis
 from nesytamp.perception.store import SensorStore
-from nesytamp.pretraining.datagen import ABOVE_MAX_M, ABOVE_MIN_M, ABOVE_RADIUS_M, place_tool
+from nesytamp.pretraining.datagen import place_tool
+from nesytamp.regions import ABOVE_MAX_M, ABOVE_MIN_M, ABOVE_RADIUS_M
 from nesytamp.trace import TaskStatus
 from nesytamp.values import Modality, PoseEstimate
 

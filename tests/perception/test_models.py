@@ -38,7 +38,7 @@ def test_registry_holds_the_six_models():
 
 
 def test_unknown_model_is_an_error_listing_the_known_ones():
-    with pytest.raises(UnknownModelError, match=r"'nope'.*registered: \['above_screw'"):
+    with pytest.raises(UnknownModelError, match=r"'nope'; known: \['above_screw'"):
         get_spec("nope")
 
 

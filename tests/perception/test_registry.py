@@ -57,7 +57,9 @@ def test_unknown_parent_and_unknown_model_are_errors(tmp_path):
     reg = ModelRegistry(tmp_path)
     with pytest.raises(CheckpointError, match="parent 'v0007' is not a version"):
         reg.register(constant_candidate(0.0, parent="v0007"))
-    with pytest.raises(UnknownModelError, match="registered"):
+    with pytest.raises(
+        UnknownModelError, match=r"unknown perception model 'gripper_open'; known: "
+    ):
         reg.versions("gripper_open")
 
 

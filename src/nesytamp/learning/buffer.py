@@ -211,7 +211,7 @@ class SampleBuffer:
             raise InvalidSampleError(f"expected a Sample, got {type(s).__name__}")
         kind = self.models.get(s.model)
         if kind is None:
-            raise UnknownModelError("model of the sample buffer", s.model, sorted(self.models))
+            raise UnknownModelError("model", s.model, sorted(self.models), "in this sample buffer")
         # Sample validates its label at construction; check again since the row must be right
         # for the model's kind, and frozen dataclasses can be bypassed.
         problem = check_label(kind, tuple(s.label))
@@ -379,7 +379,7 @@ class SampleBuffer:
 
     def _check_model(self, model: str) -> None:
         if model not in self.models:
-            raise UnknownModelError("model of the sample buffer", model, sorted(self.models))
+            raise UnknownModelError("model", model, sorted(self.models), "in this sample buffer")
 
     def _select(self, model: str, where: str) -> list[StoredSample]:
         self._check_model(model)
