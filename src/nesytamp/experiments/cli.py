@@ -326,6 +326,7 @@ def summarize_command(
     the table under a caption of command, date and code version."""
     import datetime as dt
 
+    from nesytamp.atomic import write_text_atomic
     from nesytamp.experiments.results import ResultsError, RunResults
     from nesytamp.experiments.summary import (
         SummaryError,
@@ -343,7 +344,7 @@ def summarize_command(
         date = dt.datetime.now(dt.UTC).date().isoformat()
         block = headline_markdown(summary, (r.code_version for r in runs), command, date)
         save_summary(summary, target / "summary.json")
-        (target / "summary.md").write_text(block)
+        write_text_atomic(target / "summary.md", block)
         if headline is not None:
             paste_headline(headline, block)
     except (ResultsError, SummaryError, OSError) as exc:
