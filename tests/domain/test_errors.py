@@ -78,17 +78,21 @@ def meta_with(**changes) -> dict:
 @pytest.mark.parametrize(
     ("changes", "field", "cause"),
     [
-        ({"predicates__socketed": None}, "predicates", r"\['socketed'\] are not described"),
+        ({"predicates__pattern": None}, "predicates", r"\['pattern'\] are not described"),
         (
             {"predicates__wet": {"neural": False, "source": "task", "doc": "x"}},
             "predicates",
             "'wet'.* not predicates",
         ),
-        ({"predicates__socketed__modality": "smell"}, "predicates.socketed.modality", "smell"),
-        ({"predicates__socketed__modality": None}, "predicates.socketed.modality", "None"),
+        (
+            {"predicates__socketed": {"source": "task", "doc": "x"}},
+            "predicates.socketed",
+            "neural predicate, defined in nesytamp.domain.predicates",
+        ),
+        ({"predicates__pattern__neural": True}, "predicates.pattern.neural", "defined in"),
         ({"predicates__pattern__modality": "vision"}, "predicates.pattern.modality", "symbolic"),
         ({"predicates__pattern__source": "oracle"}, "predicates.pattern.source", "oracle"),
-        ({"predicates__pattern__neural": "no"}, "predicates.pattern.neural", "true or false"),
+        ({"predicates__pattern__neural": "no"}, "predicates.pattern.neural", "defined in"),
         ({"predicates__pattern__doc": ""}, "predicates.pattern.doc", "non-empty"),
         ({"predicates__pattern__modalty": "x"}, "predicates.pattern", "unknown field"),
         ({"goal": {"unscrewed": True}}, "goal", "'unscrewed' is not a predicate"),

@@ -44,7 +44,7 @@ def test_every_look_of_a_refined_mate_vision_is_graded(twin) -> None:
         PoseEstimate((truth[0] + dx, truth[1], truth[2], truth[3]), Modality.VISION, "v1", ref)
         for dx, ref in ((0.003, "rgbd:a"), (0.0005, "rgbd:b"))
     )
-    hook = GradingHook(twin.oracle, twin.layout)
+    hook = GradingHook(twin.oracle)
     out = PrimitiveOutcome(OutcomeStatus.DONE, pose_estimate=looks[1], estimates=looks)
     hook.after_step(_mate(out), ctx)
     assert set(hook.truth.poses) == {"rgbd:a", "rgbd:b"}
@@ -52,6 +52,6 @@ def test_every_look_of_a_refined_mate_vision_is_graded(twin) -> None:
     errors = [e["error_m"] for e in hook.pose_errors]
     assert errors == pytest.approx([0.003, 0.0005])
     # An unrefined Mate: its one estimate, as before.
-    hook = GradingHook(twin.oracle, twin.layout)
+    hook = GradingHook(twin.oracle)
     hook.after_step(_mate(PrimitiveOutcome(OutcomeStatus.DONE, pose_estimate=looks[0])), ctx)
     assert list(hook.truth.poses) == ["rgbd:a"]

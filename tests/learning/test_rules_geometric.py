@@ -18,12 +18,10 @@ from nesytamp.learning.rules_geometric import (
     TRUST_RULE,
     GeometryConfig,
     VerifiedAxis,
-    decide_above_screw,
-    decide_target_aim,
     judge,
 )
+from nesytamp.domain.predicates import get_predicate
 from nesytamp.perception.store import SensorStore
-from nesytamp.regions import ABOVE_MAX_M, ABOVE_MIN_M, ABOVE_RADIUS_M
 from nesytamp.trace import TaskStatus
 
 from . import geo_cases
@@ -49,6 +47,22 @@ def by_rule(c, rule):
 
 
 # --- the truth functions at their edges ------------------------------------------------------
+
+ABOVE = get_predicate("above_screw").region
+assert ABOVE is not None and ABOVE.height_m is not None and ABOVE.radius_m is not None
+ABOVE_RADIUS_M = ABOVE.radius_m
+ABOVE_MIN_M, ABOVE_MAX_M = ABOVE.height_m
+
+
+def decide_target_aim(offset_m: float, tol_m: float, unc_m: float) -> bool | None:
+    region = get_predicate("target_aim").region
+    assert region is not None
+    return region.decide(offset_m, 0.0, tol_m, unc_m, 0.0)
+
+
+def decide_above_screw(offset_m: float, height_m: float, unc_m: float, h_unc_m: float):
+    return ABOVE.decide(offset_m, height_m, TOL, unc_m, h_unc_m)
+
 
 
 def test_target_aim_truth_at_the_tolerance_boundary() -> None:

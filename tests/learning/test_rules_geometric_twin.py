@@ -20,7 +20,7 @@ from nesytamp.execution.records import VisionCapture
 from nesytamp.learning.rules_geometric import GeometryConfig, judge, verified_axis
 from nesytamp.perception.store import SensorStore
 from nesytamp.pretraining.datagen import place_tool
-from nesytamp.regions import ABOVE_MAX_M, ABOVE_MIN_M, ABOVE_RADIUS_M
+from nesytamp.domain.predicates import get_predicate
 from nesytamp.trace import TaskStatus
 from nesytamp.values import Modality, PoseEstimate
 
@@ -87,7 +87,7 @@ def test_geometric_truth_agrees_with_the_oracle(tmp_path: Path, wear_mm: float) 
             offset, height = math.hypot(dx, dy), -twin.oracle.insertion(sid)
             truth = {
                 "target_aim": offset <= tol,
-                "above_screw": offset <= ABOVE_RADIUS_M and ABOVE_MIN_M <= height <= ABOVE_MAX_M,
+                "above_screw": get_predicate("above_screw").region.contains(offset, height, tol),
             }
             step = (
                 TraceBuilder(DOMAIN)

@@ -19,16 +19,17 @@ from tests.perception import synth
 
 
 def test_thresholds_are_the_label_definitions():
-    from nesytamp import regions
     from nesytamp.cad import socket_for
+    from nesytamp.domain.predicates import get_predicate
     from nesytamp.sim.pack import PackLayout
 
     tol = socket_for(PackLayout().screw).capture_tolerance
-    assert tol * 1e3 == pytest.approx(specs.TARGET_AIM_TOLERANCE_MM)
-    above_m = (regions.ABOVE_RADIUS_M, regions.ABOVE_MIN_M, regions.ABOVE_MAX_M)
-    above_mm = (specs.ABOVE_RADIUS_MM, specs.ABOVE_MIN_MM, specs.ABOVE_MAX_MM)
-    np.testing.assert_allclose(np.array(above_m) * 1e3, above_mm)
+    assert tol * 1e3 == pytest.approx(specs.CAPTURE_TOLERANCE_MM)
     assert [tol * 1e3] == pytest.approx(MODEL_SPECS["target_aim"].architecture["tau"])
+    above = get_predicate("above_screw").region
+    assert above is not None and above.radius_m is not None and above.height_m is not None
+    above_m = (above.radius_m, *above.height_m)
+    np.testing.assert_allclose(np.array(above_m) * 1e3, MODEL_SPECS["above_screw"].architecture["tau"])
 
 
 def _fixed(rule: str, tau: tuple[float, ...], g: tuple[float, float, float]):

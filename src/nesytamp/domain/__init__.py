@@ -1,7 +1,8 @@
 """The PDDL domain (paper Tables I-III) and its metadata, loaded and validated.
 
 ``load_domain()`` reads the packaged ``disassembly.pddl`` through unified-planning and joins
-``disassembly.json`` (neural or not, modality, goal, verified effects).
+the neural predicates' definitions (``nesytamp.domain.predicates``) and ``disassembly.json``
+(where the other predicates come from, the goal, verified effects).
 """
 
 from nesytamp.domain.action import ActionSchema

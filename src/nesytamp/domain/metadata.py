@@ -1,17 +1,17 @@
 """The domain metadata file (``disassembly.json``) and its validation against the PDDL.
 
-The PDDL says what the predicates and primitives are; the metadata says what PDDL cannot: which
-predicates are neural and which modality computes each (or, for a non-neural one, where its
-value comes from), the task goal, and which effects are verified after which primitive. Every
-field is checked against the parsed PDDL; a mismatch is a DomainError naming the file and field.
+The PDDL says what the predicates and primitives are; the metadata says what PDDL cannot: where
+each non-neural predicate's value comes from, the task goal, and which effects are verified
+after which primitive. A PDDL predicate defined in ``nesytamp.domain.predicates`` is neural (its
+modality and meaning are there) and the metadata leaves it out. Every field is checked against
+the parsed PDDL; a mismatch is a DomainError naming the file and field.
 
 Format::
 
     {"domain_file": "disassembly.pddl",                     # optional; must name the PDDL file
      "goal": {"disassembled": true},                        # predicate -> required value
-     "predicates": {                                        # exactly the PDDL's predicates
-        "pattern":  {"neural": false, "source": "memory", "doc": "True when ..."},
-        "socketed": {"neural": true, "modality": "force", "doc": "True when ..."}},
+     "predicates": {                                        # the PDDL's non-neural predicates
+        "pattern":  {"source": "memory", "doc": "True when ..."}},
      "verified_effects": {"Insert": ["socketed"]}}          # action -> effects checked after it
 """
 
@@ -24,12 +24,12 @@ from typing import Any
 
 from nesytamp.domain.action import ActionSchema
 from nesytamp.domain.errors import DomainError
+from nesytamp.domain.predicates import neural_predicates
 from nesytamp.values import Modality
 
 # Where a non-neural predicate's value comes from: the task data (the pack layout), the robot's
 # own kinematics, or the forward flow's memory of what it did.
 SOURCES = ("task", "kinematics", "memory")
-NEURAL_MODALITIES = (Modality.VISION.value, Modality.FORCE.value)
 _TOP_KEYS = {"domain_file", "goal", "predicates", "verified_effects"}
 _ENTRY_KEYS = {"neural", "modality", "source", "doc"}
 
@@ -90,14 +90,28 @@ def validate(
 def _predicates(raw: Any, predicates: tuple[str, ...], fail: Any) -> dict[str, PredicateEntry]:
     if not isinstance(raw, dict):
         raise fail("predicates", "must be an object predicate -> description")
-    missing = [p for p in predicates if p not in raw]
+    defined = neural_predicates()
+    missing = [p for p in predicates if p not in raw and p not in defined]
     if missing:
-        raise fail("predicates", f"PDDL predicate(s) {missing} are not described")
+        raise fail(
+            "predicates",
+            f"PDDL predicate(s) {missing} are not described (nor defined as neural in "
+            "nesytamp.domain.predicates)",
+        )
     extra = sorted(set(raw) - set(predicates))
     if extra:
         raise fail("predicates", f"{extra} are not predicates of the PDDL file {list(predicates)}")
     out: dict[str, PredicateEntry] = {}
     for name in predicates:
+        if name in defined:
+            if name in raw:
+                raise fail(
+                    f"predicates.{name}",
+                    "is a neural predicate, defined in nesytamp.domain.predicates: leave it out",
+                )
+            d = defined[name]
+            out[name] = PredicateEntry(True, d.modality.value, d.modality.value, d.doc)
+            continue
         entry = raw[name]
         where = f"predicates.{name}"
         if not isinstance(entry, dict):
@@ -105,32 +119,22 @@ def _predicates(raw: Any, predicates: tuple[str, ...], fail: Any) -> dict[str, P
         unknown = sorted(set(entry) - _ENTRY_KEYS)
         if unknown:
             raise fail(where, f"unknown field(s) {unknown}; allowed: {sorted(_ENTRY_KEYS)}")
-        neural = entry.get("neural")
-        if not isinstance(neural, bool):
-            raise fail(f"{where}.neural", f"must be true or false, got {neural!r}")
+        if entry.get("neural", False) is not False:
+            raise fail(
+                f"{where}.neural",
+                f"a neural predicate is defined in nesytamp.domain.predicates "
+                f"(defined: {list(defined)}), got {entry.get('neural')!r}",
+            )
         doc = entry.get("doc")
         if not isinstance(doc, str) or not doc.strip():
             raise fail(f"{where}.doc", "must be a non-empty string saying when it is true")
         modality = entry.get("modality")
+        if modality not in (None, Modality.SYMBOLIC.value):
+            raise fail(f"{where}.modality", f"a non-neural predicate is symbolic, got {modality!r}")
         source = entry.get("source")
-        if neural:
-            if modality not in NEURAL_MODALITIES:
-                raise fail(
-                    f"{where}.modality",
-                    f"a neural predicate needs one of {list(NEURAL_MODALITIES)}, got {modality!r}",
-                )
-            if source is not None:
-                raise fail(f"{where}.source", "a neural predicate's source is its modality")
-            out[name] = PredicateEntry(True, modality, modality, doc)
-        else:
-            if modality not in (None, Modality.SYMBOLIC.value):
-                raise fail(
-                    f"{where}.modality",
-                    f"a non-neural predicate is symbolic, got {modality!r}",
-                )
-            if source not in SOURCES:
-                raise fail(f"{where}.source", f"must be one of {list(SOURCES)}, got {source!r}")
-            out[name] = PredicateEntry(False, Modality.SYMBOLIC.value, source, doc)
+        if source not in SOURCES:
+            raise fail(f"{where}.source", f"must be one of {list(SOURCES)}, got {source!r}")
+        out[name] = PredicateEntry(False, Modality.SYMBOLIC.value, source, doc)
     return out
 
 

@@ -2,9 +2,10 @@
 
 The PDDL file (``disassembly.pddl``, the paper's Tables I-III) is parsed by unified-planning's
 ``PDDLReader``; this module turns the parsed problem into small frozen values the forward flow can
-use without unified-planning (``ActionSchema.applicable`` / ``apply``), and joins the metadata
-file (which predicates are neural, which modality computes each, the goal, which effects are
-verified after which primitive), checking the two files against each other.
+use without unified-planning (``ActionSchema.applicable`` / ``apply``), and joins the neural
+predicates' definitions (``nesytamp.domain.predicates``: which are neural, which modality
+computes each) and the metadata file (where the others come from, the goal, which effects are
+verified after which primitive), checking them against each other.
 """
 
 from __future__ import annotations
@@ -54,7 +55,8 @@ class Domain:
     its default (false): treat it as read-only and ``clone()`` it before setting values.
     ``up_action_names`` maps unified-planning's (lowercased) action names to the file's
     spelling; ``up_fluent_names`` maps each predicate (file spelling) to its UP fluent name.
-    ``digest`` is the sha256 of the PDDL text and the metadata text: equal digests mean the same
+    ``digest`` is the sha256 of the PDDL text, the metadata text and which predicates are
+    neural (by which modality): equal digests mean the same
     domain, so it keys plan caches and records provenance.
     """
 
@@ -198,8 +200,10 @@ def load_domain(
         )
         for name, entry in parsed.predicates.items()
     }
+    # Which predicates are neural, and by which modality, is part of the domain too.
+    neural = ";".join(f"{p}:{info[p].modality.value}" for p in predicates if info[p].neural)
     digest = hashlib.sha256(
-        pddl_src.encode() + b"\0" + meta_src.encode(),
+        pddl_src.encode() + b"\0" + meta_src.encode() + b"\0" + neural.encode(),
     ).hexdigest()
     return Domain(
         path=pddl,

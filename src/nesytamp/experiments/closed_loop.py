@@ -238,7 +238,7 @@ class ClosedLoopRun:
         )
         self.backward = BackwardFlow(self.domain, self.mode.rules, **options)
         self.learning_hook = LearningHook(self.backward, self.updater)
-        self.grading = GradingHook(self.twin.oracle, self.twin.layout)
+        self.grading = GradingHook(self.twin.oracle)
         pconfig = primitive_config(self.mode, PrimitiveConfig())
         self.flow = ForwardFlow(
             self.domain,

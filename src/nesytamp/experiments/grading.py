@@ -7,9 +7,9 @@ for each value's ``input_ref`` into a ``TruthLog``. Nothing in the loop reads th
 backward flow and the updater never see it; only the grading of label precision after the fact
 does (``nesytamp.learning.grading.precision``). The oracle is held by this hook alone.
 
-Truth definitions are those of the pretraining labels: ``above_screw`` and ``target_aim`` by
-``nesytamp.regions`` of the true socket tip; ``socketed`` = ``PackOracle.is_engaged``;
-``disassembled`` = ``PackOracle.is_removed``; poses = the true screw pose.
+Truth definitions are those of the pretraining labels: each neural predicate's definition
+(``nesytamp.domain.predicates``) judging the oracle's ``ScrewRelation``; poses = the true screw
+pose.
 """
 
 from __future__ import annotations
@@ -18,27 +18,16 @@ import math
 from collections.abc import Mapping
 from typing import Any
 
-from nesytamp import regions
-from nesytamp.cad import socket_for
+from nesytamp.domain.predicates import get_predicate
 from nesytamp.learning.grading import TruthLog
 from nesytamp.sim.oracles import PackOracle
 from nesytamp.trace import StepRecord, Trace
 from nesytamp.values import PredicateValue
 
 
-def predicate_truth(oracle: PackOracle, screw_id: str, name: str, capture_tol: float) -> bool:
+def predicate_truth(oracle: PackOracle, screw_id: str, name: str) -> bool:
     """The truth of neural predicate ``name`` for ``screw_id`` in the twin's current state."""
-    if name == "socketed":
-        return oracle.is_engaged(screw_id)
-    if name == "disassembled":
-        return oracle.is_removed(screw_id)
-    dx, dy, _ = oracle.socket_offset(screw_id)
-    offset = math.hypot(dx, dy)
-    if name == "target_aim":
-        return regions.target_aim(offset, capture_tol)
-    if name == "above_screw":
-        return regions.above_screw(offset, -oracle.insertion(screw_id))
-    raise KeyError(f"no truth definition for predicate {name!r}")
+    return get_predicate(name).holds(oracle.relation(screw_id))
 
 
 class GradingHook:
@@ -48,9 +37,8 @@ class GradingHook:
     accuracy the report shows), and keeps the true screw pose of each task for pose grading.
     """
 
-    def __init__(self, oracle: PackOracle, layout: Any, truth: TruthLog | None = None) -> None:
+    def __init__(self, oracle: PackOracle, truth: TruthLog | None = None) -> None:
         self._oracle = oracle
-        self.capture_tol = socket_for(layout.screw).capture_tolerance
         self.truth = truth if truth is not None else TruthLog()
         self.hits: dict[str, list[int]] = {}  # predicate -> [correct, total]
         self.pose_errors: list[dict[str, Any]] = []  # per pose estimate: modality, error (m)
@@ -59,7 +47,7 @@ class GradingHook:
         for name, v in values.items():
             if v.input_ref is None:  # non-neural, or a belief the flow held: nothing sensed
                 continue
-            true = predicate_truth(self._oracle, screw_id, name, self.capture_tol)
+            true = predicate_truth(self._oracle, screw_id, name)
             self.truth.record_predicate(v.input_ref, name, true)
             hit = self.hits.setdefault(name, [0, 0])
             hit[0] += int(v.value == true)

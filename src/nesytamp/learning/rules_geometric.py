@@ -5,13 +5,11 @@ When a task succeeds, the force-verified pose is known: the Insert aligned to
 ``Trace.final_pose`` engaged (``socketed`` confirmed by force). Every vision capture records
 the TCP (socket tip) pose it was taken from (``VisionCapture`` meta ``tcp`` in the sensor store).
 The truth of the vision predicates at that capture then follows from geometry, with the very
-definitions the pretraining labels use (``nesytamp.regions``, constants imported):
-
-- ``target_aim`` holds iff the socket tip's lateral offset from the screw axis is within the
-  socket's capture tolerance (``capture_tolerance_m``: the robot knows its socket from CAD; the
-  experiment passes ``socket_for(layout.screw).capture_tolerance``, never an oracle value);
-- ``above_screw`` holds iff that offset is within ``ABOVE_RADIUS_M`` and the socket tip is
-  ``ABOVE_MIN_M``..``ABOVE_MAX_M`` above the head top.
+definitions the pretraining labels use: each predicate's ``TipRegion``
+(``nesytamp.domain.predicates``; ``target_aim``: the socket tip's lateral offset from the screw
+axis within the socket's capture tolerance, ``capture_tolerance_m``: the robot knows its socket
+from CAD, the experiment passes ``socket_for(layout.screw).capture_tolerance``, never an oracle
+value; ``above_screw``: that offset within 5 mm and the tip 8-60 mm above the head top).
 
 **The verified axis.** The engaged socket centres itself on the head (the chamfer guides the
 laterally compliant tool onto it), so the TCP while the confirmed Disassemble turned the screw
@@ -77,6 +75,7 @@ from typing import Any, Protocol
 import numpy as np
 
 from nesytamp.domain import Domain
+from nesytamp.domain.predicates import neural_predicates, region_predicates
 from nesytamp.execution.records import ForceProbe
 from nesytamp.learning.backward import (
     Corrections,
@@ -101,7 +100,6 @@ from nesytamp.learning.disagreement import (
     verified_state_start,
 )
 from nesytamp.learning.samples import Sample, pose_model
-from nesytamp.regions import ABOVE_MAX_M, ABOVE_MIN_M, ABOVE_RADIUS_M
 from nesytamp.trace import StepKind, StepRecord, Trace
 from nesytamp.values import Modality, PoseEstimate, PredicateValue
 
@@ -109,10 +107,6 @@ PREDICATE_RULE = "geometric.predicate"
 FALLBACK_RULE = "geometric.fallback_flip"
 POSE_RULE = "geometric.pose"
 TRUST_RULE = "geometric.trust"
-
-GEOMETRIC_PREDICATES = ("target_aim", "above_screw")
-"""The neural predicates geometry decides (both vision predicates of the domain)."""
-
 
 class MetaStore(Protocol):
     """What the rules read from the sensor store (``perception.store.SensorStore``)."""
@@ -298,33 +292,6 @@ def capture_tcp(
     return None
 
 
-def decide_target_aim(offset_m: float, tol_m: float, uncertainty_m: float) -> bool | None:
-    """True / False when the offset is clearly inside / outside the capture tolerance, None
-    within ``uncertainty_m`` of it."""
-    if offset_m <= tol_m - uncertainty_m:
-        return True
-    if offset_m > tol_m + uncertainty_m:
-        return False
-    return None
-
-
-def decide_above_screw(
-    offset_m: float, height_m: float, lateral_unc_m: float, height_unc_m: float
-) -> bool | None:
-    """True when clearly inside the hover region (offset <= ABOVE_RADIUS_M, height in
-    ABOVE_MIN_M..ABOVE_MAX_M), False when clearly outside, None near its boundary."""
-    if offset_m > ABOVE_RADIUS_M + lateral_unc_m:
-        return False
-    if height_m < ABOVE_MIN_M - height_unc_m or height_m > ABOVE_MAX_M + height_unc_m:
-        return False
-    if (
-        offset_m <= ABOVE_RADIUS_M - lateral_unc_m
-        and ABOVE_MIN_M + height_unc_m <= height_m <= ABOVE_MAX_M - height_unc_m
-    ):
-        return True
-    return None
-
-
 @dataclass(frozen=True)
 class Judgement:
     """Geometry's verdict on one perceived vision precondition at one step: ``truth`` None
@@ -388,32 +355,32 @@ def judge(
         dyaw = 2 * math.pi if axis.yaw is None else tyaw - axis.yaw
         unc += 2 * cfg.wear_bound_m * min(1.0, abs(math.sin(dyaw / 2)))
     figures = dict(offset_m=offset, height_m=height, uncertainty_m=unc, tcp_source=source)
-    if pv.name == "target_aim":
-        truth = decide_target_aim(offset, cfg.capture_tolerance_m, unc)
-        tol_mm = cfg.capture_tolerance_m * 1e3
-        why = (
-            f"offset {offset * 1e3:.2f} mm within ±{unc * 1e3:.2f} mm of the capture tolerance "
-            f"{tol_mm:.2f} mm: undecided"
-            if truth is None
-            else f"offset {offset * 1e3:.2f} mm {'<=' if truth else '>'} capture tolerance "
-            f"{tol_mm:.2f} mm"
-        )
-    elif pv.name == "above_screw":
-        truth = decide_above_screw(offset, height, unc, cfg.height_uncertainty_m)
-        why = (
-            f"offset {offset * 1e3:.2f} mm, height {height * 1e3:.1f} mm: "
-            + ("undecided (near the hover region's boundary)" if truth is None else
-               ("inside" if truth else "outside") + " the hover region")
-        )  # fmt: skip
-    else:
+    pred = neural_predicates().get(pv.name)
+    if pred is None or pred.region is None:
         return Judgement(**base, truth=None, why=f"geometry does not define {pv.name}")
+    region, tol = pred.region, cfg.capture_tolerance_m
+    truth = region.decide(offset, height, tol, unc, cfg.height_uncertainty_m)
+    bounds = f"within {region.radius(tol) * 1e3:.2f} mm of the axis"
+    if region.height_m is not None:
+        bounds += f", {region.height_m[0] * 1e3:.0f}-{region.height_m[1] * 1e3:.0f} mm above"
+    verdict = (
+        f"undecided (within ±{unc * 1e3:.2f} mm of the boundary)"
+        if truth is None
+        else ("inside" if truth else "outside")
+    )
+    why = (
+        f"offset {offset * 1e3:.2f} mm, height {height * 1e3:.1f} mm: {verdict} "
+        f"{pv.name}'s region ({bounds})"
+    )
     return Judgement(**base, truth=truth, why=why, **figures)
 
 
 def vision_preconditions(step: StepRecord, domain: Domain) -> list[PredicateValue]:
-    """The step's perceived neural preconditions that geometry can decide, in recorded order."""
+    """The step's perceived neural preconditions that geometry can decide (those judged by a
+    region), in recorded order."""
     usable, _ = neural_candidates(step, domain)
-    return [pv for pv in usable if pv.name in GEOMETRIC_PREDICATES]
+    regions = region_predicates()
+    return [pv for pv in usable if pv.name in regions]
 
 
 def judge_trace(
@@ -693,7 +660,6 @@ def _geometric(domain: Domain, **options: Any) -> RuleSet:
 
 __all__ = [
     "FALLBACK_RULE",
-    "GEOMETRIC_PREDICATES",
     "POSE_RULE",
     "PREDICATE_RULE",
     "TRUST_RULE",
@@ -702,8 +668,6 @@ __all__ = [
     "Judgement",
     "VerifiedAxis",
     "capture_tcp",
-    "decide_above_screw",
-    "decide_target_aim",
     "fallback_flip",
     "judge",
     "judge_trace",

@@ -52,6 +52,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from nesytamp.domain import Domain
+from nesytamp.domain.predicates import region_predicates
 from nesytamp.learning.backward import (
     Corrections,
     RuleDecision,
@@ -215,7 +216,7 @@ class ImprovedRules:
                 known = {
                     (s.model, s.input_ref): bool(s.meta["truth"] != s.meta["predicted"])
                     for s in s_prov
-                    if s.model in ("target_aim", "above_screw")
+                    if s.model in region_predicates()
                 }
         else:
             agreement = assess(trace, self.trust, self.store) if self.trust is not None else None

@@ -70,11 +70,11 @@ from typing import Any
 
 from nesytamp.atomic import write_text_atomic
 from nesytamp.domain import Domain
+from nesytamp.domain.predicates import region_predicates
 from nesytamp.errors import NesytampError
 from nesytamp.execution.context import Perception, PerceptionWrapper, TaskContext
 from nesytamp.learning.disagreement import TrustConfig, assess
 from nesytamp.learning.rules_geometric import (
-    GEOMETRIC_PREDICATES,
     GeometryConfig,
     MetaStore,
     judge_trace,
@@ -327,7 +327,7 @@ class PriorFusion(PerceptionWrapper):
         store: MetaStore | None,
         priors: TransitionPriors | None = None,
         trust: TrustConfig | None = None,
-        predicates: Iterable[str] = GEOMETRIC_PREDICATES,
+        predicates: Iterable[str] | None = None,
     ) -> None:
         super().__init__(inner)
         self.domain = domain
@@ -335,7 +335,8 @@ class PriorFusion(PerceptionWrapper):
         self.store = store
         self.priors = priors or TransitionPriors()
         self.trust = trust if trust is not None else TrustConfig()
-        self.predicates = frozenset(predicates)
+        # By default the predicates geometry decides (those judged by a region).
+        self.predicates = frozenset(region_predicates() if predicates is None else predicates)
         self.fused = 0
         self.turned: list[tuple[str, str, bool]] = []
         self._keys: dict[str, PriorKey] = {}  # input_ref -> key, for the task in progress

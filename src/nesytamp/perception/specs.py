@@ -1,10 +1,11 @@
 """The one registry of perception models: model name -> ``ModelSpec``.
 
-A model name is also the name of its learning buffer. Classifier models are named after the
-neural predicate they compute (``above_screw``, ``target_aim``, ``socketed``, ``disassembled``);
-the two pose estimators are ``vision_pose`` and ``force_pose``. ``check_domain`` verifies at
-start-up that every neural predicate of the domain has a classifier of its modality and that no
-classifier names a predicate the domain does not mark neural.
+A model name is also the name of its learning buffer. There is one classifier per neural
+predicate (``nesytamp.domain.predicates``), named after it and built by the factory its
+definition names; the two pose estimators are ``vision_pose`` and ``force_pose``.
+``check_domain`` verifies at start-up that every neural predicate of the domain has a
+classifier of its modality and that no classifier names a predicate the domain does not mark
+neural.
 """
 
 from __future__ import annotations
@@ -20,7 +21,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from nesytamp import regions
+from nesytamp.domain.predicates import NeuralPredicate, neural_predicates, registry_version
 from nesytamp.errors import NesytampError, UnknownNameError
 from nesytamp.execution.records import ForceProbe, InsertRecord, UnscrewRecord, VisionCapture
 from nesytamp.perception import features as fx
@@ -60,13 +61,10 @@ Target = Callable[[tuple[float, ...], Mapping[str, Any]], np.ndarray]
 Decode = Callable[[np.ndarray, Mapping[str, Any]], tuple[float, ...]]
 Geometry = Callable[[Mapping[str, Any], Mapping[str, Any]], np.ndarray]
 
-# The label definitions of the vision classifiers (``nesytamp.regions``), as the initial
-# thresholds of their geometry rule (mm; learnt from there). The capture tolerance is the
-# default pack's M6 socket's (a test checks it against ``cad.socket_for``).
-TARGET_AIM_TOLERANCE_MM = 1.0
-ABOVE_RADIUS_MM = regions.ABOVE_RADIUS_M * 1e3
-ABOVE_MIN_MM = regions.ABOVE_MIN_M * 1e3
-ABOVE_MAX_MM = regions.ABOVE_MAX_M * 1e3
+# A vision classifier's geometry rule starts at its predicate's region (mm; learnt from
+# there). A region bounded by the capture tolerance starts at the default pack's M6 socket's
+# (a test checks it against ``cad.socket_for``).
+CAPTURE_TOLERANCE_MM = 1.0
 
 
 @dataclass(frozen=True)
@@ -271,75 +269,103 @@ def _vector(name: str, kind: str, dim: int, featurise: Featurise, log_key: str, 
     )
 
 
-def _specs() -> dict[str, ModelSpec]:
-    specs = [
-        _vision(
-            "vision_pose",
-            TaskType.POSE,
-            5,
-            "f_V: wrist RGB-D crop -> screw pose relative to the TCP [dx, dy, dz mm, cos 6Δθ, "
-            "sin 6Δθ].",
+def _vision_pose() -> ModelSpec:
+    return _vision(
+        "vision_pose",
+        TaskType.POSE,
+        5,
+        "f_V: wrist RGB-D crop -> screw pose relative to the TCP [dx, dy, dz mm, cos 6Δθ, "
+        "sin 6Δθ].",
+    )
+
+
+def _force_pose() -> ModelSpec:
+    return ModelSpec(
+        name="force_pose",
+        task=TaskType.POSE,
+        modality=Modality.FORCE,
+        record_kind=ForceProbe.KIND,
+        input_shape=(fx.PROBE_FEATURES,),
+        output_dim=3,
+        featuriser="probe_touch_table_v3",
+        featuriser_config=MappingProxyType(
+            {"max_touches": fx.PROBE_MAX_TOUCHES, "touch_features": fx.PROBE_TOUCH_FEATURES}
         ),
-        _vision(
-            "above_screw",
-            TaskType.CLASSIFIER,
-            2,
-            "Vision: the tool hovers at approach height over the screw head, not in contact "
-            "(from the regressed tip offset and height).",
-            rule="box",
-            tau=(ABOVE_RADIUS_MM, ABOVE_MIN_MM, ABOVE_MAX_MM),
+        architecture=MappingProxyType(
+            {"class": "VectorMLP", "in_dim": fx.PROBE_FEATURES, "hidden": 64, "out_dim": 3}
         ),
-        _vision(
-            "target_aim",
-            TaskType.CLASSIFIER,
-            2,
-            "Vision: the socket axis is within the screw's capture tolerance (from the "
-            "regressed tip offset).",
-            rule="radius",
-            tau=(TARGET_AIM_TOLERANCE_MM,),
-        ),
-        ModelSpec(
-            name="force_pose",
-            task=TaskType.POSE,
-            modality=Modality.FORCE,
-            record_kind=ForceProbe.KIND,
-            input_shape=(fx.PROBE_FEATURES,),
-            output_dim=3,
-            featuriser="probe_touch_table_v3",
-            featuriser_config=MappingProxyType(
-                {"max_touches": fx.PROBE_MAX_TOUCHES, "touch_features": fx.PROBE_TOUCH_FEATURES}
-            ),
-            architecture=MappingProxyType(
-                {"class": "VectorMLP", "in_dim": fx.PROBE_FEATURES, "hidden": 64, "out_dim": 3}
-            ),
-            doc="f_F: exploratory touches -> head top relative to the probe reference (mm).",
-            build_fn=lambda: VectorMLP(fx.PROBE_FEATURES, 3, hidden=64),
-            featurise_fn=fx.probe_features,
-            target_fn=fx.force_pose_target,
-            decode_fn=fx.force_pose_decode,
-            target_scale=(1.0, 1.0, 1.0),
-        ),
-        _vector(
-            "socketed",
-            InsertRecord.KIND,
-            fx.INSERT_FEATURES,
-            fx.insert_features,
-            "Insert",
-            "Force: the socket is engaged on the head (Insert trace + lateral push test).",
-        ),
-        _vector(
-            "disassembled",
+        doc="f_F: exploratory touches -> head top relative to the probe reference (mm).",
+        build_fn=lambda: VectorMLP(fx.PROBE_FEATURES, 3, hidden=64),
+        featurise_fn=fx.probe_features,
+        target_fn=fx.force_pose_target,
+        decode_fn=fx.force_pose_decode,
+        target_scale=(1.0, 1.0, 1.0),
+    )
+
+
+def _classifier(pred: NeuralPredicate) -> ModelSpec:
+    """The classifier of neural predicate ``pred``, of the kind its definition names."""
+    doc = f"{pred.modality.value.capitalize()}: {pred.doc}"
+    if pred.model == "vision_region":
+        assert pred.region is not None
+        rule = "radius" if pred.region.height_m is None else "box"
+        tau = pred.region.thresholds_mm(CAPTURE_TOLERANCE_MM)
+        return _vision(pred.name, TaskType.CLASSIFIER, 2, doc, rule=rule, tau=tau)
+    if pred.model == "insert_trace":
+        return _vector(
+            pred.name, InsertRecord.KIND, fx.INSERT_FEATURES, fx.insert_features, "Insert", doc
+        )
+    if pred.model == "unscrew_trace":
+        return _vector(
+            pred.name,
             UnscrewRecord.KIND,
             fx.UNSCREW_FEATURES,
             fx.unscrew_features,
             "Disassemble",
-            "Force: the screw is free of its thread (spindle torque / axial travel logs).",
-        ),
+            doc,
+        )
+    raise PerceptionConfigError(f"{pred.name}: no classifier factory {pred.model!r}")
+
+
+def _specs() -> dict[str, ModelSpec]:
+    """The pose models and one classifier per defined neural predicate, vision first."""
+    preds = list(neural_predicates().values())
+    specs = [
+        _vision_pose(),
+        *(_classifier(p) for p in preds if p.modality is Modality.VISION),
+        _force_pose(),
+        *(_classifier(p) for p in preds if p.modality is Modality.FORCE),
     ]
     return {s.name: s for s in specs}
 
 
-MODEL_SPECS: Mapping[str, ModelSpec] = MappingProxyType(_specs())
+class _LiveSpecs(Mapping[str, ModelSpec]):
+    """``MODEL_SPECS``: ``_specs()``, rebuilt when the neural predicate definitions change."""
+
+    def __init__(self) -> None:
+        self._version = -1
+        self._specs: dict[str, ModelSpec] = {}
+
+    def _current(self) -> dict[str, ModelSpec]:
+        if self._version != registry_version():
+            self._specs = _specs()
+            self._version = registry_version()
+        return self._specs
+
+    def __getitem__(self, name: str) -> ModelSpec:
+        return self._current()[name]
+
+    def __iter__(self):
+        return iter(self._current())
+
+    def __len__(self) -> int:
+        return len(self._current())
+
+    def __repr__(self) -> str:
+        return f"MODEL_SPECS({sorted(self._current())})"
+
+
+MODEL_SPECS: Mapping[str, ModelSpec] = _LiveSpecs()
 
 
 def get_spec(name: str) -> ModelSpec:

@@ -9,13 +9,13 @@ the pose models, 0.0 / 1.0 for the classifiers.
 What the labels mean (ground truth, read from the simulation after the sensing):
 
 - ``vision_pose``, ``force_pose``: the true screw pose (head top centre, hex angle); the vision
-  pose model is trained and judged on frames from approach height
-  (``regions.at_approach_height``: the socket tip 10-50 mm above the head top);
-- ``above_screw``, ``target_aim``: ``nesytamp.regions`` of the true socket tip (hovering over
-  the head at approach height, not in contact; within the socket's capture tolerance, so
-  lowering would engage: Insert spins for the angle);
-- ``socketed``: ``PackOracle.is_engaged`` after the Insert program and its push test;
-- ``disassembled``: ``PackOracle.is_removed`` at the end of the unscrew record.
+  pose model is trained and judged on frames from approach height only
+  (``pretrain.at_approach_height``: the socket tip 10-50 mm above the head top);
+- each neural predicate (``nesytamp.domain.predicates``): its definition's judgement of the
+  oracle's ``ScrewRelation`` right after the sensing (for a vision frame, where the true socket
+  tip is; for an Insert, whether the head is engaged after the program and its push test; for
+  an unscrew record, whether the screw is free after its last step), on the records of its
+  classifier's kind from the generators its definition names.
 
 ``vision_mount`` frames are vision frames taken with the wrist camera off its nominal mounting
 by a random offset within ``MOUNT_SHIFT_MAX_M`` / ``MOUNT_ROTATION_MAX_RAD`` (a bracket's
@@ -42,13 +42,13 @@ from typing import Any
 import mujoco
 import numpy as np
 
-from nesytamp import regions
-from nesytamp.cad import socket_for
+from nesytamp.domain.predicates import ScrewRelation, neural_predicates
 from nesytamp.errors import NesytampError
 from nesytamp.execution.backend import MotionStatus, TcpPose
 from nesytamp.execution.primitives import PrimitiveConfig
 from nesytamp.execution.probes import ProbeMotionError, run_force_probe, run_insert, run_unscrew
-from nesytamp.execution.records import UnscrewRecord, VisionCapture
+from nesytamp.execution.records import InsertRecord, UnscrewRecord, VisionCapture
+from nesytamp.perception.specs import MODEL_SPECS
 from nesytamp.sim.disturbances import apply_disturbance, random_unit
 from nesytamp.sim.twin import Twin
 
@@ -97,6 +97,17 @@ def _disc(rng: np.random.Generator, radius: float) -> np.ndarray:
     r = radius * math.sqrt(rng.uniform())
     phi = rng.uniform(0.0, 2 * math.pi)
     return np.array([r * math.cos(phi), r * math.sin(phi)])
+
+
+def predicate_labels(kind: str, source: str, rel: ScrewRelation) -> dict[str, tuple[float]]:
+    """The neural predicates' labels of a record of store ``kind`` made by generator
+    ``source``: each predicate whose classifier reads that kind and whose definition names that
+    source, judged on ``rel`` (0.0 / 1.0), in definition order."""
+    return {
+        name: (float(p.holds(rel)),)
+        for name, p in neural_predicates().items()
+        if source in p.data_sources and MODEL_SPECS[name].record_kind == kind
+    }
 
 
 def _tip_truth(twin: Twin, sid: str) -> dict[str, float]:
@@ -175,12 +186,10 @@ def vision_sample(
     frame = twin.backend.capture_rgbd()
     capture = VisionCapture(frame, twin.backend.tcp_pose())
     truth = _tip_truth(twin, sid)
-    cap_tol = socket_for(twin.layout.screw).capture_tolerance
-    above = regions.above_screw(truth["tip_offset_m"], truth["tip_height_m"])
-    labels = {
-        "above_screw": (float(above),),
-        "target_aim": (float(regions.target_aim(truth["tip_offset_m"], cap_tol)),),
-    }
+    source = "vision_mount" if mounting else "vision"
+    labels: dict[str, tuple[float, ...]] = dict(
+        predicate_labels(VisionCapture.KIND, source, twin.oracle.relation(sid))
+    )
     if not mounting:
         labels["vision_pose"] = tuple(sp)
     return LabelledRecord(capture, labels, truth, task_index, sid)
@@ -230,7 +239,11 @@ INSERT_ATTEMPTS = 3
 
 
 def insert_sample(
-    twin: Twin, rng: np.random.Generator, task_index: int, near: float = 0.5
+    twin: Twin,
+    rng: np.random.Generator,
+    task_index: int,
+    near: float = 0.5,
+    source: str = "insert",
 ) -> LabelledRecord:
     """One Insert (with push test) at a target sampled by ``_insert_pose``.
 
@@ -254,7 +267,7 @@ def insert_sample(
         "target_error_m": math.hypot(pose[0] - sp[0], pose[1] - sp[1]),
         **_tip_truth(twin, sid),
     }
-    labels = {"socketed": (float(twin.oracle.is_engaged(sid)),)}
+    labels = predicate_labels(InsertRecord.KIND, source, twin.oracle.relation(sid))
     return LabelledRecord(rec, labels, truth, task_index, sid)
 
 
@@ -268,16 +281,17 @@ def unscrew_samples(
     samples, each labelled by whether the screw was free after that step. An Insert that missed
     gives the free-spinning negative records. An unscrew ended by a protective stop yields the
     Insert sample only."""
-    first = insert_sample(twin, rng, task_index, near=0.85)
+    first = insert_sample(twin, rng, task_index, near=0.85, source="unscrew")
     sid = first.screw_id
-    removed: list[bool] = []
+    engaged = twin.oracle.is_engaged(sid)
+    after_step: list[ScrewRelation] = []
     try:
         rec = run_unscrew(
             twin.backend,
             2 * math.pi * UNSCREW_TURNS,
             UNSCREW_STEP_RAD,
             UNSCREW_SPEED_RAD_S,
-            on_step=lambda _i: removed.append(twin.oracle.is_removed(sid)),
+            on_step=lambda _i: after_step.append(twin.oracle.relation(sid)),
         )
     except ProbeMotionError as exc:
         if exc.status is not MotionStatus.FORCE_LIMIT:
@@ -296,9 +310,9 @@ def unscrew_samples(
         truth = {
             "steps": m,
             "travel_m": float(rec.travel[m - 1]),
-            "socketed": first.labels["socketed"][0],
+            "engaged": float(engaged),
         }
-        labels = {"disassembled": (float(removed[m - 1]),)}
+        labels = predicate_labels(UnscrewRecord.KIND, "unscrew", after_step[m - 1])
         out.append(LabelledRecord(part, labels, truth, task_index, sid))
     return out
 

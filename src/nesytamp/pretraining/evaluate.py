@@ -32,6 +32,7 @@ from typing import Any
 
 import numpy as np
 
+from nesytamp.domain.predicates import neural_predicates
 from nesytamp.execution.probes import InsertConfig
 from nesytamp.perception.registry import LoadedModel, ModelRegistry
 from nesytamp.perception.specs import MODEL_SPECS, TaskType
@@ -179,8 +180,8 @@ def evaluate_perception(
 
 OVERVIEW = """\
 Six models, one per neural predicate or pose estimator (`nesytamp.perception.specs`), each also
-the name of its continual-learning buffer. Which predicates are neural and their modality come
-from the domain metadata (`domain/disassembly.json`), checked at start-up.
+the name of its continual-learning buffer. Which predicates are neural, their modality and
+meaning come from their definitions (`nesytamp.domain.predicates`), checked at start-up.
 
 | model | modality | input record (store kind) | features | network | output |
 |---|---|---|---|---|---|
@@ -288,7 +289,7 @@ def markdown_report(results: Mapping[str, Any], figure: str | None, seed: int) -
         "|---|---|---|---|---|---|---|",
     ]
     for sc in names:
-        for m in ("above_screw", "target_aim", "socketed", "disassembled"):
+        for m in neural_predicates():
             r = results[sc][m]
             if not r.get("n"):
                 continue

@@ -48,8 +48,8 @@ from typing import Any
 import numpy as np
 import torch
 
-from nesytamp import regions
 from nesytamp.atomic import write_text_atomic
+from nesytamp.domain.predicates import get_predicate, neural_predicates
 from nesytamp.errors import NesytampError
 from nesytamp.perception.checkpoint import code_version, jsonable
 from nesytamp.perception.registry import Candidate, ModelRegistry
@@ -69,15 +69,28 @@ def _jsonl(rows: list[dict[str, Any]]) -> str:
 
 
 KIND_CODES = {"vision": 1, "probe": 2, "insert": 3, "unscrew": 4, "vision_mount": 5}
-# Which generator's records train which models.
-MODEL_SOURCES: Mapping[str, tuple[str, ...]] = {
-    "vision_pose": ("vision",),
-    "above_screw": ("vision", "vision_mount"),
-    "target_aim": ("vision", "vision_mount"),
-    "force_pose": ("probe",),
-    "socketed": ("insert", "unscrew"),
-    "disassembled": ("unscrew",),
-}
+# The vision pose model is trained and judged on frames with the socket tip this far above the
+# head top (m), where Mate_vision looks from: closer, the head leaves the view; farther, a pixel
+# spans too much.
+APPROACH_MIN_M = 0.010
+APPROACH_MAX_M = 0.050
+
+
+def at_approach_height(height_m: float) -> bool:
+    """Whether a frame taken with the tip ``height_m`` above the head is one the vision pose
+    model is trained and judged on."""
+    return APPROACH_MIN_M <= height_m <= APPROACH_MAX_M
+
+
+# Which generator's records train the pose models (a classifier's: its predicate's definition).
+POSE_SOURCES: Mapping[str, tuple[str, ...]] = {"vision_pose": ("vision",), "force_pose": ("probe",)}
+
+
+def model_sources(name: str) -> tuple[str, ...]:
+    """The generators whose records train model ``name``."""
+    if name in POSE_SOURCES:
+        return POSE_SOURCES[name]
+    return get_predicate(name).data_sources
 
 
 class PretrainError(NesytampError, RuntimeError):
@@ -91,13 +104,15 @@ def _default_train() -> dict[str, TrainConfig]:
     # fresh nominal frames, target_aim reached 98.0-98.3 % over four seeds on 2,400 training
     # frames, 98.8-98.9 % on 3,300 (at 2e-3 without warm-up 96.2-98.3 %; without warm-up at
     # 4e-3 one seed in three lost the head for good: 89 %).
+    by_kind = {
+        "vision_region": TrainConfig(epochs=40, batch_size=64, lr=4e-3, warmup_epochs=3),
+        "insert_trace": TrainConfig(epochs=150, batch_size=32, lr=2e-3),
+        "unscrew_trace": TrainConfig(epochs=150, batch_size=32, lr=2e-3),
+    }
     return {
         "vision_pose": TrainConfig(epochs=45, batch_size=64, lr=2e-3),
-        "above_screw": TrainConfig(epochs=40, batch_size=64, lr=4e-3, warmup_epochs=3),
-        "target_aim": TrainConfig(epochs=40, batch_size=64, lr=4e-3, warmup_epochs=3),
         "force_pose": TrainConfig(epochs=400, batch_size=16, lr=2e-3, weight_decay=1e-4),
-        "socketed": TrainConfig(epochs=150, batch_size=32, lr=2e-3),
-        "disassembled": TrainConfig(epochs=150, batch_size=32, lr=2e-3),
+        **{name: by_kind[p.model] for name, p in neural_predicates().items()},
     }
 
 
@@ -283,7 +298,7 @@ def model_rows(name: str, rows: Sequence[Mapping[str, Any]], split: str) -> list
     """The rows of ``split`` that train/test ``name`` (vision_pose: approach-height frames)."""
     out = [r for r in rows if r["split"] == split and name in r["labels"]]
     if name == "vision_pose":
-        out = [r for r in out if regions.at_approach_height(r["truth"]["tip_height_m"])]
+        out = [r for r in out if at_approach_height(r["truth"]["tip_height_m"])]
     return out
 
 
@@ -384,7 +399,7 @@ def _data_and_training(
     groups: list[tuple[list[int], list[str]]] = []
     for kinds in (("vision", "vision_mount"), ("probe", "insert", "unscrew")):
         idx = [i for i, j in enumerate(jobs) if j.kind in kinds]
-        models = [n for n in sorted(tcfg) if set(MODEL_SOURCES[n]) <= set(kinds)]
+        models = [n for n in sorted(tcfg) if set(model_sources(n)) <= set(kinds)]
         groups.append((idx, models))
     covered = sorted(n for _, ms in groups for n in ms)
     if covered != sorted(tcfg):

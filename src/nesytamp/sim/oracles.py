@@ -19,6 +19,7 @@ import mujoco
 import numpy as np
 
 from nesytamp.cad import socket_for, wrap_hex_angle
+from nesytamp.domain.predicates import ScrewRelation
 from nesytamp.sim.mechanics import RELEASE_TOLERANCE
 from nesytamp.sim.pack import PackLayout
 
@@ -97,6 +98,18 @@ class PackOracle:
             and math.hypot(dx, dy) <= lateral_play
             and abs(dth) <= sock.angular_window + ANGULAR_SLACK
             and self.socket_tilt() <= MAX_TILT
+        )
+
+    def relation(self, screw_id: str) -> ScrewRelation:
+        """The live socket relative to ``screw_id``, as the neural predicates' truth is judged
+        from it (``nesytamp.domain.predicates``)."""
+        dx, dy, _ = self.socket_offset(screw_id)
+        return ScrewRelation(
+            tip_offset_m=math.hypot(dx, dy),
+            tip_height_m=-self.insertion(screw_id),
+            capture_tolerance_m=self.socket.capture_tolerance,
+            engaged=self.is_engaged(screw_id),
+            removed=self.is_removed(screw_id),
         )
 
     def unscrew_travel(self, screw_id: str) -> float:
