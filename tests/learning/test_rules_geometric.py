@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 
 from nesytamp.domain import load_domain
+from nesytamp.domain.predicates import get_predicate
 from nesytamp.learning.backward import FLIP_LOWEST, BackwardFlow, Verdict
 from nesytamp.learning.rules_geometric import (
     FALLBACK_RULE,
@@ -20,7 +21,6 @@ from nesytamp.learning.rules_geometric import (
     VerifiedAxis,
     judge,
 )
-from nesytamp.domain.predicates import get_predicate
 from nesytamp.perception.store import SensorStore
 from nesytamp.trace import TaskStatus
 
@@ -62,7 +62,6 @@ def decide_target_aim(offset_m: float, tol_m: float, unc_m: float) -> bool | Non
 
 def decide_above_screw(offset_m: float, height_m: float, unc_m: float, h_unc_m: float):
     return ABOVE.decide(offset_m, height_m, TOL, unc_m, h_unc_m)
-
 
 
 def test_target_aim_truth_at_the_tolerance_boundary() -> None:

@@ -29,7 +29,9 @@ def test_thresholds_are_the_label_definitions():
     above = get_predicate("above_screw").region
     assert above is not None and above.radius_m is not None and above.height_m is not None
     above_m = (above.radius_m, *above.height_m)
-    np.testing.assert_allclose(np.array(above_m) * 1e3, MODEL_SPECS["above_screw"].architecture["tau"])
+    np.testing.assert_allclose(
+        np.array(above_m) * 1e3, MODEL_SPECS["above_screw"].architecture["tau"]
+    )
 
 
 def _fixed(rule: str, tau: tuple[float, ...], g: tuple[float, float, float]):

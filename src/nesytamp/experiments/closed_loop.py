@@ -98,7 +98,8 @@ class RunConfig:
     this many tasks on the nominal twin with the pretrained and then with the final models,
     frozen, to measure forgetting (``nesytamp.experiments.forgetting``; 0 = not measured).
     ``finetune`` names the update's training policy (epochs, rate per model kind) in
-    ``nesytamp.perception.training.FINETUNE_POLICIES``."""
+    ``nesytamp.perception.training.FINETUNE_POLICIES``. ``domain``: the PDDL file the run
+    plans with (its ``<stem>.json`` metadata beside it; None: the packaged domain)."""
 
     seed: int = 0
     scenario: str = "all"
@@ -115,6 +116,7 @@ class RunConfig:
     sync_updates: bool = False
     return_nominal: int = 0
     finetune: str = "default"  # a row of perception.training.FINETUNE_POLICIES
+    domain: str | None = None  # a PDDL file, its metadata beside it; None: the packaged one
 
     def __post_init__(self) -> None:
         for name in ("iterations", "tasks_last_iteration", "max_tasks", "n_th", "threshold"):
@@ -201,7 +203,9 @@ class ClosedLoopRun:
         shutil.copytree(pre, self.out / "models")
 
         self.sensing = sensing_variant(config.sensing)
-        self.domain = self.sensing.domain(self.out)
+        self.domain = self.sensing.domain(
+            self.out, None if config.domain is None else Path(config.domain)
+        )
         self.twin = Twin.create(seed=config.seed, disturbance=config.disturbance_config())
         self.registry = ModelRegistry(self.out / "models")
         self.store = SensorStore(self.out / "sensors.sqlite")

@@ -59,16 +59,19 @@ class SensingVariant:
     verify: bool
     doc: str
 
-    def domain(self, out: Path) -> Domain:
-        """The domain the run plans with. ``out``: the run directory (a variant's metadata is
-        written there so the run records exactly what it used)."""
+    def domain(self, out: Path, pddl: Path | None = None) -> Domain:
+        """The domain the run plans with: ``pddl`` with its ``<stem>.json`` metadata beside it
+        (None: the packaged domain). ``out``: the run directory (a variant's metadata is written
+        there so the run records exactly what it used)."""
+        pddl = DEFAULT_PDDL if pddl is None else Path(pddl)
+        metadata = DEFAULT_METADATA if pddl == DEFAULT_PDDL else pddl.with_suffix(".json")
         if self.verify:
-            return load_domain()
-        meta = json.loads(DEFAULT_METADATA.read_text())
+            return load_domain(pddl, metadata)
+        meta = json.loads(metadata.read_text())
         meta["verified_effects"] = {}
         path = Path(out) / f"domain_{self.name}.json"
         path.write_text(json.dumps(meta, indent=2) + "\n")
-        return load_domain(DEFAULT_PDDL, path)
+        return load_domain(pddl, path)
 
     def primitives(
         self, primitives: Mapping[str, Primitive], config: PrimitiveConfig

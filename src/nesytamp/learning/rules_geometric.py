@@ -108,6 +108,7 @@ FALLBACK_RULE = "geometric.fallback_flip"
 POSE_RULE = "geometric.pose"
 TRUST_RULE = "geometric.trust"
 
+
 class MetaStore(Protocol):
     """What the rules read from the sensor store (``perception.store.SensorStore``)."""
 
