@@ -28,7 +28,7 @@ from nesytamp.domain import load_domain
 from nesytamp.learning.backward import BackwardFlow
 from nesytamp.learning.buffer import SampleBuffer
 from nesytamp.learning.samples import Sample, model_kinds
-from nesytamp.learning.updater import UpdateStatus, perception_updater
+from nesytamp.learning.training.updater import UpdateStatus, perception_updater
 from nesytamp.perception.registry import ModelRegistry
 from nesytamp.perception.specs import MODEL_SPECS
 from nesytamp.perception.store import SensorStore

@@ -69,7 +69,7 @@ import nesytamp
 from nesytamp.experiments.closed_loop import ClosedLoopRun, RunConfig, TaskRecord
 from nesytamp.learning.buffer import SampleBuffer
 from nesytamp.learning.samples import Sample
-from nesytamp.learning.updater import UpdateStatus, perception_updater
+from nesytamp.learning.training.updater import UpdateStatus, perception_updater
 from nesytamp.perception.checkpoint import code_version
 from nesytamp.perception.registry import ModelRegistry
 from nesytamp.perception.store import SensorStore

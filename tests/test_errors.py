@@ -37,10 +37,10 @@ def test_every_exception_the_package_defines_derives_from_the_base():
 def _lookups():
     from nesytamp.domain import load_domain
     from nesytamp.experiments.ablations import ablation
+    from nesytamp.experiments.modes import learning_mode
     from nesytamp.experiments.scenarios import load_scenario
     from nesytamp.experiments.sensing import sensing_variant
     from nesytamp.learning.backward import BackwardFlow
-    from nesytamp.learning.modes import learning_mode
     from nesytamp.perception.specs import get_spec
     from nesytamp.perception.training import finetune_policy
     from nesytamp.planning.planner import UPPlanner

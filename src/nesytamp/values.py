@@ -37,7 +37,7 @@ class PredicateValue:
 
     ``p_model`` and ``prior`` are set only where ``p_true`` is a posterior: the classifier's own
     output ``p_model`` fused with the ``prior`` probability that the predicate holds after the
-    motion that put the tool where it is (``nesytamp.learning.transition_priors``); both
+    motion that put the tool where it is (``nesytamp.learning.training.priors``); both
     ``None`` otherwise (``p_true`` is then the classifier's output).
     """
 

@@ -28,7 +28,7 @@ from pathlib import Path
 import pytest
 
 from nesytamp.experiments.closed_loop import ClosedLoopRun, RunConfig
-from nesytamp.learning.updater import perception_updater
+from nesytamp.learning.training.updater import perception_updater
 from nesytamp.sim.disturbances import DisturbanceConfig
 
 TASKS = 12

@@ -19,7 +19,7 @@ from pathlib import Path
 import pytest
 
 from nesytamp.experiments.closed_loop import ClosedLoopRun, RunConfig
-from nesytamp.learning.transition_priors import TransitionPriors
+from nesytamp.learning.training.priors import TransitionPriors
 
 TASKS = 16
 

@@ -8,8 +8,8 @@ import pytest
 from nesytamp.experiments.ablations import ABLATIONS, ablation, parse_ablations
 from nesytamp.experiments.batch import BatchError, plan_runs
 from nesytamp.experiments.closed_loop import RunConfig
+from nesytamp.experiments.modes import MODES
 from nesytamp.experiments.scenarios import load_scenario
-from nesytamp.learning.modes import MODES
 
 
 def _diff(a: RunConfig, b: RunConfig) -> set[str]:

@@ -11,17 +11,17 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from nesytamp.learning.anchor import (
+from nesytamp.learning.buffer import SampleBuffer
+from nesytamp.learning.samples import Sample
+from nesytamp.learning.training.anchor import (
     ANCHOR_RULE,
     AnchorError,
     NominalAnchor,
     anchor_slice,
     make_anchor,
 )
-from nesytamp.learning.buffer import SampleBuffer
-from nesytamp.learning.replay import pretrain_slice
-from nesytamp.learning.samples import Sample
-from nesytamp.learning.updater import UpdateStatus, perception_updater
+from nesytamp.learning.training.replay import pretrain_slice
+from nesytamp.learning.training.updater import UpdateStatus, perception_updater
 from nesytamp.perception.registry import ModelRegistry
 from nesytamp.perception.store import SensorStore
 from nesytamp.perception.training import (

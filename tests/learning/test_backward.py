@@ -8,8 +8,6 @@ from nesytamp.domain import load_domain
 from nesytamp.errors import UnknownNameError
 from nesytamp.execution.primitive import OutcomeStatus
 from nesytamp.learning.backward import (
-    CROSS_MODAL,
-    FLIP_LOWEST,
     RULE_SETS,
     BackwardFlow,
     Corrections,
@@ -17,6 +15,7 @@ from nesytamp.learning.backward import (
     Verdict,
     register_rule_set,
 )
+from nesytamp.learning.rules.paper import CROSS_MODAL, FLIP_LOWEST
 from nesytamp.learning.samples import Sample
 from nesytamp.trace import TaskStatus
 from nesytamp.values import Modality, PoseEstimate

@@ -5,7 +5,7 @@ from __future__ import annotations
 import pytest
 
 from nesytamp.domain import load_domain
-from nesytamp.learning.disagreement import TrustConfig, assess, mate_estimates
+from nesytamp.learning.evidence import TrustConfig, assess, mate_estimates
 from nesytamp.trace import TaskStatus
 from nesytamp.values import Modality, PoseEstimate
 

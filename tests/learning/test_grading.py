@@ -10,7 +10,7 @@ import pytest
 
 import nesytamp.learning as learning_pkg
 from nesytamp.domain import load_domain
-from nesytamp.learning.backward import CROSS_MODAL, FLIP_LOWEST, BackwardFlow
+from nesytamp.learning.backward import BackwardFlow
 from nesytamp.learning.grading import (
     MissingTruthError,
     Precision,
@@ -19,6 +19,7 @@ from nesytamp.learning.grading import (
     is_correct,
     precision,
 )
+from nesytamp.learning.rules.paper import CROSS_MODAL, FLIP_LOWEST
 from nesytamp.learning.samples import Sample
 
 from .traces import FORCE_POSE, worked_case

@@ -8,9 +8,10 @@ from pathlib import Path
 
 from nesytamp.domain import load_domain
 from nesytamp.forward_flow import FlowConfig, ForwardFlow
-from nesytamp.learning.backward import CROSS_MODAL, FLIP_LOWEST, BackwardFlow
+from nesytamp.learning.backward import BackwardFlow
 from nesytamp.learning.buffer import SampleBuffer
 from nesytamp.learning.hook import LearningHook
+from nesytamp.learning.rules.paper import CROSS_MODAL, FLIP_LOWEST
 from nesytamp.learning.samples import Sample, model_kinds
 from nesytamp.planning.planner import UPPlanner
 from nesytamp.trace import TaskStatus

@@ -1,5 +1,5 @@
-"""Labels from failed tasks by force consensus (``learning.provisional``), alone and inside the
-improved rule set."""
+"""Labels from failed tasks by force consensus (``learning.rules.provisional``), alone and inside
+the improved rule set."""
 
 from __future__ import annotations
 
@@ -10,7 +10,7 @@ import pytest
 
 from nesytamp.domain import load_domain
 from nesytamp.learning.backward import BackwardFlow, Verdict
-from nesytamp.learning.provisional import (
+from nesytamp.learning.rules.provisional import (
     PROVISIONAL_POSE_RULE,
     PROVISIONAL_PREDICATE_RULE,
     ProvisionalConfig,
@@ -122,7 +122,7 @@ def test_nothing_sensed_before_a_turn_of_the_screw_is_labelled_by_what_came_afte
     """A Disassemble whose effect was not confirmed may still have loosened the screw 6 mm up
     its thread: a force consensus found after it (head 6 mm higher) must not label the vision
     pose sensed before it (the twin's improved-mode run had 3 such labels, 6 mm off in z)."""
-    from nesytamp.learning.disagreement import since_last_turn, turned_after
+    from nesytamp.learning.evidence import since_last_turn, turned_after
 
     b = TraceBuilder(DOMAIN, "moved")
     before = PoseEstimate((0.1001, 0.2000, HEAD_Z, 0.1), Modality.VISION, "v@0", "vis/0")

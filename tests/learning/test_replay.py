@@ -14,15 +14,15 @@ import torch
 from nesytamp.domain import load_domain
 from nesytamp.execution.records import PUSH_DIRECTIONS
 from nesytamp.learning.buffer import SampleBuffer
-from nesytamp.learning.replay import (
+from nesytamp.learning.samples import Sample, model_kinds
+from nesytamp.learning.training.replay import (
     PRETRAIN_RULE,
     ReplayError,
     ReplayReservoir,
     copy_inputs,
     pretrain_slice,
 )
-from nesytamp.learning.samples import Sample, model_kinds
-from nesytamp.learning.updater import UpdateStatus, perception_updater
+from nesytamp.learning.training.updater import UpdateStatus, perception_updater
 from nesytamp.perception.registry import ModelRegistry
 from nesytamp.perception.specs import MODEL_SPECS
 from nesytamp.perception.store import SensorStore

@@ -11,8 +11,8 @@ import pytest
 
 from nesytamp.domain import load_domain
 from nesytamp.domain.predicates import get_predicate
-from nesytamp.learning.backward import FLIP_LOWEST, BackwardFlow, Verdict
-from nesytamp.learning.rules_geometric import (
+from nesytamp.learning.backward import BackwardFlow, Verdict
+from nesytamp.learning.rules.geometric import (
     FALLBACK_RULE,
     POSE_RULE,
     PREDICATE_RULE,
@@ -21,6 +21,7 @@ from nesytamp.learning.rules_geometric import (
     VerifiedAxis,
     judge,
 )
+from nesytamp.learning.rules.paper import FLIP_LOWEST
 from nesytamp.perception.store import SensorStore
 from nesytamp.trace import TaskStatus
 

@@ -18,7 +18,7 @@ from nesytamp.domain.predicates import get_predicate
 from nesytamp.execution.backend import TcpPose
 from nesytamp.execution.probes import run_force_probe, run_insert
 from nesytamp.execution.records import VisionCapture
-from nesytamp.learning.rules_geometric import GeometryConfig, judge, verified_axis
+from nesytamp.learning.rules.geometric import GeometryConfig, judge, verified_axis
 from nesytamp.perception.store import SensorStore
 from nesytamp.pretraining.datagen import place_tool
 from nesytamp.trace import TaskStatus

@@ -10,9 +10,9 @@ import pytest
 
 from nesytamp.domain import load_domain
 from nesytamp.learning.backward import BackwardFlow, Verdict
-from nesytamp.learning.rules_geometric import PREDICATE_RULE
-from nesytamp.learning.rules_improved import POSE_RULE, TRUST_RULE
-from nesytamp.learning.rules_probabilistic import BLAME_RULE
+from nesytamp.learning.rules.geometric import PREDICATE_RULE
+from nesytamp.learning.rules.improved import POSE_RULE, TRUST_RULE
+from nesytamp.learning.rules.probabilistic import BLAME_RULE
 from nesytamp.perception.store import SensorStore
 
 from . import geo_cases

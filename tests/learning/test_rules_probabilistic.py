@@ -10,8 +10,9 @@ from pathlib import Path
 import pytest
 
 from nesytamp.domain import load_domain
-from nesytamp.learning.backward import CROSS_MODAL, BackwardFlow, Verdict
-from nesytamp.learning.rules_probabilistic import (
+from nesytamp.learning.backward import BackwardFlow, Verdict
+from nesytamp.learning.rules.paper import CROSS_MODAL
+from nesytamp.learning.rules.probabilistic import (
     BLAME_RULE,
     BlameConfig,
     BlameModel,

@@ -14,8 +14,8 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from nesytamp.domain import load_domain
-from nesytamp.learning.rules_geometric import GeometryConfig
-from nesytamp.learning.transition_priors import (
+from nesytamp.learning.rules.geometric import GeometryConfig
+from nesytamp.learning.training.priors import (
     PriorConfig,
     PriorFusion,
     PriorStateError,
@@ -167,7 +167,7 @@ def test_failed_or_untrusted_tasks_teach_nothing(store) -> None:
     failed = replace(trace, status=TaskStatus.FAILED, replans=10, final_pose=None)
     assert priors.learn(failed, keys, DOMAIN, GEOMETRY, store, None) == 0
     # A second force estimate 2.5 mm from the first: the disagreement check distrusts it.
-    from nesytamp.learning.disagreement import TrustConfig
+    from nesytamp.learning.evidence import TrustConfig
 
     steps = list(trace.steps)
     pose = (0.1027, 0.2001, *trace.final_pose.pose[2:])

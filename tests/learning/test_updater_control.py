@@ -20,7 +20,7 @@ import pytest
 from nesytamp.domain import load_domain
 from nesytamp.learning.buffer import SampleBuffer
 from nesytamp.learning.samples import Sample, model_kinds
-from nesytamp.learning.updater import ContinualUpdater, UpdateFailedError, UpdateStatus
+from nesytamp.learning.training.updater import ContinualUpdater, UpdateFailedError, UpdateStatus
 
 MODELS = model_kinds(load_domain().neural())
 

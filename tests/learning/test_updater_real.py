@@ -16,7 +16,7 @@ import torch
 from nesytamp.domain import load_domain
 from nesytamp.learning.buffer import SampleBuffer
 from nesytamp.learning.samples import Sample, model_kinds
-from nesytamp.learning.updater import (
+from nesytamp.learning.training.updater import (
     UpdateFailedError,
     UpdateStatus,
     perception_updater,

@@ -339,7 +339,7 @@ def _update_child(conn: Any, root: str, seed: int, gate: bool, phase: Any) -> No
 
     from nesytamp.learning.buffer import SampleBuffer
     from nesytamp.learning.samples import Sample
-    from nesytamp.learning.updater import ContinualUpdater, UpdateStatus
+    from nesytamp.learning.training.updater import ContinualUpdater, UpdateStatus
     from nesytamp.perception.registry import ModelRegistry
     from nesytamp.perception.store import SensorStore
     from nesytamp.perception.training import FinetuneConfig, HeldOutEvaluator, finetune
@@ -528,7 +528,7 @@ with contextlib.suppress(ImportError):  # the forkserver preloads this module: w
     # pool). torch._dynamo is what the first optimiser construction imports (~1 s).
     import torch._dynamo  # noqa: F401
 
-    import nesytamp.learning.updater
+    import nesytamp.learning.training.updater
     import nesytamp.perception.training  # noqa: F401
     import tests.perception.synth  # noqa: F401
 

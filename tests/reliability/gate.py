@@ -40,7 +40,7 @@ import torch
 from nesytamp.domain import load_domain
 from nesytamp.learning.buffer import SampleBuffer
 from nesytamp.learning.samples import Sample, model_kinds
-from nesytamp.learning.updater import ContinualUpdater, UpdateStatus
+from nesytamp.learning.training.updater import ContinualUpdater, UpdateStatus
 from nesytamp.perception.checkpoint import CheckpointError
 from nesytamp.perception.registry import Candidate, ModelRegistry
 from nesytamp.perception.specs import MODEL_SPECS

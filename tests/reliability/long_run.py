@@ -264,7 +264,7 @@ def _measure(
     rss_before: float,
     run_dir: Path,
 ) -> None:
-    from nesytamp.learning.updater import UpdateStatus
+    from nesytamp.learning.training.updater import UpdateStatus
 
     done = len(run.records)
     result.cases = done

@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from nesytamp.learning.updater import ContinualUpdater, UpdateStatus
+from nesytamp.learning.training.updater import ContinualUpdater, UpdateStatus
 from nesytamp.perception.registry import Candidate
 from nesytamp.perception.training import FinetuneConfig, HeldOutEvaluator, finetune
 from tests.reliability import gate

@@ -8,7 +8,7 @@ A ``NeuralPredicate`` holds what the predicate means and how it is sensed:
   (force predicates: the contact state the poses imply). The same judgement labels the
   pretraining data (``nesytamp.pretraining.datagen``), grades the loop
   (``nesytamp.experiments.grading``) and, for a region, relabels samples in the geometric rules
-  (``nesytamp.learning.rules_geometric``, which add their own uncertainty around its boundary);
+  (``nesytamp.learning.rules.geometric``, which add their own uncertainty around its boundary);
 - as plain names, the pretraining data sources whose records train its classifier (generators
   of ``nesytamp.pretraining.datagen``) and the kind of classifier (``model``, a factory of
   ``nesytamp.perception.specs``). The pretraining bridge resolves them, so this module imports

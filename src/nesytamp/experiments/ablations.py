@@ -31,7 +31,7 @@ learning                                                         improved learni
 ==============  ===============================================  ===========================
 
 ``paper``, ``geometric``, ``probabilistic`` and ``improved`` are the backward-flow modes of
-``nesytamp.learning.modes.MODES``; the sensing variants are ``nesytamp.experiments.sensing``.
+``nesytamp.experiments.modes.MODES``; the sensing variants are ``nesytamp.experiments.sensing``.
 An ablation's overrides win over the base run's options (it is the point of the run); every
 other option (iterations, threshold, max_tasks, ...) is the base run's.
 """

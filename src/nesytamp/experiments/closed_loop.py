@@ -44,13 +44,7 @@ from nesytamp.execution.exploration import ExplorationTrust
 from nesytamp.execution.primitives import PrimitiveConfig, make_primitives
 from nesytamp.experiments.grading import GradingHook
 from nesytamp.experiments.metrics import TaskOutcome, per_iteration
-from nesytamp.experiments.sensing import sensing_variant
-from nesytamp.forward_flow import FlowConfig, ForwardFlow
-from nesytamp.learning.backward import BackwardFlow
-from nesytamp.learning.buffer import SampleBuffer
-from nesytamp.learning.grading import precision
-from nesytamp.learning.hook import LearningHook
-from nesytamp.learning.modes import (
+from nesytamp.experiments.modes import (
     capture_tolerance,
     learning_mode,
     make_mode_anchor,
@@ -58,10 +52,16 @@ from nesytamp.learning.modes import (
     primitive_config,
     rule_options,
 )
-from nesytamp.learning.rules_geometric import GeometryConfig
+from nesytamp.experiments.sensing import sensing_variant
+from nesytamp.forward_flow import FlowConfig, ForwardFlow
+from nesytamp.learning.backward import BackwardFlow
+from nesytamp.learning.buffer import SampleBuffer
+from nesytamp.learning.grading import precision
+from nesytamp.learning.hook import LearningHook
+from nesytamp.learning.rules.geometric import GeometryConfig
 from nesytamp.learning.samples import model_kinds
-from nesytamp.learning.transition_priors import PriorFusion
-from nesytamp.learning.updater import perception_updater
+from nesytamp.learning.training.priors import PriorFusion
+from nesytamp.learning.training.updater import perception_updater
 from nesytamp.perception.checkpoint import code_version
 from nesytamp.perception.neural import NeuralPerception
 from nesytamp.perception.registry import ModelRegistry
@@ -88,7 +88,7 @@ class RunConfig:
     (samples are still collected), so it is not cut short by an update that a fast-collecting
     rule set would trigger within it; ``max_tasks`` bounds the run whatever happens.
     ``learning=False`` freezes the models (the no-continual-learning ablation). ``mode`` names a
-    row of ``nesytamp.learning.modes.MODES`` (rule set, validation gate, replay, exploratory
+    row of ``nesytamp.experiments.modes.MODES`` (rule set, validation gate, replay, exploratory
     fallback): ``paper`` is the paper's loop exactly, ``improved`` the project's.
     ``sensing`` names a row of ``nesytamp.experiments.sensing.SENSING``: ``both`` (the paper),
     or the ``vision_only`` / ``force_only`` ablations. ``sync_updates``: after a task that

@@ -19,7 +19,7 @@ from nesytamp.trace import StepKind, Trace, trace_from_dict
 def needs_pretraining_data(config: RunConfig) -> bool:
     """Whether a run reads the pretraining *data* as well as its models: replay and the nominal
     anchor draw from it, the return-to-nominal measurement tests on its held-out split."""
-    from nesytamp.learning.modes import learning_mode
+    from nesytamp.experiments.modes import learning_mode
 
     mode = learning_mode(config.mode)
     learning = config.learning and (mode.replay or mode.anchor_per_model > 0)

@@ -353,7 +353,7 @@ def run_section(r: RunResults, out: Path, prefix: str, heading: bool) -> list[Bl
     if tp is not None:
         blocks.append(
             Para(
-                f"**Transition priors** (`learning/transition_priors.py`): fused into "
+                f"**Transition priors** (`learning/training/priors.py`): fused into "
                 f"{tp['fused']} vision values; they turned {tp['turned']} decisions, "
                 f"{tp['turned_right']} of the {tp['turned_graded']} graded ones right "
                 "(oracle-graded after the fact)."

@@ -488,7 +488,7 @@ def candidate_from_training(
 
 
 class HeldOutEvaluator:
-    """Held-out loss for the continual updater's gate (``learning.updater.Evaluator``): the
+    """Held-out loss for the continual updater's gate (``learning.training.updater.Evaluator``): the
     training loss of ``evaluate`` (MSE of the pose target / cross-entropy) of the served model
     and of a candidate on the same samples, inputs read from ``store``. Lower is better."""
 

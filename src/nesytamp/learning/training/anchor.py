@@ -37,8 +37,8 @@ from typing import Any
 import numpy as np
 
 from nesytamp.errors import NesytampError
-from nesytamp.learning.replay import ReplayError, Store, copy_inputs, pretrain_slice
 from nesytamp.learning.samples import Sample
+from nesytamp.learning.training.replay import ReplayError, Store, copy_inputs, pretrain_slice
 
 ANCHOR_RULE = "anchor.pretrain"
 """``source_rule`` of the anchor's samples (their labels are the pretraining oracle's)."""

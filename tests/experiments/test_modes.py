@@ -7,9 +7,7 @@ from pathlib import Path
 import pytest
 
 from nesytamp.domain import load_domain
-from nesytamp.learning.backward import BackwardFlow
-from nesytamp.learning.buffer import SampleBuffer
-from nesytamp.learning.modes import (
+from nesytamp.experiments.modes import (
     MODES,
     capture_tolerance,
     learning_mode,
@@ -18,11 +16,13 @@ from nesytamp.learning.modes import (
     primitive_config,
     rule_options,
 )
+from nesytamp.learning.backward import BackwardFlow
+from nesytamp.learning.buffer import SampleBuffer
 from nesytamp.learning.samples import model_kinds
 from nesytamp.perception.registry import ModelRegistry
 from nesytamp.perception.store import SensorStore
 
-from .test_replay import _pretrain_run
+from tests.learning.test_replay import _pretrain_run
 
 DOMAIN = load_domain()
 

@@ -15,7 +15,7 @@ made at a vision height that was 15 mm off, is outvoted, but two camps of equal 
 consensus). The axis is the group's mean (x, y, z), with lateral uncertainty ``uncertainty_m``
 (1 mm, the socket's capture tolerance: the estimates were never confirmed by an engagement).
 Under tool wear the force estimates are in the believed-TCP frame (the touches are made with the
-worn socket), like the verified axis of ``rules_geometric``. Inconsistent force (e.g. under
+worn socket), like the verified axis of ``rules.geometric``. Inconsistent force (e.g. under
 raised F/T noise) gives no axis and no label.
 
 Only the steps after the task's last executed Disassemble count (``since_last_turn``): a
@@ -25,7 +25,7 @@ its thread, so a consensus found after it does not describe what was sensed befo
 Rules (only for a task that FAILED, i.e. reached n_th; a successful task has its verified axis):
 
 - ``geometric.provisional_predicate`` — the vision preconditions of the failed steps, judged by
-  ``rules_geometric.judge`` against the consensus axis (decided only where the 1 mm uncertainty
+  ``rules.geometric.judge`` against the consensus axis (decided only where the 1 mm uncertainty
   leaves no doubt: e.g. ``above_screw`` at a hover over the axis is true; ``target_aim`` can
   only be shown false, more than 2 mm off);
 - ``geometric.provisional_pose`` — every vision pose estimate of the task, labelled with the
@@ -43,10 +43,9 @@ import numpy as np
 
 from nesytamp.domain import Domain
 from nesytamp.learning.backward import RuleDecision, Verdict
-from nesytamp.learning.disagreement import mate_estimates, since_last_turn
-from nesytamp.learning.rules_geometric import (
+from nesytamp.learning.evidence import StoreReader, mate_estimates, since_last_turn
+from nesytamp.learning.rules.geometric import (
     GeometryConfig,
-    MetaStore,
     VerifiedAxis,
     judge_trace,
     pose_sample,
@@ -127,7 +126,7 @@ def consensus_group(xyz: np.ndarray, tol_m: float) -> list[int]:
 def provisional_labels(
     trace: Trace,
     domain: Domain,
-    store: MetaStore | None,
+    store: StoreReader | None,
     geometry: GeometryConfig,
     cfg: ProvisionalConfig,
 ) -> tuple[list[RuleDecision], list[Sample]]:

@@ -33,6 +33,7 @@ import numpy as np
 
 from nesytamp.errors import NesytampError
 from nesytamp.learning.buffer import SampleBuffer
+from nesytamp.learning.evidence import StoreReader
 from nesytamp.learning.samples import Sample
 
 PRETRAIN_RULE = "replay.pretrain"
@@ -44,14 +45,11 @@ class ReplayError(NesytampError, ValueError):
     copied between stores)."""
 
 
-class Store(Protocol):
-    """The sensor store operations replay needs (``perception.store.SensorStore``)."""
-
-    def get(self, ref: str) -> Any: ...
+class Store(StoreReader, Protocol):
+    """The sensor store operations replay needs (``perception.store.SensorStore``): reading,
+    and copying records in."""
 
     def put_many(self, items: Sequence[tuple[str, Any, Any]]) -> list[str]: ...
-
-    def __contains__(self, ref: object) -> bool: ...
 
 
 def seed_sequence(seed: int, model: str) -> np.random.SeedSequence:
@@ -73,7 +71,7 @@ def pretrain_slice(
     ``split`` rows of a pretraining run's ``data/labels.jsonl`` (``pretraining.pretrain``),
     leaving out the inputs in ``exclude``; fewer if the run has fewer. Inputs are refs into
     that run's ``data/sensors.sqlite``. ``rule`` is the samples' ``source_rule``; ``stream``
-    salts the draw (the nominal anchor draws its own slice, ``learning.anchor``)."""
+    salts the draw (the nominal anchor draws its own slice, ``learning.training.anchor``)."""
     if per_model < 0:
         raise ReplayError(f"replay: per_model must be >= 0, got {per_model}")
     path = Path(pretrain_dir) / "data" / "labels.jsonl"

@@ -5,22 +5,22 @@ For every finished trace, in this order:
 
 1. **Admission** — labels come from a task that succeeded after n > 0 replans (as in the
    paper), and, from a task that failed (n = n_th), only the force-consensus labels of
-   ``nesytamp.learning.provisional`` (``provisional``, on by default: a disturbance that breaks
-   a vision classifier outright otherwise deadlocks the loop, every task failing and none
-   labelled); every trace, failed ones included, feeds the probabilistic model's statistics.
-2. **Trust** (``improved.trust``, ``nesytamp.learning.disagreement``) — the verified pose is the
+   ``nesytamp.learning.rules.provisional`` (``provisional``, on by default: a disturbance that
+   breaks a vision classifier outright otherwise deadlocks the loop, every task failing and
+   none labelled); every trace, failed ones included, feeds the probabilistic model's statistics.
+2. **Trust** (``improved.trust``, ``nesytamp.learning.evidence``) — the verified pose is the
    ground truth of everything below, so it must be trustworthy: when the task's force estimates
    contradict each other, or the final pose's own modality does, or both modalities disagree
    with each other and with the final pose (every modality disturbed at once), or the success
    is physically implausible (the final pose's height off the pack layout's, or the verifying
    Insert ending above the head: a ``socketed`` false positive), the rule set **abstains**:
    every rule is WITHHELD with the reasons, no sample is produced.
-3. **Geometry where it decides** (``geometric.predicate``, ``nesytamp.learning.rules_geometric``)
+3. **Geometry where it decides** (``geometric.predicate``, ``nesytamp.learning.rules.geometric``)
    — at every failed step, each perceived vision precondition (``target_aim``, ``above_screw``)
    gets its truth from the TCP at capture and the verified axis, whenever the geometry is
    unambiguous. These truths also enter the probabilistic model as known values.
 4. **Probabilistic blame elsewhere** (``probabilistic.blame``,
-   ``nesytamp.learning.rules_probabilistic``) — every other perceived neural value of the failed
+   ``nesytamp.learning.rules.probabilistic``) — every other perceived neural value of the failed
    steps (force preconditions such as ``socketed`` before Disassemble, a contradicting effect
    observation such as ``socketed`` after Insert, a vision value geometry left undecided) is
    labelled (flipped) only if its posterior of having been wrong, given the failure and what
@@ -58,10 +58,10 @@ from nesytamp.learning.backward import (
     RuleDecision,
     RuleSet,
     Verdict,
-    admits_paper,
     register_rule_set,
 )
-from nesytamp.learning.disagreement import (
+from nesytamp.learning.evidence import (
+    StoreReader,
     TrustConfig,
     assess,
     is_final,
@@ -70,11 +70,9 @@ from nesytamp.learning.disagreement import (
     turned_after,
     verified_state_start,
 )
-from nesytamp.learning.provisional import ProvisionalConfig, provisional_labels
-from nesytamp.learning.rules_geometric import (
+from nesytamp.learning.rules.geometric import (
     PREDICATE_RULE,
     GeometryConfig,
-    MetaStore,
     VerifiedAxis,
     axis_pose,
     geometry_from_options,
@@ -85,13 +83,15 @@ from nesytamp.learning.rules_geometric import (
     verified_axis,
     withheld_all,
 )
-from nesytamp.learning.rules_probabilistic import (
+from nesytamp.learning.rules.paper import admits_paper
+from nesytamp.learning.rules.probabilistic import (
     BLAME_RULE,
     BlameModel,
     Known,
     blame_labels,
     blame_model_from_options,
 )
+from nesytamp.learning.rules.provisional import ProvisionalConfig, provisional_labels
 from nesytamp.learning.samples import Sample
 from nesytamp.trace import StepKind, TaskStatus, Trace
 from nesytamp.values import PoseEstimate
@@ -186,7 +186,7 @@ class ImprovedRules:
     domain: Domain
     geometry: GeometryConfig
     model: BlameModel
-    store: MetaStore | None = None
+    store: StoreReader | None = None
     trust: TrustConfig | None = field(default_factory=TrustConfig)
     steps: str = "failed"
     provisional: ProvisionalConfig | None = field(default_factory=ProvisionalConfig)

@@ -57,7 +57,7 @@ Rules (decisions carry the reason in ``RuleDecision.reason`` and figures in ``de
 
 Only a task that succeeded after n > 0 replans is used (as in the paper). With ``trust`` (a
 ``TrustConfig``; off by default, on in the improved rule set) a task whose verified pose is not
-trusted (``nesytamp.learning.disagreement``) gives no sample: every rule is WITHHELD.
+trusted (``nesytamp.learning.evidence``) gives no sample: every rule is WITHHELD.
 
 Options: ``capture_tolerance_m`` (required), ``store`` (the run's ``SensorStore``; without it
 TCPs come from the trace and the axis from the final pose), ``engaged_uncertainty_m``,
@@ -70,7 +70,7 @@ from __future__ import annotations
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass, field
-from typing import Any, Protocol
+from typing import Any
 
 import numpy as np
 
@@ -82,23 +82,23 @@ from nesytamp.learning.backward import (
     RuleDecision,
     RuleSet,
     Verdict,
-    admits_paper,
-    flip_sample,
-    neural_candidates,
     register_rule_set,
 )
-from nesytamp.learning.disagreement import (
+from nesytamp.learning.evidence import (
     ModalityAgreement,
+    StoreReader,
     TrustConfig,
     assess,
     coarse_pose,
     engaged_tcps,
     is_final,
     mate_estimates,
+    neural_candidates,
     planar,
     turned_after,
     verified_state_start,
 )
+from nesytamp.learning.rules.paper import admits_paper, flip_sample
 from nesytamp.learning.samples import Sample, pose_model
 from nesytamp.trace import StepKind, StepRecord, Trace
 from nesytamp.values import Modality, PoseEstimate, PredicateValue
@@ -107,14 +107,6 @@ PREDICATE_RULE = "geometric.predicate"
 FALLBACK_RULE = "geometric.fallback_flip"
 POSE_RULE = "geometric.pose"
 TRUST_RULE = "geometric.trust"
-
-
-class MetaStore(Protocol):
-    """What the rules read from the sensor store (``perception.store.SensorStore``)."""
-
-    def get(self, ref: str) -> Any: ...
-
-    def __contains__(self, ref: object) -> bool: ...
 
 
 @dataclass(frozen=True)
@@ -180,7 +172,7 @@ UNMEASURED_HEIGHT = (
 
 
 def verified_axis(
-    trace: Trace, store: MetaStore | None, cfg: GeometryConfig
+    trace: Trace, store: StoreReader | None, cfg: GeometryConfig
 ) -> VerifiedAxis | None:
     """The verified axis of a successful trace (None without a final pose). Its z, the head
     top: where a top touch measured it (``touched_head_top``); else the final pose's z if that
@@ -216,7 +208,7 @@ def verified_axis(
 
 def touched_head_top(
     trace: Trace,
-    store: MetaStore | None,
+    store: StoreReader | None,
     axis_xy: tuple[float, float],
     axis_uncertainty_m: float,
     cfg: GeometryConfig,
@@ -269,7 +261,7 @@ def touched_head_top(
 
 
 def capture_tcp(
-    pv: PredicateValue, step: StepRecord, trace: Trace, store: MetaStore | None
+    pv: PredicateValue, step: StepRecord, trace: Trace, store: StoreReader | None
 ) -> tuple[tuple[float, float, float, float], str] | None:
     """The believed TCP [x, y, z, yaw] when ``pv``'s input was captured, and its source:
     ``"store"`` (the capture's ``tcp`` meta) or ``"trace"`` (the ``tcp_after`` of the last
@@ -337,7 +329,7 @@ def judge(
     step: StepRecord,
     trace: Trace,
     axis: VerifiedAxis | None,
-    store: MetaStore | None,
+    store: StoreReader | None,
     cfg: GeometryConfig,
 ) -> Judgement:
     """Geometry's verdict on ``pv`` (a vision precondition perceived before ``step``)."""
@@ -388,7 +380,7 @@ def judge_trace(
     trace: Trace,
     domain: Domain,
     axis: VerifiedAxis | None,
-    store: MetaStore | None,
+    store: StoreReader | None,
     cfg: GeometryConfig,
     steps: str = "failed",
 ) -> list[Judgement]:
@@ -573,7 +565,7 @@ class GeometricRules:
 
     domain: Domain
     geometry: GeometryConfig
-    store: MetaStore | None = None
+    store: StoreReader | None = None
     steps: str = "failed"
     trust: TrustConfig | None = None
     name: str = field(default="geometric", init=False)

@@ -27,8 +27,8 @@ Procedure of one update of model M (paper §IV-B "Continual Learning Trigger", t
    cross-entropy, on the held-out inputs) is not worse than the served model's
    (``candidate <= served``); with no held-out sample it is rejected, since nothing shows it
    is not worse, and so it is when either loss is NaN or the candidate's is infinite.
-   With an ``anchor`` (improved mode: ``learning.anchor.NominalAnchor``), a candidate the gate
-   accepts must also keep the pretrained version's figures on a fixed slice of nominal
+   With an ``anchor`` (improved mode: ``learning.training.anchor.NominalAnchor``), a candidate
+   the gate accepts must also keep the pretrained version's figures on a fixed slice of nominal
    pretraining data, or it is rejected as forgetting.
 5. Register and promote — the candidate is registered whatever the gate decided (every version
    is kept), with its lineage: parent version, the sample ids used for training and for
@@ -107,8 +107,8 @@ class Evaluator(Protocol):
 
 class Anchor(Protocol):
     """A check of what a candidate kept of the nominal condition
-    (``nesytamp.learning.anchor.NominalAnchor``): ``check`` returns an object with ``accepted``,
-    ``reason`` and ``metrics``."""
+    (``nesytamp.learning.training.anchor.NominalAnchor``): ``check`` returns an object with
+    ``accepted``, ``reason`` and ``metrics``."""
 
     def check(self, model: str, candidate: Any) -> Any: ...
 

@@ -33,7 +33,7 @@ gives the socket; never an oracle value). ``make_replay`` needs the pretraining 
 (``runs/pretrain``: its ``data/labels.jsonl`` and ``data/sensors.sqlite``) and copies the
 replayed pretraining inputs into the run's store; its result goes to
 ``perception_updater(..., gate=mode.gate, replay=..., anchor=...)``; ``make_mode_anchor``
-draws the nominal anchor (``learning.anchor``) apart from the replay slice.
+draws the nominal anchor (``learning.training.anchor``) apart from the replay slice.
 ``primitive_config`` switches the exploratory fallback on in the primitives' configuration.
 """
 
@@ -46,9 +46,9 @@ from typing import Any
 from nesytamp.cad import socket_for
 from nesytamp.errors import UnknownNameError
 from nesytamp.execution.primitives import PrimitiveConfig
-from nesytamp.learning.anchor import NominalAnchor, make_anchor
 from nesytamp.learning.buffer import SampleBuffer
-from nesytamp.learning.replay import ReplayReservoir, copy_inputs, pretrain_slice
+from nesytamp.learning.training.anchor import NominalAnchor, make_anchor
+from nesytamp.learning.training.replay import ReplayReservoir, copy_inputs, pretrain_slice
 
 
 @dataclass(frozen=True)
@@ -60,7 +60,7 @@ class LearningMode:
     switches Mate_force to the exploratory program after k failed alignments (0 = off);
     ``anchor_per_model`` > 0: reject a candidate classifier that loses more than
     ``anchor_tolerance_points`` of the pretrained version's accuracy on that many nominal
-    pretraining samples per model (``learning.anchor``; 0 = no anchor);
+    pretraining samples per model (``learning.training.anchor``; 0 = no anchor);
     ``trust_exploration``: after an exploratory Mate_force, Insert's vision preconditions take
     the belief and force verifies the Insert (``execution.exploration.ExplorationTrust``);
     ``insert_floor_from_coarse``: Insert descends at least to the pack's CAD head height
@@ -69,7 +69,7 @@ class LearningMode:
     Mate_force whose centre already failed a probe starts from the layout's pose
     (``execution.primitives.MateForce``); ``transition_priors``: the vision preconditions are
     decided on their classifier output fused with the prior learnt from the robot's verified
-    traces of how often they held after the same motion (``learning.transition_priors``)."""
+    traces of how often they held after the same motion (``learning.training.priors``)."""
 
     name: str
     rules: str

@@ -85,10 +85,10 @@ from nesytamp.learning.backward import (
     RuleDecision,
     RuleSet,
     Verdict,
-    cross_modal,
-    neural_candidates,
     register_rule_set,
 )
+from nesytamp.learning.evidence import neural_candidates
+from nesytamp.learning.rules.paper import cross_modal
 from nesytamp.learning.samples import Sample
 from nesytamp.trace import StepKind, StepRecord, TaskStatus, Trace
 from nesytamp.values import Modality, PredicateValue

@@ -1,5 +1,7 @@
-"""Disagreement between the sensing modalities within one task, and when the verified pose of a
-successful task cannot be trusted as ground truth.
+"""The evidence the rule sets share, read from a trace: which steps produced pose estimates and
+which confirmed or turned the screw, each step's relabellable neural preconditions, the records
+a step left in the sensor store; and the disagreement between the sensing modalities within one
+task, which says when the verified pose of a successful task cannot be trusted as ground truth.
 
 The backward flow's improved rules take the pose a successful Insert was aligned to
 (``Trace.final_pose``, confirmed by the force classifier ``socketed``) as ground truth. That
@@ -65,20 +67,40 @@ from typing import Any, Protocol
 
 import numpy as np
 
+from nesytamp.domain import Domain
 from nesytamp.trace import StepKind, StepRecord, Trace
-from nesytamp.values import Modality, PoseEstimate
+from nesytamp.values import Modality, PoseEstimate, PredicateValue
 
 POSE_PRODUCERS = ("Mate_vision", "Mate_force")
+"""Primitives that produce their ``pose_estimate`` (the others record the pose they aligned to)."""
 VERIFYING_PRIMITIVE = "Insert"  # its verified effect (socketed) confirms the pose it aligned to
 TURNING_PRIMITIVE = "Disassemble"  # turns the screw: it may move up its thread
 
 
-class RecordStore(Protocol):
-    """What the trust check reads from the sensor store (``perception.store.SensorStore``)."""
+class StoreReader(Protocol):
+    """What the rules read from the sensor store (``perception.store.SensorStore``): a stored
+    record by reference, and whether one is there."""
 
     def get(self, ref: str) -> Any: ...
 
     def __contains__(self, ref: object) -> bool: ...
+
+
+def neural_candidates(step: StepRecord, domain: Domain) -> tuple[list[PredicateValue], list[str]]:
+    """The step's neural preconditions (per the domain's action schema) that can be relabelled
+    (perceived, with a stored input), in recorded order, and the names of those that cannot."""
+    required = domain.action(step.primitive).preconditions
+    neural = {name for name in required if domain.is_neural(name)}
+    usable: list[PredicateValue] = []
+    unusable = sorted(neural - set(step.preconditions))
+    for name, pv in step.preconditions.items():
+        if name not in neural:
+            continue
+        if pv.input_ref is None or pv.modality is Modality.SYMBOLIC:
+            unusable.append(name)
+        else:
+            usable.append(pv)
+    return usable, unusable
 
 
 @dataclass(frozen=True)
@@ -226,7 +248,7 @@ def _confirmed(trace: Trace, primitive: str) -> StepRecord | None:
     return None
 
 
-def _stored_arrays(step: StepRecord | None, store: RecordStore, kind: str, name: str):
+def _stored_arrays(step: StepRecord | None, store: StoreReader, kind: str, name: str):
     if step is None or step.effect_check is None:
         return None
     for pv in step.effect_check.observed.values():
@@ -239,7 +261,7 @@ def _stored_arrays(step: StepRecord | None, store: RecordStore, kind: str, name:
 
 
 def engaged_tcps(
-    trace: Trace, store: RecordStore | None
+    trace: Trace, store: StoreReader | None
 ) -> list[tuple[tuple[float, float, float, float], str]]:
     """Where the socket was while verifiably on the screw, best first, from the records in
     ``store``: ``"unscrew_tcp"`` — during the confirmed Disassemble the screw turned with the
@@ -308,7 +330,7 @@ class ModalityAgreement:
 
 
 def assess(
-    trace: Trace, cfg: TrustConfig | None = None, store: RecordStore | None = None
+    trace: Trace, cfg: TrustConfig | None = None, store: StoreReader | None = None
 ) -> ModalityAgreement:
     """Measure the task's modality agreement and decide whether its verified pose is trusted
     (criteria: module docstring; check 6 needs ``store``)."""

@@ -27,8 +27,8 @@ likelihood ratio ignores the classifier's training base rate; for ``target_aim``
 in pretraining) that errs towards the classifier's "no".
 
 **The evidence** (``TransitionPriors.learn``, after each task): a task that succeeded, and whose
-verified pose the disagreement check trusts (``learning.disagreement.assess``), gives geometry's
-verdict (``learning.rules_geometric.judge``: the TCP at capture against the verified axis) on
+verified pose the disagreement check trusts (``learning.evidence.assess``), gives geometry's
+verdict (``learning.rules.geometric.judge``: the TCP at capture against the verified axis) on
 every vision precondition it perceived, at every step, failed or not. Each decided verdict is
 one Bernoulli outcome under the key the value was perceived with (the wrapper remembers it per
 input); undecided ones (near the tolerance) count nothing. The oracle is never read.
@@ -73,10 +73,9 @@ from nesytamp.domain import Domain
 from nesytamp.domain.predicates import region_predicates
 from nesytamp.errors import NesytampError
 from nesytamp.execution.context import Perception, PerceptionWrapper, TaskContext
-from nesytamp.learning.disagreement import TrustConfig, assess
-from nesytamp.learning.rules_geometric import (
+from nesytamp.learning.evidence import StoreReader, TrustConfig, assess
+from nesytamp.learning.rules.geometric import (
     GeometryConfig,
-    MetaStore,
     judge_trace,
     verified_axis,
 )
@@ -221,7 +220,7 @@ class TransitionPriors:
         keys: Mapping[str, PriorKey],
         domain: Domain,
         geometry: GeometryConfig,
-        store: MetaStore | None,
+        store: StoreReader | None,
         trust: TrustConfig | None,
     ) -> int:
         """Count geometry's verdicts on ``trace``'s perceived vision preconditions (module
@@ -324,7 +323,7 @@ class PriorFusion(PerceptionWrapper):
         inner: Perception,
         domain: Domain,
         geometry: GeometryConfig,
-        store: MetaStore | None,
+        store: StoreReader | None,
         priors: TransitionPriors | None = None,
         trust: TrustConfig | None = None,
         predicates: Iterable[str] | None = None,
