@@ -21,7 +21,6 @@ from nesytamp.learning.buffer import SampleBuffer
 from nesytamp.learning.samples import model_kinds
 from nesytamp.perception.registry import ModelRegistry
 from nesytamp.perception.store import SensorStore
-
 from tests.learning.test_replay import _pretrain_run
 
 DOMAIN = load_domain()

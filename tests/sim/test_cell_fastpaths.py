@@ -9,12 +9,12 @@ import math
 import numpy as np
 import pytest
 
-from nesytamp.sim.controller import (
-    _outside_test,
-    _over_test,
-    _peak_ratio,
-    _ratio_bound,
-    _within_test,
+from nesytamp.sim.joint_checks import (
+    outside_test,
+    over_test,
+    peak_ratio,
+    ratio_bound,
+    within_test,
 )
 from nesytamp.sim.kinematics import rotation_error, tool_down_rotation
 
@@ -83,11 +83,11 @@ def test_rotation_error_with_cached_tool_down_matches(twin, yaw):
 def test_step_limit_helpers_match_numpy():
     rng = np.random.default_rng(2)
     inv = (1.0 / (rng.uniform(1.0, 4.0, 6) * 0.002)).tolist()
-    bounds = [_ratio_bound(k) for k in inv]
-    over = _over_test(bounds)
+    bounds = [ratio_bound(k) for k in inv]
+    over = over_test(bounds)
     lo, hi = rng.uniform(-4.0, -1.0, 6), rng.uniform(1.0, 4.0, 6)
-    outside = _outside_test(lo.tolist(), hi.tolist())
-    within = _within_test(0.5)
+    outside = outside_test(lo.tolist(), hi.tolist())
+    within = within_test(0.5)
     for k in range(2000):
         v = rng.normal(0.0, 1.0 / np.array(inv) if k % 2 else 1.0, 6)
         if k % 5 == 0:  # right at a bound: the rounded product decides
@@ -97,7 +97,7 @@ def test_step_limit_helpers_match_numpy():
             v[rng.integers(6)] = rng.choice([np.nan, np.inf, -np.inf])
         ratios = np.abs(v) * np.array(inv)
         ref = float(np.max(ratios))
-        got = _peak_ratio(v, inv)
+        got = peak_ratio(v, inv)
         assert (math.isnan(ref) and math.isnan(got)) or got == ref
         # over: some rounded product > 1 (NaNs aside) — what decides the scaling.
         assert over(v.tolist()) == bool((ratios > 1.0).any())

@@ -13,7 +13,7 @@ from nesytamp.cad import M8
 from nesytamp.execution.backend import MotionStatus
 from nesytamp.execution.primitives import PrimitiveConfig
 from nesytamp.execution.probes import run_insert
-from nesytamp.sim.controller import ControllerConfig
+from nesytamp.sim.control_config import ControllerConfig
 from nesytamp.sim.disturbances import apply_disturbance, preset
 from nesytamp.sim.pack import PackLayout
 from nesytamp.sim.scripted import RemovalPlan, scripted_removal

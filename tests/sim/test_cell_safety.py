@@ -11,7 +11,7 @@ import pytest
 
 from nesytamp.execution.backend import MotionStatus, TcpPose
 from nesytamp.sim.backend import BackendLimits
-from nesytamp.sim.controller import ControllerConfig, Stop
+from nesytamp.sim.control_config import ControllerConfig, Stop
 from nesytamp.sim.tool import SpindleSpec
 from nesytamp.sim.twin import Twin, TwinConfig
 from tests.reliability.sim_faults import DroppingSensor, _Injector

@@ -69,7 +69,7 @@ def test_twin_validates_its_inputs():
 
 
 def test_controller_config_validation_names_the_field():
-    from nesytamp.sim.controller import ControllerConfig
+    from nesytamp.sim.control_config import ControllerConfig
 
     with pytest.raises(ValueError, match="force_cap_n"):
         ControllerConfig(force_cap_n=0.0)

@@ -35,7 +35,8 @@ from nesytamp.execution.backend import (
     SpindleResult,
     TcpPose,
 )
-from nesytamp.sim.controller import CellController, ControllerConfig, MotionLog, Stop
+from nesytamp.sim.control_config import ControllerConfig, Stop
+from nesytamp.sim.controller import CellController, MotionLog
 from nesytamp.sim.pack import PackLayout
 from nesytamp.sim.rendering import CameraNoise, CameraRenderer, add_noise
 from nesytamp.sim.scene import Scene

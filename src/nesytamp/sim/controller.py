@@ -49,7 +49,6 @@ and motor torque, and the F/T sensor.
 
 from __future__ import annotations
 
-import enum
 import functools
 import math
 from collections.abc import Callable
@@ -58,11 +57,21 @@ from dataclasses import dataclass
 import mujoco
 import numpy as np
 
+from nesytamp.sim.control_config import ControllerConfig, Stop
+from nesytamp.sim.joint_checks import (
+    outside_test,
+    over_test,
+    peak_ratio,
+    ratio_bound,
+    run_view,
+    within_test,
+)
 from nesytamp.sim.kinematics import (
     ArmKinematics,
     tool_down_rotation,
     wrap_angle,
 )
+from nesytamp.sim.motion_path import LinearPath
 from nesytamp.sim.scene import Scene
 from nesytamp.sim.sensors import ForceTorqueSensor
 
@@ -81,105 +90,6 @@ def _lapack_inverse() -> Callable[[np.ndarray], np.ndarray]:
 
 _inv = _lapack_inverse()
 _add, _multiply = np.add, np.multiply
-
-
-class Stop(enum.StrEnum):
-    """Why a controller motion ended (mapped 1:1 onto ``MotionStatus`` by the backend)."""
-
-    REACHED = "reached"
-    CONTACT = "contact"
-    FORCE_LIMIT = "force_limit"
-    TORQUE_LIMIT = "torque_limit"
-    TIMEOUT = "timeout"
-    FAULT = "fault"
-    COLLISION = "collision"  # a lowered protective-stop level tripped below the normal one
-
-
-@dataclass(frozen=True)
-class ControllerConfig:
-    """Gains, limits and tolerances of the controller (SI units)."""
-
-    # --- timing ---
-    control_period_steps: int = 2  # physics steps per tick: 500 Hz at the 1 ms step
-    jacobian_refresh_ticks: int = 5  # Jacobian reused for this many ticks (quasi-Newton)
-    ik_damping: float = 1e-3  # DLS damping (m): negligible away from singularities
-    # --- Cartesian paths ---
-    accel_m_s2: float = 0.5  # path acceleration (UR default tool acceleration is 1.2 m/s²)
-    max_speed_m_s: float = 0.5
-    yaw_speed_rad_s: float = 1.0
-    # --- arrival ---
-    position_tolerance_m: float = 5e-5  # measured TCP within 0.05 mm of the target
-    yaw_tolerance_rad: float = 1e-3
-    settle_joint_speed: float = 2e-3  # rad/s: all joints slower than this
-    settle_timeout_s: float = 1.5
-    # --- safety ---
-    force_cap_n: float = 60.0  # the contact force at the tool must never exceed this
-    # The protective stop trips this far below the cap, on the raw (unfiltered) F/T force held
-    # for ``protective_stop_steps`` physics steps (a spike of a step or two is a rigid-body
-    # impulse no stop can act on). 5 N and 3 steps: above every force the cell's own programs
-    # hold for 3 steps, so they never trip it (the loop: 36 N in 80 tasks through the forward
-    # flow with pretrained perception; pretraining's unscrews on heads the socket missed: 48 N
-    # in 60 samples, where 2 steps at 45 N tripped 1 in 12), while what keeps contacts below the
-    # cap is the backend's envelope (``BackendLimits``): docs/reliability.md, "force cap".
-    protective_stop_margin_n: float = 5.0
-    protective_stop_steps: int = 3  # consecutive physics steps above the level (1 ms each)
-    # Check after every physics step (False: after each tick's last only, ~3 % less CPU time,
-    # and a spike in a tick's first step goes unseen).
-    safety_every_physics_step: bool = True
-    # --- guarded moves ---
-    guard_lateral_stiffness_n_m: float = 3000.0  # lateral admittance (guarded moves, turns)
-    guard_lateral_filter: float = 0.05  # per-tick low-pass on the admittance offset
-    guard_max_lateral_m: float = 0.001  # it yields at most this far: the capture tolerance
-    insert_torque_limit_nm: float = 0.5  # spindle torque while spinning in a guarded move
-    # --- spindle turns ---
-    spindle_press_n: float = 8.0  # axial force held on the screw while turning
-    spindle_admittance: float = 0.002  # m/s of axial yield per newton of force error
-    spindle_max_axial_speed: float = 0.02  # m/s
-    spindle_max_rise_m: float = 0.03  # the TCP rises at most this far during one turn command
-    spindle_max_sink_m: float = 0.004  # ... and sinks at most this far
-    spindle_accel_rad_s2: float = 60.0  # spindle speed ramps (0 → 2 turns/s in 0.2 s)
-    stall_time_s: float = 0.1  # torque at its limit this long = stalled
-    spindle_tolerance_rad: float = 0.02
-    # --- logging ---
-    log_rate_hz: float = 100.0
-
-    def __post_init__(self) -> None:
-        if self.control_period_steps < 1 or self.jacobian_refresh_ticks < 1:
-            raise ValueError("ControllerConfig: periods must be >= 1")
-        for name in (
-            "accel_m_s2",
-            "max_speed_m_s",
-            "yaw_speed_rad_s",
-            "position_tolerance_m",
-            "settle_timeout_s",
-            "force_cap_n",
-            "guard_lateral_stiffness_n_m",
-            "spindle_admittance",
-            "stall_time_s",
-            "spindle_accel_rad_s2",
-            "log_rate_hz",
-        ):
-            v = getattr(self, name)
-            if not (math.isfinite(v) and v > 0.0):
-                raise ValueError(f"ControllerConfig.{name} must be positive, got {v}")
-        if not (0.0 < self.guard_lateral_filter <= 0.3):
-            raise ValueError("ControllerConfig.guard_lateral_filter must lie in (0, 0.3]")
-        k = self.protective_stop_steps
-        if isinstance(k, bool) or not isinstance(k, int) or k < 1:
-            raise ValueError(
-                f"ControllerConfig.protective_stop_steps must be an int >= 1, got {k!r}"
-            )
-        m = self.protective_stop_margin_n
-        if not (math.isfinite(m) and 0.0 <= m < self.force_cap_n):
-            raise ValueError(
-                f"ControllerConfig.protective_stop_margin_n must lie in [0, force_cap_n "
-                f"{self.force_cap_n}), got {m}"
-            )
-
-    @property
-    def protective_stop_n(self) -> float:
-        """Raw contact force (N) above which the controller makes a protective stop."""
-        return self.force_cap_n - self.protective_stop_margin_n
 
 
 @dataclass
@@ -201,49 +111,6 @@ class MotionLog:
 
     def tcp_array(self) -> np.ndarray:
         return np.array(self.tcp).reshape(-1, 4)
-
-
-class _Path:
-    """Straight-line TCP path with a trapezoidal speed profile; yaw interpolated alongside."""
-
-    def __init__(
-        self, p0: np.ndarray, yaw0: float, p1: np.ndarray, yaw1: float, speed, accel, yaw_speed
-    ) -> None:
-        self.p0, self.delta = p0, p1 - p0
-        self.yaw0, self.dyaw = yaw0, wrap_angle(yaw1 - yaw0)
-        length = float(np.linalg.norm(self.delta))
-        # Duration from the slower of translation and rotation, as a trapezoid in s ∈ [0, 1].
-        t_lin = self._trapezoid_time(length, speed, accel)
-        t_rot = self._trapezoid_time(abs(self.dyaw), yaw_speed, 4.0 * yaw_speed)
-        self.duration = max(t_lin, t_rot, 1e-9)
-        # Normalised profile: peak rate v and acceleration a in s-units over `duration`.
-        self._ramp = min(0.5, (speed / accel) / self.duration) if length > 0 else 0.25
-        self._ramp = max(self._ramp, 1e-6)
-        self._vmax = 1.0 / (1.0 - self._ramp)  # peak ds/du so that the area is 1
-
-    @staticmethod
-    def _trapezoid_time(dist: float, v: float, a: float) -> float:
-        if dist <= 0.0:
-            return 0.0
-        if dist < v * v / a:  # triangular profile
-            return 2.0 * math.sqrt(dist / a)
-        return dist / v + v / a
-
-    def s(self, t: float) -> float:
-        """Path parameter at time t (0..1), trapezoidal in time with ramp fraction r."""
-        if t >= self.duration:
-            return 1.0
-        u, r, vmax = t / self.duration, self._ramp, self._vmax
-        if u < r:
-            return 0.5 * vmax * u * u / r
-        if u > 1.0 - r:
-            w = 1.0 - u
-            return 1.0 - 0.5 * vmax * w * w / r
-        return vmax * (u - 0.5 * r)
-
-    def at(self, t: float) -> tuple[np.ndarray, float]:
-        s = self.s(t)
-        return self.p0 + s * self.delta, self.yaw0 + s * self.dyaw
 
 
 class CellController:
@@ -278,18 +145,18 @@ class CellController:
         self._period = config.control_period_steps
         self._qpos = d.qpos
         self._ctrl = d.ctrl
-        self._arm_ctrl = _run_view(d.ctrl, ix.arm_act)
+        self._arm_ctrl = run_view(d.ctrl, ix.arm_act)
         self._spindle_act = ix.spindle_act
         self._actuator_force = d.actuator_force
-        self._arm_qvel = _run_view(d.qvel, ix.arm_dof)
-        self._arm_qpos = _run_view(d.qpos, ix.arm_qpos)
+        self._arm_qvel = run_view(d.qvel, ix.arm_dof)
+        self._arm_qpos = run_view(d.qpos, ix.arm_qpos)
         self._warn_number = d.warning.number
         self._warn_bytes = self._warn_number.tobytes()
         self._qpos_ok = np.ones(len(d.qpos), dtype=bool).tobytes()
         self._inv_speed_list = self._inv_speed_limit.tolist()
         self._inv_step_list = self._inv_step_limit.tolist()
-        self._over_speed = _over_test([_ratio_bound(k) for k in self._inv_speed_list])
-        self._over_step = _over_test([_ratio_bound(k) for k in self._inv_step_list])
+        self._over_speed = over_test([ratio_bound(k) for k in self._inv_speed_list])
+        self._over_step = over_test([ratio_bound(k) for k in self._inv_step_list])
         self._lam_eye = config.ik_damping**2 * np.eye(6)
         self._want = np.zeros(2)
         self._jinv_views: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
@@ -298,8 +165,8 @@ class CellController:
         self._rot_rel_flat = self._rot_rel.reshape(9)
         self._quat = np.empty(4)
         self._tool_down: tuple[float, np.ndarray] | None = None
-        self._outside = _outside_test(self.kin.lower.tolist(), self.kin.upper.tolist())
-        self._slow = _within_test(config.settle_joint_speed)
+        self._outside = outside_test(self.kin.lower.tolist(), self.kin.upper.tolist())
+        self._slow = within_test(config.settle_joint_speed)
         # Safety: the protective-stop level, how many physics steps of a period are checked
         # before its last, and why the last motion stopped (FAULT / FORCE_LIMIT).
         self._trip_n = config.protective_stop_n
@@ -516,7 +383,7 @@ class CellController:
         self._ik_last = (px, py, pz, yaw_des)
         # Scale the step into the joint speed limits (the exact ratio only when one is over).
         if self._over_step(dq_list):
-            scale = _peak_ratio(dq, self._inv_step_list)
+            scale = peak_ratio(dq, self._inv_step_list)
             if scale > 1.0:
                 dq /= scale
         q = self.q_ref + dq
@@ -528,7 +395,7 @@ class CellController:
         qd = jinv.dot(v_ff)
         if not self._over_speed(qd.tolist()):
             return qd, jinv
-        scale = _peak_ratio(qd, self._inv_speed_list)
+        scale = peak_ratio(qd, self._inv_speed_list)
         return (qd / scale if scale > 1.0 else qd), jinv
 
     def _rotation_error_into(self, out: np.ndarray, yaw_des: float, r: np.ndarray) -> None:
@@ -654,7 +521,7 @@ class CellController:
         x0, y0, z0, yaw0 = self.reference_tcp()
         p_goal = np.array(target[:3], dtype=float)
         yaw_goal = float(target[3])
-        path = _Path(
+        path = LinearPath(
             np.array([x0, y0, z0]),
             yaw0,
             p_goal,
@@ -882,95 +749,3 @@ class CellController:
                 self._protective_stop()
                 return fault
         return None
-
-
-def _run_view(array: np.ndarray, index: np.ndarray) -> np.ndarray | None:
-    """``array[index]`` as a view (writes go through, reads follow the array) when ``index``
-    is a run of consecutive addresses, else None (the caller then indexes every time)."""
-    if len(index) and np.array_equal(index, index[0] + np.arange(len(index))):
-        return array[int(index[0]) : int(index[0]) + len(index)]
-    return None
-
-
-def _ratio_bound(k: float) -> float:
-    """The largest x >= 0 with fl(x · k) <= 1 (k > 0 finite): as the rounded product grows
-    with x, fl(|v| · k) > 1 exactly when |v| > this bound."""
-    x = 1.0 / k
-    while x * k > 1.0:
-        x = math.nextafter(x, 0.0)
-    while math.nextafter(x, math.inf) * k <= 1.0:
-        x = math.nextafter(x, math.inf)
-    return x
-
-
-def _over_test(bounds: list[float]) -> Callable[[list[float]], bool]:
-    """``over(values)``: whether some |v_i| · k_i (rounded) exceeds 1, given ``bounds`` =
-    ``[_ratio_bound(k_i)]`` for the arm's six joints: the test ``_peak_ratio(values, k) > 1``
-    without the products (a NaN never counts, and ``_peak_ratio`` then returns NaN, so a step
-    with a NaN is never scaled either way). Written out for six values: a Python loop costs
-    more than the products it saves."""
-    b0, b1, b2, b3, b4, b5 = bounds
-
-    def over(values: list[float]) -> bool:
-        v0, v1, v2, v3, v4, v5 = values
-        return (
-            abs(v0) > b0
-            or abs(v1) > b1
-            or abs(v2) > b2
-            or abs(v3) > b3
-            or abs(v4) > b4
-            or abs(v5) > b5
-        )
-
-    return over
-
-
-def _peak_ratio(values: np.ndarray, inv_limits: list[float]) -> float:
-    """``float(np.max(np.abs(values) * inv_limits))`` in plain floats (the same products and
-    maximum; NaN if any value is NaN, as numpy's max)."""
-    ratios = [abs(v) * k for v, k in zip(values.tolist(), inv_limits, strict=True)]
-    total = sum(ratios)
-    return max(ratios) if total == total else math.nan
-
-
-def _outside_test(lower: list[float], upper: list[float]) -> Callable[[list[float]], bool]:
-    """``outside(q)``: ``(q < lower).any() or (q > upper).any()`` for the six joints, in plain
-    floats (written out, see ``_over_test``)."""
-    l0, l1, l2, l3, l4, l5 = lower
-    u0, u1, u2, u3, u4, u5 = upper
-
-    def outside(q: list[float]) -> bool:
-        q0, q1, q2, q3, q4, q5 = q
-        return (  # a NaN compares False both ways: inside, as numpy's comparisons make it
-            q0 < l0
-            or q0 > u0
-            or q1 < l1
-            or q1 > u1
-            or q2 < l2
-            or q2 > u2
-            or q3 < l3
-            or q3 > u3
-            or q4 < l4
-            or q4 > u4
-            or q5 < l5
-            or q5 > u5
-        )
-
-    return outside
-
-
-def _within_test(limit: float) -> Callable[[list[float]], bool]:
-    """``within(v)``: every |v_i| <= ``limit`` for six values (False for a NaN)."""
-
-    def within(v: list[float]) -> bool:
-        v0, v1, v2, v3, v4, v5 = v
-        return (
-            abs(v0) <= limit
-            and abs(v1) <= limit
-            and abs(v2) <= limit
-            and abs(v3) <= limit
-            and abs(v4) <= limit
-            and abs(v5) <= limit
-        )
-
-    return within

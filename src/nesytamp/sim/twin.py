@@ -35,7 +35,8 @@ import numpy as np
 from nesytamp.execution.backend import MotionStatus, TcpPose
 from nesytamp.execution.context import TaskSpec
 from nesytamp.sim.backend import BackendLimits, BackendView, MujocoBackend, WorkspaceLimits
-from nesytamp.sim.controller import CellController, ControllerConfig, Stop
+from nesytamp.sim.control_config import ControllerConfig, Stop
+from nesytamp.sim.controller import CellController
 from nesytamp.sim.disturbances import (
     DisturbanceConfig,
     DisturbanceSchedule,
