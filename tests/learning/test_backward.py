@@ -280,7 +280,7 @@ def test_same_trace_same_corrections() -> None:
 def test_unknown_rule_set_lists_known_ones() -> None:
     with pytest.raises(UnknownNameError, match=r"unknown rule set 'nope'.*'paper'"):
         BackwardFlow(DOMAIN, rules="nope")
-    with pytest.raises(TypeError, match="no options"):
+    with pytest.raises(TypeError, match=r"unknown options \[.threshold.\]; it takes \[\]"):
         BackwardFlow(DOMAIN, rules="paper", threshold=0.9)
 
 
@@ -299,7 +299,7 @@ def test_registered_rule_set_slots_in_and_its_samples_are_checked() -> None:
             w = RuleDecision("test.withheld", Verdict.WITHHELD, "too unsure")
             return Corrections(trace.task_id, self.name, (s,), (d, w))
 
-    register_rule_set("test.echo")(Echo)
+    register_rule_set("test.echo", options=("model",))(Echo)
     try:
         with pytest.raises(ValueError, match="already registered"):
             register_rule_set("test.echo")(Echo)

@@ -46,6 +46,7 @@ from typing import Any
 from nesytamp.cad import socket_for
 from nesytamp.errors import UnknownNameError
 from nesytamp.execution.primitives import PrimitiveConfig
+from nesytamp.learning.backward import rule_set_entry
 from nesytamp.learning.buffer import SampleBuffer
 from nesytamp.learning.training.anchor import NominalAnchor, make_anchor
 from nesytamp.learning.training.replay import ReplayReservoir, copy_inputs, pretrain_slice
@@ -183,15 +184,14 @@ def rule_options(
     capture_tolerance_m: float,
     blame_state: str | Path | None = None,
 ) -> dict[str, Any]:
-    """Options for ``BackwardFlow(domain, mode.rules, **options)``."""
-    if mode.rules == "paper":
-        return {}
-    opts: dict[str, Any] = {}
-    if mode.rules in ("geometric", "improved"):
-        opts |= {"store": store, "capture_tolerance_m": capture_tolerance_m}
-    if mode.rules in ("probabilistic", "improved") and blame_state is not None:
-        opts["state"] = str(blame_state)
-    return opts
+    """Options for ``BackwardFlow(domain, mode.rules, **options)``: of what the harness offers
+    (the run's sensor store, the socket's capture tolerance, the blame model's state file when
+    it exists), the options the mode's rule set takes."""
+    offered: dict[str, Any] = {"store": store, "capture_tolerance_m": capture_tolerance_m}
+    if blame_state is not None:
+        offered["state"] = str(blame_state)
+    accepted = rule_set_entry(mode.rules).options
+    return {k: v for k, v in offered.items() if k in accepted}
 
 
 def make_replay(

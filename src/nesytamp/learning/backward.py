@@ -21,7 +21,7 @@ from __future__ import annotations
 
 import enum
 import importlib
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Iterable, Mapping
 from dataclasses import dataclass, field
 from typing import Any, Protocol
 
@@ -91,7 +91,17 @@ class RuleSet(Protocol):
 RuleSetFactory = Callable[..., RuleSet]
 """``factory(domain, **options) -> RuleSet``."""
 
-RULE_SETS: dict[str, RuleSetFactory] = {}
+
+@dataclass(frozen=True)
+class RuleSetEntry:
+    """A registered rule set: its factory and the names of the options the factory accepts
+    (each parsed by the factory into its typed configuration)."""
+
+    factory: RuleSetFactory
+    options: frozenset[str]
+
+
+RULE_SETS: dict[str, RuleSetEntry] = {}
 """Registered rule sets by name (``BUILTIN_RULE_MODULES``' and whatever ``register_rule_set``
 adds)."""
 
@@ -111,16 +121,29 @@ def load_builtin_rule_sets() -> None:
         importlib.import_module(module)
 
 
-def register_rule_set(name: str) -> Callable[[RuleSetFactory], RuleSetFactory]:
-    """Decorator registering a rule-set factory under ``name`` (a duplicate name is an error)."""
+def register_rule_set(
+    name: str, options: Iterable[str] = ()
+) -> Callable[[RuleSetFactory], RuleSetFactory]:
+    """Decorator registering a rule-set factory under ``name`` (a duplicate name is an error);
+    ``options``: the option names it accepts (``BackwardFlow`` refuses any other)."""
 
     def deco(factory: RuleSetFactory) -> RuleSetFactory:
         if name in RULE_SETS:
             raise ValueError(f"rule set {name!r} is already registered")
-        RULE_SETS[name] = factory
+        RULE_SETS[name] = RuleSetEntry(factory, frozenset(options))
         return factory
 
     return deco
+
+
+def rule_set_entry(name: str) -> RuleSetEntry:
+    """The registered rule set ``name`` (the built-in ones loaded first if needed);
+    UnknownNameError listing the registered names."""
+    if name not in RULE_SETS:
+        load_builtin_rule_sets()
+    if name not in RULE_SETS:
+        raise UnknownNameError("rule set", name, sorted(RULE_SETS))
+    return RULE_SETS[name]
 
 
 class BackwardFlow:
@@ -132,13 +155,15 @@ class BackwardFlow:
     """
 
     def __init__(self, domain: Domain, rules: str = "paper", **options: Any) -> None:
-        if rules not in RULE_SETS:
-            load_builtin_rule_sets()
-        if rules not in RULE_SETS:
-            raise UnknownNameError("rule set", rules, sorted(RULE_SETS))
+        entry = rule_set_entry(rules)
+        unknown = sorted(set(options) - entry.options)
+        if unknown:
+            raise TypeError(
+                f"rule set {rules!r}: unknown options {unknown}; it takes {sorted(entry.options)}"
+            )
         self.domain = domain
         self.models = model_kinds(domain.neural())
-        self.rule_set: RuleSet = RULE_SETS[rules](domain, **options)
+        self.rule_set: RuleSet = entry.factory(domain, **options)
 
     @property
     def name(self) -> str:
@@ -172,6 +197,8 @@ __all__ = [
     "Corrections",
     "RuleDecision",
     "RuleSet",
+    "RuleSetEntry",
     "Verdict",
     "register_rule_set",
+    "rule_set_entry",
 ]

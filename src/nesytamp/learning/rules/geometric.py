@@ -69,7 +69,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Mapping
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
 from typing import Any
 
 import numpy as np
@@ -608,6 +608,10 @@ class GeometricRules:
         )
 
 
+GEOMETRY_OPTIONS = tuple(f.name for f in fields(GeometryConfig))
+"""The option names that make a ``GeometryConfig``."""
+
+
 def geometry_from_options(options: dict[str, Any], rule_set: str) -> GeometryConfig:
     """Pop the geometry options (``capture_tolerance_m`` required) into a ``GeometryConfig``."""
     if "capture_tolerance_m" not in options:
@@ -615,14 +619,7 @@ def geometry_from_options(options: dict[str, Any], rule_set: str) -> GeometryCon
             f"rule set {rule_set!r} needs capture_tolerance_m (the socket's capture tolerance "
             "from its CAD data, e.g. socket_for(layout.screw).capture_tolerance)"
         )
-    keys = (
-        "capture_tolerance_m",
-        "engaged_uncertainty_m",
-        "height_uncertainty_m",
-        "wear_bound_m",
-        "touch_offset_max_m",
-    )
-    return GeometryConfig(**{k: options.pop(k) for k in keys if k in options})
+    return GeometryConfig(**{k: options.pop(k) for k in GEOMETRY_OPTIONS if k in options})
 
 
 def trust_from_option(value: Any) -> TrustConfig | None:
@@ -639,15 +636,13 @@ def trust_from_option(value: Any) -> TrustConfig | None:
     raise TypeError(f"trust must be a bool, a TrustConfig or a mapping, got {value!r}")
 
 
-@register_rule_set("geometric")
+@register_rule_set("geometric", options=(*GEOMETRY_OPTIONS, "store", "steps", "trust"))
 def _geometric(domain: Domain, **options: Any) -> RuleSet:
     opts = dict(options)
     geometry = geometry_from_options(opts, "geometric")
     store = opts.pop("store", None)
     steps = opts.pop("steps", "failed")
     trust = trust_from_option(opts.pop("trust", None))
-    if opts:
-        raise TypeError(f"rule set 'geometric': unknown options {sorted(opts)}")
     return GeometricRules(domain, geometry, store, steps, trust)
 
 

@@ -71,6 +71,7 @@ from nesytamp.learning.evidence import (
     verified_state_start,
 )
 from nesytamp.learning.rules.geometric import (
+    GEOMETRY_OPTIONS,
     PREDICATE_RULE,
     GeometryConfig,
     VerifiedAxis,
@@ -85,6 +86,7 @@ from nesytamp.learning.rules.geometric import (
 )
 from nesytamp.learning.rules.paper import admits_paper
 from nesytamp.learning.rules.probabilistic import (
+    BLAME_OPTIONS,
     BLAME_RULE,
     BlameModel,
     Known,
@@ -264,7 +266,10 @@ class ImprovedRules:
         return Corrections(trace.task_id, self.name, tuple(samples), tuple(decisions))
 
 
-@register_rule_set("improved")
+@register_rule_set(
+    "improved",
+    options=(*GEOMETRY_OPTIONS, *BLAME_OPTIONS, "store", "steps", "trust", "provisional"),
+)
 def _improved(domain: Domain, **options: Any) -> RuleSet:
     opts = dict(options)
     geometry = geometry_from_options(opts, "improved")
@@ -273,8 +278,6 @@ def _improved(domain: Domain, **options: Any) -> RuleSet:
     trust = trust_from_option(opts.pop("trust", True))
     provisional = provisional_from_option(opts.pop("provisional", True))
     model = blame_model_from_options(domain, opts)
-    if opts:
-        raise TypeError(f"rule set 'improved': unknown options {sorted(opts)}")
     return ImprovedRules(domain, geometry, model, store, trust, steps, provisional)
 
 

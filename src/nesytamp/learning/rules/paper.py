@@ -192,9 +192,7 @@ class PaperRules:
 
 
 @register_rule_set("paper")
-def _paper(domain: Domain, **options: Any) -> RuleSet:
-    if options:
-        raise TypeError(f"rule set 'paper' takes no options, got {sorted(options)}")
+def _paper(domain: Domain) -> RuleSet:
     return PaperRules(domain)
 
 

@@ -72,7 +72,7 @@ import itertools
 import json
 import math
 from collections.abc import Mapping, Sequence
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
 from typing import Any
 
@@ -574,13 +574,14 @@ def blame_model_from_options(domain: Domain, opts: dict[str, Any]) -> BlameModel
     return BlameModel.from_dict(domain, doc, config)
 
 
-@register_rule_set("probabilistic")
+BLAME_OPTIONS = (*(f.name for f in fields(BlameConfig)), "state")
+"""The option names of the blame model: ``BlameConfig``'s fields and ``state`` (a saved
+model's file, read at start and written back by the harness)."""
+
+
+@register_rule_set("probabilistic", options=BLAME_OPTIONS)
 def _probabilistic(domain: Domain, **options: Any) -> RuleSet:
-    opts = dict(options)
-    model = blame_model_from_options(domain, opts)
-    if opts:
-        raise TypeError(f"rule set 'probabilistic': unknown options {sorted(opts)}")
-    return ProbabilisticRules(domain, model)
+    return ProbabilisticRules(domain, blame_model_from_options(domain, dict(options)))
 
 
 __all__ = [
