@@ -24,11 +24,10 @@ from nesytamp.experiments.summary import (
     bootstrap_interval,
     detect_collapse,
     disturbance_onset,
-    fmt_pct,
-    format_summary,
     mode_label,
     write_summary,
 )
+from nesytamp.experiments.summary_tables import fmt_pct, format_summary
 from nesytamp.sim.disturbances import DisturbanceConfig
 
 N_TH = 10
@@ -459,7 +458,7 @@ def test_summarize_writes_the_headline_table_into_a_file_between_its_markers(
     from typer.testing import CliRunner
 
     from nesytamp.cli import app
-    from nesytamp.experiments.summary import HEADLINE_END, HEADLINE_START
+    from nesytamp.experiments.summary_tables import HEADLINE_END, HEADLINE_START
 
     readme = tmp_path / "README.md"
     readme.write_text(f"# title\n\nbefore\n{HEADLINE_START}\nold table\n{HEADLINE_END}\nafter\n")

@@ -155,16 +155,11 @@ def run_specs(
 
 def summarise_batch(outcomes: Sequence[RunOutcome], out: Path) -> Path | None:
     """When some (scenario, mode) of the finished runs has two seeds or more: write
-    ``OUT/summary.json`` and print ``format_summary`` (``nesytamp.experiments.summary``);
+    ``OUT/summary.json`` and print ``format_summary`` (``nesytamp.experiments.summary_tables``);
     its path, or None (nothing written) for single-seed batches."""
     from nesytamp.experiments.results import ResultsError, RunResults
-    from nesytamp.experiments.summary import (
-        SummaryError,
-        format_summary,
-        has_seed_groups,
-        save_summary,
-        summarise,
-    )
+    from nesytamp.experiments.summary import SummaryError, has_seed_groups, save_summary, summarise
+    from nesytamp.experiments.summary_tables import format_summary
 
     try:
         runs = [RunResults.load(o.out) for o in outcomes if o.status != "failed"]
@@ -328,14 +323,8 @@ def summarize_command(
 
     from nesytamp.atomic import write_text_atomic
     from nesytamp.experiments.results import ResultsError, RunResults
-    from nesytamp.experiments.summary import (
-        SummaryError,
-        find_run_dirs,
-        headline_markdown,
-        paste_headline,
-        save_summary,
-        summarise,
-    )
+    from nesytamp.experiments.summary import SummaryError, find_run_dirs, save_summary, summarise
+    from nesytamp.experiments.summary_tables import headline_markdown, paste_headline
 
     target = out if out is not None else run_dirs[0]
     try:
