@@ -126,7 +126,8 @@ def _finetune(records) -> list[str]:
 def _pretrain() -> str:
     from dataclasses import replace
 
-    from nesytamp.pretraining.pretrain import PretrainConfig, pretrain
+    from nesytamp.pretraining.config import PretrainConfig
+    from nesytamp.pretraining.pretrain import pretrain
 
     scale = float(os.environ.get("NESYTAMP_BENCH_PRETRAIN_SCALE", "1.0"))
     cfg = replace(PretrainConfig().scaled(scale), workers=min(2, os.cpu_count() or 1))

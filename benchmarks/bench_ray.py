@@ -107,7 +107,8 @@ def run() -> str:
         pretrained = ROOT / "runs" / "pretrain"
         source = "runs/pretrain"
         if not (pretrained / "models").is_dir():
-            from nesytamp.pretraining.pretrain import PretrainConfig, pretrain
+            from nesytamp.pretraining.config import PretrainConfig
+            from nesytamp.pretraining.pretrain import pretrain
 
             pretrained = Path(tmp) / "pretrain"
             pretrain(pretrained, PretrainConfig(workers=1).scaled(0.05), seed=0, overwrite=True)

@@ -79,8 +79,9 @@ def test_a_toy_neural_predicate_runs_through_pretraining_evaluation_and_the_loop
     from nesytamp.perception.shipped import install_shipped
     from nesytamp.perception.specs import MODEL_SPECS, TaskType, check_domain
     from nesytamp.perception.training import TrainConfig
+    from nesytamp.pretraining.config import PretrainConfig
     from nesytamp.pretraining.evaluate import SCENARIOS, EvalConfig, evaluate_perception
-    from nesytamp.pretraining.pretrain import PretrainConfig, pretrain
+    from nesytamp.pretraining.pretrain import pretrain
     from nesytamp.sim.disturbances import preset
 
     assert "in_view" not in MODEL_SPECS

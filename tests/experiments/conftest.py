@@ -17,7 +17,8 @@ import pytest
 def tiny_pretrained(tmp_path_factory: pytest.TempPathFactory) -> Path:
     """A real pretraining at 5 % of the default data (seconds, not minutes): weak models, so
     tasks fail and replan often — which is what the harness tests need to see."""
-    from nesytamp.pretraining.pretrain import PretrainConfig, pretrain
+    from nesytamp.pretraining.config import PretrainConfig
+    from nesytamp.pretraining.pretrain import pretrain
 
     out = tmp_path_factory.mktemp("pretrain")
     pretrain(out, PretrainConfig(workers=1).scaled(0.05), seed=0, overwrite=True)

@@ -41,7 +41,8 @@ def install_pretrained(out: Path) -> Path:
     """The shipped models with their pretraining data regenerated beside them (the improved
     mode's replay and anchor read it)."""
     from nesytamp.perception.shipped import install_shipped, shipped_seed
-    from nesytamp.pretraining.pretrain import PretrainConfig, regenerate_data
+    from nesytamp.pretraining.config import PretrainConfig
+    from nesytamp.pretraining.pretrain import regenerate_data
 
     install_shipped(out)
     regenerate_data(out, PretrainConfig(), shipped_seed())

@@ -20,7 +20,8 @@ from nesytamp.pretraining.evaluate import (
     markdown_report,
     wilson_interval,
 )
-from nesytamp.pretraining.pretrain import model_rows, pretrain
+from nesytamp.pretraining.jobs import model_rows
+from nesytamp.pretraining.pretrain import pretrain
 from tests.perception.test_pretrain import TINY
 
 TINY_EVAL = EvalConfig(n_vision=12, n_probe=2, n_insert=3, n_unscrew=1, workers=1)

@@ -13,7 +13,8 @@ import torch
 from nesytamp.perception.registry import ModelRegistry
 from nesytamp.perception.specs import MODEL_SPECS
 from nesytamp.perception.training import TrainConfig
-from nesytamp.pretraining.pretrain import PretrainConfig, PretrainError, pretrain
+from nesytamp.pretraining.config import PretrainConfig, PretrainError
+from nesytamp.pretraining.pretrain import pretrain
 
 TINY = PretrainConfig(
     n_vision=16,

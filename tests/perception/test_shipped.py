@@ -25,7 +25,8 @@ from nesytamp.perception.shipped import (
     verify_shipped,
 )
 from nesytamp.perception.specs import MODEL_SPECS
-from nesytamp.pretraining.pretrain import PretrainConfig, PretrainError, pretrain, regenerate_data
+from nesytamp.pretraining.config import PretrainConfig, PretrainError
+from nesytamp.pretraining.pretrain import pretrain, regenerate_data
 from tests.perception.test_pretrain import TINY
 
 

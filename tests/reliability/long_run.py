@@ -122,7 +122,8 @@ def _pretrained(pretrained: Path | None, tmp: Path, note: list[str]) -> Path:
         note.append(f"pretrained models from {pretrained}")
         return pretrained
     from nesytamp.perception.shipped import install_shipped
-    from nesytamp.pretraining.pretrain import PretrainConfig, regenerate_data
+    from nesytamp.pretraining.config import PretrainConfig
+    from nesytamp.pretraining.pretrain import regenerate_data
 
     out = tmp / "pretrain"
     install_shipped(out)

@@ -186,7 +186,8 @@ def ray_fault_family(
     tmp = Path(tempfile.mkdtemp(prefix="nesytamp-ray-faults-"))
     try:
         if pretrained is None:
-            from nesytamp.pretraining.pretrain import PretrainConfig, pretrain
+            from nesytamp.pretraining.config import PretrainConfig
+            from nesytamp.pretraining.pretrain import pretrain
 
             pretrained = tmp / "pretrain"
             pretrain(pretrained, PretrainConfig(workers=1).scaled(0.05), seed=0, overwrite=True)

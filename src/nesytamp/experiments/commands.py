@@ -41,7 +41,8 @@ def ensure_pretrained(path: Path, seed: int, console: Console, needs_data: bool 
         shipped_available,
         shipped_seed,
     )
-    from nesytamp.pretraining.pretrain import PretrainConfig, pretrain, regenerate_data
+    from nesytamp.pretraining.config import PretrainConfig
+    from nesytamp.pretraining.pretrain import pretrain, regenerate_data
 
     has_models = (path / "models").is_dir()
     has_data = (path / "data" / "labels.jsonl").is_file()

@@ -36,7 +36,7 @@ from nesytamp.perception.registry import ModelRegistry
 from nesytamp.perception.specs import MODEL_SPECS, TaskType
 from nesytamp.perception.store import SensorStore
 from nesytamp.pretraining.evaluate import score_model
-from nesytamp.pretraining.pretrain import model_rows
+from nesytamp.pretraining.jobs import model_rows
 
 FIRST_TASK = 100_000
 """Index of the first return-to-nominal task: far past any run's own tasks, so the twin's

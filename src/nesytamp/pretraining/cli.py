@@ -35,7 +35,8 @@ def pretrain_command(
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TimeElapsedColumn
     from rich.table import Table
 
-    from nesytamp.pretraining.pretrain import PretrainConfig, PretrainError, pretrain
+    from nesytamp.pretraining.config import PretrainConfig, PretrainError
+    from nesytamp.pretraining.pretrain import pretrain
 
     if scale <= 0:
         raise typer.BadParameter("--scale must be > 0")

@@ -37,7 +37,9 @@ from nesytamp.execution.probes import InsertConfig
 from nesytamp.perception.registry import LoadedModel, ModelRegistry
 from nesytamp.perception.specs import MODEL_SPECS, TaskType
 from nesytamp.perception.store import SensorStore
-from nesytamp.pretraining.pretrain import PretrainConfig, generate_data, model_rows
+from nesytamp.pretraining.config import PretrainConfig
+from nesytamp.pretraining.jobs import model_rows
+from nesytamp.pretraining.pretrain import generate_data
 
 INSERT_LEAD_RAD = InsertConfig().lead_rad
 

@@ -40,337 +40,39 @@ import multiprocessing as mp
 import os
 import shutil
 import time
-from collections.abc import Callable, Iterator, Mapping, Sequence
-from dataclasses import asdict, dataclass, field
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
 
-import numpy as np
 import torch
 
 from nesytamp.atomic import write_text_atomic
-from nesytamp.domain.predicates import get_predicate, neural_predicates
-from nesytamp.errors import NesytampError
 from nesytamp.perception.checkpoint import code_version, jsonable
 from nesytamp.perception.registry import Candidate, ModelRegistry
-from nesytamp.perception.specs import MODEL_SPECS, TaskType
+from nesytamp.perception.specs import MODEL_SPECS
 from nesytamp.perception.store import SensorStore
-from nesytamp.perception.training import (
-    ArrayDataset,
-    TrainConfig,
-    evaluate,
-    train,
+from nesytamp.perception.training import TrainConfig
+from nesytamp.pretraining.config import (
+    PretrainConfig,
+    PretrainError,
+    default_train,
+    model_sources,
+)
+from nesytamp.pretraining.jobs import (
+    data_jobs,
+    model_dataset,
+    model_rows,
+    run_data_job,
+    run_jobs,
+    run_train_job,
+    worker_init,
 )
 
 
 def _jsonl(rows: list[dict[str, Any]]) -> str:
     """One JSON object per line, keys sorted (``labels.jsonl``)."""
     return "".join(json.dumps(row, sort_keys=True) + "\n" for row in rows)
-
-
-KIND_CODES = {"vision": 1, "probe": 2, "insert": 3, "unscrew": 4, "vision_mount": 5}
-# The vision pose model is trained and judged on frames with the socket tip this far above the
-# head top (m), where Mate_vision looks from: closer, the head leaves the view; farther, a pixel
-# spans too much.
-APPROACH_MIN_M = 0.010
-APPROACH_MAX_M = 0.050
-
-
-def at_approach_height(height_m: float) -> bool:
-    """Whether a frame taken with the tip ``height_m`` above the head is one the vision pose
-    model is trained and judged on."""
-    return APPROACH_MIN_M <= height_m <= APPROACH_MAX_M
-
-
-# Which generator's records train the pose models (a classifier's: its predicate's definition).
-POSE_SOURCES: Mapping[str, tuple[str, ...]] = {"vision_pose": ("vision",), "force_pose": ("probe",)}
-
-
-def model_sources(name: str) -> tuple[str, ...]:
-    """The generators whose records train model ``name``."""
-    if name in POSE_SOURCES:
-        return POSE_SOURCES[name]
-    return get_predicate(name).data_sources
-
-
-class PretrainError(NesytampError, RuntimeError):
-    """A pretraining run cannot proceed (existing output, a failed job, unusable data)."""
-
-
-def _default_train() -> dict[str, TrainConfig]:
-    # Vision: thousands of frames, a CNN: few epochs of large batches. Force: a few hundred
-    # records, small MLPs: many epochs of small batches (seconds either way). The geometry
-    # classifiers (target_aim, above_screw) at 4e-3 with a 3-epoch warm-up: held out on 1,500
-    # fresh nominal frames, target_aim reached 98.0-98.3 % over four seeds on 2,400 training
-    # frames, 98.8-98.9 % on 3,300 (at 2e-3 without warm-up 96.2-98.3 %; without warm-up at
-    # 4e-3 one seed in three lost the head for good: 89 %).
-    by_kind = {
-        "vision_region": TrainConfig(epochs=40, batch_size=64, lr=4e-3, warmup_epochs=3),
-        "insert_trace": TrainConfig(epochs=150, batch_size=32, lr=2e-3),
-        "unscrew_trace": TrainConfig(epochs=150, batch_size=32, lr=2e-3),
-    }
-    return {
-        "vision_pose": TrainConfig(epochs=45, batch_size=64, lr=2e-3),
-        "force_pose": TrainConfig(epochs=400, batch_size=16, lr=2e-3, weight_decay=1e-4),
-        **{name: by_kind[p.model] for name, p in neural_predicates().items()},
-    }
-
-
-@dataclass(frozen=True)
-class PretrainConfig:
-    """How much data of each kind (and in what chunks), how to train, where to run.
-
-    Default sizes fit ``nesytamp pretrain`` into 5 minutes on two cores: ~16 ms per frame,
-    ~0.9 s per force probe, ~0.35 s per Insert, ~1.2 s per unscrew task on the twin. Vision
-    frames are the cheap data and the vision classifiers' accuracy grows with them (see
-    ``_default_train``): 4,000 (3,250 for training).
-    """
-
-    n_vision: int = 4000
-    n_probe: int = 150  # f_F: 0.18 mm median, 0.49 p95 on 100 fresh probes (60: 0.31 / 0.81)
-    n_insert: int = 100
-    n_unscrew: int = 25
-    # Frames with the camera off its mounting, for the vision classifiers (datagen).
-    n_vision_mount: int = 1500
-    chunk: Mapping[str, int] = field(
-        default_factory=lambda: {
-            "vision": 150,
-            "probe": 10,
-            "insert": 15,
-            "unscrew": 5,
-            "vision_mount": 150,
-        }
-    )
-    test_every: int = 5
-    disturbance: str = "coarse"
-    workers: int = 2
-    train: Mapping[str, TrainConfig] = field(default_factory=_default_train)
-
-    def __post_init__(self) -> None:
-        for name in ("n_vision", "n_probe", "n_insert", "n_unscrew", "n_vision_mount"):
-            if getattr(self, name) < 0:
-                raise ValueError(f"PretrainConfig.{name}: must be >= 0")
-        if sorted(self.chunk) != sorted(KIND_CODES) or min(self.chunk.values()) < 1:
-            raise ValueError(f"PretrainConfig.chunk: a size >= 1 for each of {sorted(KIND_CODES)}")
-        if self.test_every < 2:
-            raise ValueError("PretrainConfig.test_every: must be >= 2")
-        if self.workers < 1:
-            raise ValueError("PretrainConfig.workers: must be >= 1")
-        unknown = sorted(set(self.train) - set(MODEL_SPECS))
-        if unknown:
-            raise ValueError(f"PretrainConfig.train: unknown models {unknown}")
-
-    def counts(self) -> dict[str, int]:
-        return {
-            "vision": self.n_vision,
-            "probe": self.n_probe,
-            "insert": self.n_insert,
-            "unscrew": self.n_unscrew,
-            "vision_mount": self.n_vision_mount,
-        }
-
-    def scaled(self, factor: float) -> PretrainConfig:
-        """The same run with every sample count times ``factor`` (at least one chunk each)."""
-        from dataclasses import replace
-
-        n = {k: max(self.chunk[k], round(v * factor)) if v else 0 for k, v in self.counts().items()}
-        return replace(
-            self,
-            n_vision=n["vision"],
-            n_probe=n["probe"],
-            n_insert=n["insert"],
-            n_unscrew=n["unscrew"],
-            n_vision_mount=n["vision_mount"],
-        )
-
-
-@dataclass(frozen=True)
-class DataJob:
-    """``n`` samples of generator ``kind``, tasks ``first_task``.., on a twin seeded ``seed``."""
-
-    kind: str
-    chunk: int
-    n: int
-    seed: int
-    first_task: int
-    split: str
-    disturbance: str
-
-    @property
-    def job_id(self) -> str:
-        return f"{self.kind}-{self.chunk:03d}"
-
-
-def job_seed(seed: int, *parts: int) -> int:
-    """A deterministic 31-bit seed for one job of a run."""
-    return int(np.random.SeedSequence([seed, *parts]).generate_state(1)[0] >> 1)
-
-
-def data_jobs(
-    cfg: PretrainConfig, seed: int, stream: int = 0, task_offset: int = 0
-) -> list[DataJob]:
-    """The data jobs of a run, in a fixed order. ``stream`` separates evaluation data from
-    pretraining data; ``task_offset`` is added to every task index (a disturbance schedule
-    depends on it: camera displacement starts at a task, tool wear grows with it)."""
-    jobs = []
-    for kind, total in cfg.counts().items():
-        size = cfg.chunk[kind]
-        for c in range(-(-total // size)):
-            n = min(size, total - c * size)
-            split = "test" if c % cfg.test_every == cfg.test_every - 1 else "train"
-            jseed = job_seed(seed, stream, KIND_CODES[kind], c)
-            first = task_offset + c * size
-            jobs.append(DataJob(kind, c, n, jseed, first, split, cfg.disturbance))
-    return jobs
-
-
-# ---------------------------------------------------------------------------------------------
-# worker side
-
-
-def _worker_init() -> None:
-    # One sim + one torch thread per worker process: the pool's parallelism is the processes.
-    os.environ.setdefault("MUJOCO_GL", "egl")
-    torch.set_num_threads(1)
-
-
-def run_data_job(job: DataJob, store_path: str) -> list[dict[str, Any]]:
-    """Generate one job's records into the store; returns their label rows (no I/O else)."""
-    from nesytamp.pretraining.datagen import GENERATORS
-    from nesytamp.sim.disturbances import preset
-    from nesytamp.sim.pack import PackLayout
-    from nesytamp.sim.twin import Twin
-
-    twin = Twin.create(
-        seed=job.seed,
-        layout=PackLayout(pack_seed=job.seed % 100_000),
-        disturbance=preset(job.disturbance),
-    )
-    rng = np.random.default_rng(job.seed)
-    gen = GENERATORS[job.kind]
-    items, rows = [], []
-    try:
-        for i in range(job.n):
-            task_index = job.first_task + i
-            out = gen(twin, rng, task_index)
-            for lr in out if isinstance(out, list) else [out]:
-                arrays, meta = lr.record.to_arrays()
-                meta = {**meta, "task_id": f"{job.job_id}/{task_index}", "screw_id": lr.screw_id}
-                items.append((lr.record.KIND, arrays, meta))
-                rows.append(
-                    {
-                        "kind": lr.record.KIND,
-                        "job": job.job_id,
-                        "split": job.split,
-                        "task_index": task_index,
-                        "screw_id": lr.screw_id,
-                        "labels": {k: list(v) for k, v in lr.labels.items()},
-                        "truth": jsonable(lr.truth),
-                    }
-                )
-    finally:
-        twin.close()
-    with SensorStore(store_path) as store:
-        refs = store.put_many(items)
-    for row, ref in zip(rows, refs, strict=True):
-        row["ref"] = ref
-    return rows
-
-
-def _dataset(
-    name: str, rows: Sequence[Mapping[str, Any]], store: SensorStore
-) -> ArrayDataset | None:
-    spec = MODEL_SPECS[name]
-    xs, ys, gs = [], [], []
-    for row in rows:
-        stored = store.get(row["ref"])
-        xs.append(spec.featurise(stored.arrays, stored.meta))
-        ys.append(spec.target(tuple(row["labels"][name]), stored.meta))
-        if spec.geometry_fn is not None:
-            # Geometry classifiers fit the oracle geometry of each frame as well (training).
-            gs.append(spec.geometry_target(row["truth"], stored.meta))
-    if not xs:
-        return None
-    return ArrayDataset(np.stack(xs), np.stack(ys), np.stack(gs) if gs else None)
-
-
-def model_rows(name: str, rows: Sequence[Mapping[str, Any]], split: str) -> list[Mapping[str, Any]]:
-    """The rows of ``split`` that train/test ``name`` (vision_pose: approach-height frames)."""
-    out = [r for r in rows if r["split"] == split and name in r["labels"]]
-    if name == "vision_pose":
-        out = [r for r in out if at_approach_height(r["truth"]["tip_height_m"])]
-    return out
-
-
-def run_train_job(
-    name: str, cfg: TrainConfig, seed: int, rows: Sequence[Mapping[str, Any]], store_path: str
-) -> dict[str, Any]:
-    """Train one model on the train split of the run's label ``rows``; evaluate on its test
-    split."""
-    with SensorStore(store_path) as store:
-        train_data = _dataset(name, model_rows(name, rows, "train"), store)
-        test_data = _dataset(name, model_rows(name, rows, "test"), store)
-    if train_data is None:
-        raise PretrainError(f"{name}: no training samples (increase the data counts)")
-    spec = MODEL_SPECS[name]
-    module, metrics = train(
-        name, train_data, cfg, job_seed(seed, 99, sorted(MODEL_SPECS).index(name))
-    )
-    test = evaluate(spec, module, test_data) if test_data is not None else {}
-    if spec.task is TaskType.CLASSIFIER:
-        metrics["train_positive_rate"] = float(train_data.y.mean())
-    return {
-        "name": name,
-        "state": {k: v.detach().numpy().copy() for k, v in module.state_dict().items()},
-        "metrics": metrics,
-        "test": test,
-        "data_hash": train_data.digest(),
-        "n_train": len(train_data),
-        "n_test": 0 if test_data is None else len(test_data),
-    }
-
-
-# ---------------------------------------------------------------------------------------------
-# orchestration
-
-
-def _pool(workers: int):
-    ctx = mp.get_context("spawn")
-    return ctx.Pool(workers, initializer=_worker_init, maxtasksperchild=None)
-
-
-def _call(args: tuple[Callable[..., Any], tuple[Any, ...]]) -> Any:
-    fn, a = args
-    return fn(*a)
-
-
-def run_jobs(
-    calls: Sequence[tuple[Callable[..., Any], tuple[Any, ...]]],
-    workers: int,
-    on_done: Callable[[int, Any], None] | None = None,
-) -> list[Any]:
-    """Run ``calls`` (function, args) on ``workers`` processes (in-process if 1); results in
-    call order. ``on_done(index, result)`` is called as each finishes."""
-    results: list[Any] = [None] * len(calls)
-    if workers == 1:
-        _worker_init()
-        for i, call in enumerate(calls):
-            results[i] = _call(call)
-            if on_done:
-                on_done(i, results[i])
-        return results
-    with _pool(workers) as pool:
-        it: Iterator[tuple[int, Any]] = pool.imap_unordered(_indexed, list(enumerate(calls)))
-        for i, res in it:
-            results[i] = res
-            if on_done:
-                on_done(i, res)
-    return results
-
-
-def _indexed(item: tuple[int, tuple[Callable[..., Any], tuple[Any, ...]]]) -> tuple[int, Any]:
-    i, call = item
-    return i, _call(call)
 
 
 def _data_and_training(
@@ -415,7 +117,7 @@ def _data_and_training(
         return run_train_job, (name, tcfg[name], seed, rows, str(store_path))
 
     if cfg.workers == 1:
-        _worker_init()
+        worker_init()
         for idx, models in groups:
             for i in idx:
                 data_out[i] = run_data_job(jobs[i], str(store_path))
@@ -432,7 +134,7 @@ def _data_and_training(
         from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 
         ctx = mp.get_context("spawn")
-        with ProcessPoolExecutor(cfg.workers, mp_context=ctx, initializer=_worker_init) as ex:
+        with ProcessPoolExecutor(cfg.workers, mp_context=ctx, initializer=worker_init) as ex:
             pending: dict[Any, tuple[str, Any]] = {}
 
             def submit_data(g: int) -> None:
@@ -556,7 +258,7 @@ def regenerate_data(
     match = {}
     with SensorStore(partial / "sensors.sqlite") as store:
         for name, version in versions.items():
-            data = _dataset(name, model_rows(name, rows, "train"), store)
+            data = model_dataset(name, model_rows(name, rows, "train"), store)
             want = registry.card(name, version).training_data_hash
             match[name] = data is not None and data.digest() == want
     counts = _split_counts(rows)
@@ -596,7 +298,7 @@ def pretrain(
         shutil.rmtree(data_dir)
     t_start = time.perf_counter()
     names = sorted(MODEL_SPECS)
-    tcfg = {n: cfg.train.get(n, _default_train()[n]) for n in names}
+    tcfg = {n: cfg.train.get(n, default_train()[n]) for n in names}
     rows, results, t_data, t_train = _data_and_training(data_dir, cfg, seed, tcfg, progress)
     registry = ModelRegistry(out / "models")
     versions, report = {}, {}
