@@ -1,6 +1,6 @@
 """Crash durability: real child processes killed with SIGKILL at random points.
 
-Three families, each a loop of "start a child that works on real files, wait a random time,
+Four families, each a loop of "start a child that works on real files, wait a random time,
 SIGKILL it, reopen everything in the parent and check":
 
 - **buffer appends** — the child appends samples to a ``SampleBuffer`` (single appends and
@@ -22,6 +22,14 @@ SIGKILL it, reopen everything in the parent and check":
   a complete model that is no older than the last acknowledged promotion and was promoted by the
   gate (never a rejected candidate); every version directory loads; every sample marked consumed
   names a version whose lineage row exists and whose checkpoint loads.
+
+- **retention sweeps** — the child runs a loop's store traffic: per task it stores three records
+  (the task's id in their meta), appends a buffer sample on one of them, and after every task
+  sweeps the store with a ``RetentionPolicy`` that keeps one task, while a second thread keeps
+  reading the buffer's records as an updater does. It reports each acknowledged sample. After
+  the kill: both databases pass ``integrity_check``, no acknowledged sample is lost and every
+  one's record reads back whole, no record is half deleted (arrays without their row or the
+  reverse), and every record gone is one the policy dropped and no sample refers to.
 
 Children come from a ``forkserver`` that has imported torch and the project but run no torch
 operation, so they start in milliseconds and do not inherit a parent's OpenMP threads.
@@ -173,6 +181,97 @@ def crash_buffer(kills: int = KILLS, seed: int = 0) -> FamilyResult:
             except Exception as exc:
                 result.problem("untyped", f"run {run}: reopening: {describe_exception(exc)}")
     result.notes.append(f"{len(acknowledged)} acknowledged samples, all checked after each kill")
+    result.seconds = time.perf_counter() - t0
+    return result
+
+
+# ---------------------------------------------------------------------------------------------
+# (a') retention sweeps
+
+
+def _record(task: int, k: int) -> tuple[str, dict[str, Any], dict[str, Any]]:
+    arrays = {"depth": np.full((8, 8), task + 0.01 * k, dtype=np.float32)}
+    return "rgbd", arrays, {"task_id": f"task{task:05d}", "k": k}
+
+
+def _retention_child(conn: Any, root: str, start: int) -> None:
+    import threading
+
+    from nesytamp.learning.buffer import SampleBuffer
+    from nesytamp.learning.retention import RetentionPolicy
+    from nesytamp.learning.samples import Sample
+    from nesytamp.perception.store import SensorStore
+
+    store = SensorStore(Path(root) / "sensors.sqlite")
+    buf = SampleBuffer(Path(root) / "buffer.sqlite", _models())
+    policy = RetentionPolicy(keep_tasks=1, every_tasks=1)
+
+    def reader() -> None:  # an updater reading the buffer's inputs while sweeps run
+        while True:
+            for s in buf.all("target_aim")[-5:]:
+                store.get(s.sample.input_ref)
+
+    threading.Thread(target=reader, daemon=True).start()
+    task = start
+    while True:
+        refs = store.put_many([_record(task, k) for k in range(3)])
+        sid = buf.append(Sample("target_aim", refs[task % 3], (1.0,), "test", f"task{task:05d}"))
+        conn.send((sid, refs[task % 3]))
+        policy.sweep(store, [buf], task + 1)
+        task += 1
+
+
+def crash_retention(kills: int = KILLS, seed: int = 0) -> FamilyResult:
+    from nesytamp.learning.buffer import SampleBuffer
+    from nesytamp.perception.store import SensorStore
+
+    result = FamilyResult("SIGKILL during retention sweeps", samples_lost=0)
+    rng = np.random.default_rng(seed)
+    acknowledged: dict[int, str] = {}
+    t0 = time.perf_counter()
+    with tempfile.TemporaryDirectory(prefix="nesytamp-kill-retention-") as tmp:
+        for run in range(kills):
+            acked = _run_child(_retention_child, (tmp, run * 10**4), (0.05, 0.3), rng)
+            acknowledged.update(dict(acked))
+            result.cases += 1
+            result.faults += 1
+            try:
+                for name in ("sensors.sqlite", "buffer.sqlite"):
+                    with contextlib.closing(sqlite3.connect(Path(tmp) / name)) as db:
+                        if db.execute("PRAGMA integrity_check").fetchone()[0] != "ok":
+                            result.problem("unsafe", f"run {run}: {name} integrity_check failed")
+                        if name == "sensors.sqlite":
+                            half = (
+                                db.execute(
+                                    "SELECT COUNT(*) FROM samples WHERE ref NOT IN "
+                                    "(SELECT ref FROM arrays) OR ref IN (SELECT ref FROM dropped)"
+                                ).fetchone()[0]
+                                + db.execute(
+                                    "SELECT COUNT(*) FROM arrays WHERE ref NOT IN "
+                                    "(SELECT ref FROM samples)"
+                                ).fetchone()[0]
+                            )
+                            if half:
+                                result.problem("unsafe", f"run {run}: {half} half-deleted rows")
+                with (
+                    SampleBuffer(Path(tmp) / "buffer.sqlite", _models()) as buf,
+                    SensorStore(Path(tmp) / "sensors.sqlite") as store,
+                ):
+                    lost = set(acknowledged) - buf.ids()
+                    result.samples_lost += len(lost)
+                    if lost:
+                        result.problem("unsafe", f"run {run}: lost samples {sorted(lost)[:5]}")
+                    for sid, ref in acknowledged.items():
+                        if store.get(ref).arrays["depth"].shape != (8, 8):
+                            result.problem("unsafe", f"run {run}: sample {sid}'s record damaged")
+            except Exception as exc:
+                result.problem("untyped", f"run {run}: reopening: {describe_exception(exc)}")
+        with SensorStore(Path(tmp) / "sensors.sqlite") as store:
+            dropped = store.dropped()
+    result.notes.append(
+        f"{len(acknowledged)} acknowledged samples, each one's record read back after every "
+        f"kill; {dropped} records dropped by the sweeps"
+    )
     result.seconds = time.perf_counter() - t0
     return result
 

@@ -239,6 +239,7 @@ def families(seed: int) -> list[tuple[str, Callable[[Any], FamilyResult]]]:
         ("values", lambda twin: fuzz_sensors.fuzz_values(seed=seed)),
         ("motion", lambda twin: fuzz_motion.fuzz_motion_targets(twin, seed=seed)),
         ("kill-buffer", lambda twin: crash.crash_buffer(seed=seed)),
+        ("kill-retention", lambda twin: crash.crash_retention(seed=seed)),
         ("kill-checkpoint", lambda twin: crash.crash_checkpoints(seed=seed)),
         ("kill-update", lambda twin: crash.crash_updates(seed=seed)),
         ("gate", lambda twin: gate.gate_family(seed=seed)),

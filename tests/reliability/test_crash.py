@@ -15,6 +15,13 @@ def test_sigkill_during_buffer_appends_loses_no_acknowledged_sample() -> None:
     assert result.cases == KILLS
 
 
+def test_sigkill_during_retention_sweeps_loses_no_acknowledged_sample() -> None:
+    result = crash.crash_retention(seed=1)
+    assert result.clean and result.samples_lost == 0, result.summary()
+    assert result.cases == KILLS
+    assert "records dropped" in result.notes[0] and " 0 records dropped" not in result.notes[0]
+
+
 def test_sigkill_during_checkpoint_saves_never_leaves_a_loadable_half_checkpoint() -> None:
     result = crash.crash_checkpoints(seed=1)
     assert result.clean, result.summary()

@@ -58,6 +58,7 @@ from nesytamp.learning.backward import BackwardFlow
 from nesytamp.learning.buffer import SampleBuffer
 from nesytamp.learning.grading import precision
 from nesytamp.learning.hook import LearningHook
+from nesytamp.learning.retention import RecordHolder, RetentionPolicy
 from nesytamp.learning.rules.geometric import GeometryConfig
 from nesytamp.learning.samples import model_kinds
 from nesytamp.learning.training.priors import PriorFusion
@@ -99,7 +100,9 @@ class RunConfig:
     frozen, to measure forgetting (``nesytamp.experiments.forgetting``; 0 = not measured).
     ``finetune`` names the update's training policy (epochs, rate per model kind) in
     ``nesytamp.perception.training.FINETUNE_POLICIES``. ``domain``: the PDDL file the run
-    plans with (its ``<stem>.json`` metadata beside it; None: the packaged domain)."""
+    plans with (its ``<stem>.json`` metadata beside it; None: the packaged domain).
+    ``retention_tasks``: the sensor store drops unreferenced records older than this many
+    tasks (``nesytamp.learning.retention``; 0 keeps every record)."""
 
     seed: int = 0
     scenario: str = "all"
@@ -117,13 +120,14 @@ class RunConfig:
     return_nominal: int = 0
     finetune: str = "default"  # a row of perception.training.FINETUNE_POLICIES
     domain: str | None = None  # a PDDL file, its metadata beside it; None: the packaged one
+    retention_tasks: int = RetentionPolicy().keep_tasks  # 0: the sensor store keeps everything
 
     def __post_init__(self) -> None:
         for name in ("iterations", "tasks_last_iteration", "max_tasks", "n_th", "threshold"):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, int) or v < 1:
                 raise ValueError(f"RunConfig.{name} must be an int >= 1, got {v!r}")
-        for name in ("seed", "return_nominal"):
+        for name in ("seed", "return_nominal", "retention_tasks"):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, int) or v < 0:
                 raise ValueError(f"RunConfig.{name} must be an int >= 0, got {v!r}")
@@ -213,6 +217,8 @@ class ClosedLoopRun:
         self.mode = learning_mode(config.mode)
         self.perception, self.priors, self.flow_perception = self._stack_perception()
         self.updater = None
+        self.retention = RetentionPolicy(keep_tasks=config.retention_tasks)
+        self.record_holders: list[RecordHolder] = [self.buffer]
         if config.learning:
             replay = make_replay(self.mode, self.buffer, self.store, config.pretrained, config.seed)
             anchor = make_mode_anchor(
@@ -235,6 +241,7 @@ class ClosedLoopRun:
                 replay=replay,
                 anchor=anchor,
             )
+            self.record_holders += [h for h in (replay, anchor) if h is not None]
         options = rule_options(
             self.mode,
             store=self.store,
@@ -331,6 +338,8 @@ class ClosedLoopRun:
         with open(self.out / "traces.jsonl", "a") as f:
             f.write(json.dumps(trace_to_dict(trace)) + "\n")
         self.records.append(record)
+        if self.retention.due(len(self.records)):
+            self.retention.sweep(self.store, self.record_holders, index + 1)
         return record
 
     def done(self) -> bool:

@@ -331,6 +331,12 @@ class SampleBuffer:
         """Every sample of the model ever appended, oldest first."""
         return self._select(model, "")
 
+    def input_refs(self) -> set[str]:
+        """The sensor-store ref of every sample ever appended (any model): what the buffer
+        refers to, so a retention policy keeps it."""
+        with self._lock:
+            return {r for (r,) in self._db.execute("SELECT DISTINCT input_ref FROM samples")}
+
     def count_pending(self, model: str) -> int:
         self._check_model(model)
         with self._lock:

@@ -12,7 +12,11 @@ Format (documented because other tools may read it):
   ``intrinsics``, ``stamp_s``, plus whatever the caller adds, e.g. ``task_id``);
 - table ``arrays(ref TEXT, name TEXT, data BLOB, PRIMARY KEY(ref, name))``: each array is the
   bytes of ``np.save(..., allow_pickle=False)`` (the ``.npy`` format), read back with
-  ``allow_pickle=False``: object arrays are refused both ways, nothing is ever unpickled.
+  ``allow_pickle=False``: object arrays are refused both ways, nothing is ever unpickled;
+- table ``dropped(ref TEXT PRIMARY KEY, policy TEXT, task INTEGER)``: the records a retention
+  policy deleted (``drop_task_records``), so that asking for one names the policy that dropped
+  it (``RecordDroppedError``) instead of saying it never existed. A store written before this
+  table existed gains it, empty, when opened.
 
 A ref is ``"<kind>:<sha256 of kind, arrays and meta, 24 hex>"``: content-addressed, so the
 same input gives the same ref in a re-run with the same seed, and storing it twice is a no-op.
@@ -26,7 +30,7 @@ import json
 import sqlite3
 import threading
 import time
-from collections.abc import Iterator, Mapping, Sequence
+from collections.abc import Iterable, Iterator, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from types import MappingProxyType
@@ -42,11 +46,27 @@ CREATE TABLE IF NOT EXISTS samples (
 CREATE TABLE IF NOT EXISTS arrays (
     ref TEXT NOT NULL, name TEXT NOT NULL, data BLOB NOT NULL, PRIMARY KEY (ref, name));
 CREATE INDEX IF NOT EXISTS samples_kind ON samples(kind);
+CREATE TABLE IF NOT EXISTS dropped (
+    ref TEXT PRIMARY KEY, policy TEXT NOT NULL, task INTEGER NOT NULL);
 """
+
+# A record the task loop sensed carries its task's id, ``task<index, 5 digits>``, in its meta
+# (``perception.neural``); only those are ever dropped (``drop_task_records``).
+_TASK_INDEX_SQL = (
+    "CASE WHEN json_extract(meta, '$.task_id') GLOB 'task[0-9]*' "
+    "THEN CAST(substr(json_extract(meta, '$.task_id'), 5) AS INTEGER) END"
+)
 
 
 class StoreError(NesytampError, ValueError):
     """An input the store refuses (object arrays, non-JSON meta) or a corrupt stored entry."""
+
+
+class RecordDroppedError(StoreError, KeyError):
+    """A record a retention policy deleted; the message names the policy and the task."""
+
+    def __str__(self) -> str:  # KeyError would quote the message
+        return str(self.args[0])
 
 
 @dataclass(frozen=True)
@@ -139,6 +159,8 @@ class SensorStore:
                             "INSERT INTO arrays(ref, name, data) VALUES (?, ?, ?)",
                             [(ref, n, sqlite3.Binary(b)) for n, b in blobs.items()],
                         )
+                        # The same content sensed again after its record was dropped.
+                        self._db.execute("DELETE FROM dropped WHERE ref = ?", (ref,))
                 self._db.execute("COMMIT")
             except BaseException:
                 self._db.execute("ROLLBACK")
@@ -165,7 +187,17 @@ class SensorStore:
             rows = self._db.execute(
                 "SELECT name, data FROM arrays WHERE ref = ?", (ref,)
             ).fetchall()
+            gone = None
+            if row is None:
+                gone = self._db.execute(
+                    "SELECT policy, task FROM dropped WHERE ref = ?", (ref,)
+                ).fetchone()
         if row is None:
+            if gone is not None:
+                raise RecordDroppedError(
+                    f"sensor sample {ref!r} (task {gone[1]}) was dropped from {self.path} "
+                    f"by the retention policy: {gone[0]}"
+                )
             raise KeyError(f"sensor sample {ref!r} is not in the store {self.path}")
         arrays = {name: _from_npy(ref, name, bytes(data)) for name, data in rows}
         meta = json.loads(row[1])
@@ -190,6 +222,47 @@ class SensorStore:
     def __len__(self) -> int:
         with self._lock:
             return int(self._db.execute("SELECT COUNT(*) FROM samples").fetchone()[0])
+
+    def dropped(self) -> int:
+        """How many records a retention policy has dropped from this store."""
+        with self._lock:
+            return int(self._db.execute("SELECT COUNT(*) FROM dropped").fetchone()[0])
+
+    # --------------------------------------------------------------------------- retention
+
+    def drop_task_records(self, before_task: int, keep: Iterable[str], policy: str) -> int:
+        """Delete every record the task loop sensed in a task with index < ``before_task``
+        whose ref is not in ``keep``, in one transaction (all or nothing: a crash leaves the
+        store as it was before the call, or with all of them gone), each remembered as
+        dropped by ``policy`` (a description naming it). Records without a loop task id
+        (pretraining inputs copied in for replay or the anchor) are never dropped. Returns
+        how many were dropped."""
+        with self._lock:
+            self._db.execute("BEGIN IMMEDIATE")
+            try:
+                self._db.execute("CREATE TEMP TABLE IF NOT EXISTS keep_refs(ref TEXT PRIMARY KEY)")
+                self._db.execute("DELETE FROM keep_refs")
+                self._db.executemany(
+                    "INSERT OR IGNORE INTO keep_refs(ref) VALUES (?)", ((r,) for r in keep)
+                )
+                doomed = self._db.execute(
+                    f"SELECT ref, {_TASK_INDEX_SQL} AS task FROM samples "
+                    "WHERE task IS NOT NULL AND task < ? "
+                    "AND ref NOT IN (SELECT ref FROM keep_refs)",
+                    (int(before_task),),
+                ).fetchall()
+                self._db.executemany(
+                    "INSERT OR REPLACE INTO dropped(ref, policy, task) VALUES (?, ?, ?)",
+                    [(ref, policy, task) for ref, task in doomed],
+                )
+                self._db.executemany("DELETE FROM arrays WHERE ref = ?", [(r,) for r, _ in doomed])
+                self._db.executemany("DELETE FROM samples WHERE ref = ?", [(r,) for r, _ in doomed])
+                self._db.execute("DELETE FROM keep_refs")
+                self._db.execute("COMMIT")
+            except BaseException:
+                self._db.execute("ROLLBACK")
+                raise
+        return len(doomed)
 
     def __iter__(self) -> Iterator[str]:
         return iter(self.refs())

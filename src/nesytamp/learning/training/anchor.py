@@ -115,6 +115,10 @@ class NominalAnchor:
         data = dataset_from_samples(spec, self.samples[model], self.store)
         return evaluate(spec, module, data)
 
+    def input_refs(self) -> set[str]:
+        """The sensor-store refs of the anchor's samples: what a retention policy keeps."""
+        return {s.input_ref for samples in self.samples.values() for s in samples}
+
     def reference_metrics(self, model: str) -> dict[str, float]:
         """The reference version's figures on the anchor (computed once)."""
         with self._lock:

@@ -180,6 +180,13 @@ class ReplayReservoir:
             self.refresh(model)
             return [*self._reservoir.get(model, []), *self.pretrain.get(model, [])]
 
+    def input_refs(self) -> set[str]:
+        """The sensor-store refs of every sample replay may still draw (reservoir and
+        pretraining slice): what a retention policy keeps."""
+        with self._lock:
+            held = [*self._reservoir.values(), *self.pretrain.values()]
+            return {s.input_ref for samples in held for s in samples}
+
     def sizes(self) -> dict[str, dict[str, int]]:
         """Per model: reservoir size, samples offered so far, pretraining slice size."""
         with self._lock:

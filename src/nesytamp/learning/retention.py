@@ -1,0 +1,80 @@
+"""The sensor store's retention policy: what a long deployment may delete, and when.
+
+Every input perception reads is stored (``perception.store.SensorStore``), about 0.7 MB per
+task, so a store that never deletes grows without bound. The policy keeps every record some
+component still refers to and drops the rest once it is older than ``keep_tasks`` tasks:
+
+- kept, whatever their age: every buffer sample's input (pending, consumed by an update or held
+  out by the gate: so the training samples of the served model and of all its ancestors stay
+  too), the replay reservoir and its pretraining slice, the nominal anchor's copies (those
+  components' ``input_refs``), and anything sensed in the last ``keep_tasks`` tasks;
+- read only within the task that sensed them (so safe to drop afterwards): the geometric and
+  improved rules' reads (the TCP at capture, the engaged Insert's record), the trust check's,
+  and the transition priors' evidence, all drawn from the trace of the task just finished.
+
+A sweep runs after every ``every_tasks`` tasks; each drops in one transaction (all or nothing)
+and remembers what it dropped, so asking for a dropped record raises
+``perception.store.RecordDroppedError`` naming this policy. The default keeps 200 tasks, about
+140 MB of loop records: enough for any rule to look back over the iteration in progress and for
+a person to inspect recent failures, bounded for a deployment of thousands of tasks.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable
+from dataclasses import dataclass
+from typing import Protocol
+
+from nesytamp.perception.store import SensorStore
+
+
+class RecordHolder(Protocol):
+    """A component that refers to stored records and must keep them."""
+
+    def input_refs(self) -> set[str]: ...
+
+
+@dataclass(frozen=True)
+class RetentionPolicy:
+    """Drop loop records older than ``keep_tasks`` tasks that nothing refers to, sweeping
+    after every ``every_tasks`` tasks (so a record lives at most ``keep_tasks + every_tasks``
+    tasks); ``keep_tasks = 0`` keeps everything."""
+
+    keep_tasks: int = 200
+    every_tasks: int | None = None  # None: an eighth of keep_tasks (25 for the default)
+
+    def __post_init__(self) -> None:
+        if self.every_tasks is None:
+            object.__setattr__(self, "every_tasks", max(1, self.keep_tasks // 8))
+        for name, least in (("keep_tasks", 0), ("every_tasks", 1)):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, int) or v < least:
+                raise ValueError(f"RetentionPolicy.{name}: an int >= {least}, got {v!r}")
+
+    @property
+    def active(self) -> bool:
+        return self.keep_tasks > 0
+
+    def describe(self) -> str:
+        return (
+            f"keep the last {self.keep_tasks} tasks' records and every record a buffer, replay "
+            f"or anchor refers to (RetentionPolicy, swept every {self.every_tasks} tasks)"
+        )
+
+    def due(self, tasks_done: int) -> bool:
+        """Whether a sweep runs after ``tasks_done`` tasks."""
+        assert self.every_tasks is not None
+        return self.active and tasks_done % self.every_tasks == 0
+
+    def sweep(self, store: SensorStore, holders: Iterable[RecordHolder], tasks_done: int) -> int:
+        """Drop what the policy allows after ``tasks_done`` tasks (indices 0 ..
+        ``tasks_done - 1``); returns how many records were dropped."""
+        if not self.active:
+            return 0
+        keep: set[str] = set()
+        for holder in holders:
+            keep |= holder.input_refs()
+        return store.drop_task_records(tasks_done - self.keep_tasks, keep, self.describe())
+
+
+__all__ = ["RecordHolder", "RetentionPolicy"]
