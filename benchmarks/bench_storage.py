@@ -1,0 +1,93 @@
+"""The sensor store over a run with the retention policy on: the database file's size, the
+records it holds and the records dropped, every 10 tasks.
+
+One closed-loop run, seed 0, scenario ``all``, paper mode, threshold 75, updates waited for,
+120 tasks, ``retention_tasks=20`` (a sweep every 2 tasks): short enough for ``make bench``, long
+enough to pass the knock at task 50, whose replans store the most records per task. The file
+stops growing once the sweeps free as many pages as the new tasks fill (SQLite reuses freed
+pages; it never shrinks the file).
+"""
+
+from __future__ import annotations
+
+import tempfile
+from pathlib import Path
+
+TASKS = 120
+KEEP = 20
+
+
+def measure(root: Path, tasks: int = TASKS, keep: int = KEEP) -> list[dict[str, float]]:
+    """Run the workload under ``root``; one row per task: size of ``sensors.sqlite`` and of its
+    write-ahead log (MB), records held, records dropped so far."""
+    from nesytamp.experiments.closed_loop import ClosedLoopRun, RunConfig
+    from nesytamp.perception.shipped import install_shipped
+
+    pre = root / "pretrain"
+    install_shipped(pre)
+    out = root / "run"
+    config = RunConfig(
+        seed=0,
+        scenario="all",
+        max_tasks=tasks,
+        threshold=75,
+        retention_tasks=keep,
+        pretrained=str(pre),
+        sync_updates=True,
+    )
+    run = ClosedLoopRun(config, out)
+    rows: list[dict[str, float]] = []
+
+    def progress(record) -> None:  # type: ignore[no-untyped-def]
+        wal = out / "sensors.sqlite-wal"
+        rows.append(
+            {
+                "task": record.index + 1,
+                "db_mb": (out / "sensors.sqlite").stat().st_size / 1e6,
+                "wal_mb": wal.stat().st_size / 1e6 if wal.exists() else 0.0,
+                "records": len(run.store),
+                "dropped": run.store.dropped(),
+            }
+        )
+
+    run.run(progress=progress)
+    return rows
+
+
+def format_section(rows: list[dict[str, float]], tasks: int = TASKS, keep: int = KEEP) -> str:
+    lines = [
+        "## Sensor storage under the retention policy",
+        "",
+        f"One run (`benchmarks/bench_storage.py`): seed 0, scenario `all`, paper mode, threshold "
+        f"75, `--sync-updates`, {tasks} tasks, `retention_tasks={keep}`. Every 10 tasks: the "
+        "store's database file and its write-ahead log, the records it holds, the records the "
+        "sweeps dropped.",
+        "",
+        "| tasks | sensors.sqlite (MB) | WAL (MB) | records held | records dropped |",
+        "|---:|---:|---:|---:|---:|",
+    ]
+    for r in rows:
+        if int(r["task"]) % 10 == 0:
+            lines.append(
+                f"| {int(r['task'])} | {r['db_mb']:.1f} | {r['wal_mb']:.1f} | "
+                f"{int(r['records'])} | {int(r['dropped'])} |"
+            )
+    last = rows[-1]
+    total = int(last["records"] + last["dropped"])
+    peak = max(r["db_mb"] for r in rows)
+    first_peak = next(int(r["task"]) for r in rows if r["db_mb"] == peak)
+    lines += [
+        "",
+        f"{total} records sensed, {int(last['records'])} held at the end "
+        f"({100 * last['records'] / total:.0f} %): every buffer sample's input and the last "
+        f"{keep} tasks'. The file reached its largest, {peak:.1f} MB, at task {first_peak} "
+        f"and did not grow after it over the {tasks - first_peak} tasks left: SQLite reuses "
+        "the pages a sweep frees (it never shrinks the file), so the size is the most the "
+        "window ever held.",
+    ]
+    return "\n".join(lines) + "\n"
+
+
+def run() -> str:
+    with tempfile.TemporaryDirectory(prefix="nesytamp-bench-storage-") as tmp:
+        return format_section(measure(Path(tmp)))
