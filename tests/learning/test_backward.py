@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+from typing import ClassVar
+
 import pytest
 
 from nesytamp.domain import load_domain
@@ -299,10 +302,22 @@ def test_registered_rule_set_slots_in_and_its_samples_are_checked() -> None:
             w = RuleDecision("test.withheld", Verdict.WITHHELD, "too unsure")
             return Corrections(trace.task_id, self.name, (s,), (d, w))
 
-    register_rule_set("test.echo", options=("model",))(Echo)
+    @dataclass(frozen=True)
+    class EchoOptions:  # a rule set's typed configuration, registered beside its factory
+        model: str
+        OPTIONS: ClassVar[tuple[str, ...]] = ("model",)
+
+        @classmethod
+        def from_options(cls, options):  # type: ignore[no-untyped-def]
+            return cls(**options)
+
+    def echo(domain, o: EchoOptions) -> Echo:  # type: ignore[no-untyped-def]
+        return Echo(domain, o.model)
+
+    register_rule_set("test.echo", EchoOptions)(echo)
     try:
         with pytest.raises(ValueError, match="already registered"):
-            register_rule_set("test.echo")(Echo)
+            register_rule_set("test.echo")(echo)
         c = BackwardFlow(DOMAIN, rules="test.echo", model="force_pose").process(worked_case(DOMAIN))
         assert [s.model for s in c.samples] == ["force_pose"]
         assert c.count(Verdict.WITHHELD) == 1

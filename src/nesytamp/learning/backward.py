@@ -21,9 +21,9 @@ from __future__ import annotations
 
 import enum
 import importlib
-from collections.abc import Callable, Iterable, Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
-from typing import Any, Protocol
+from typing import Any, ClassVar, Protocol
 
 from nesytamp.domain import Domain
 from nesytamp.errors import UnknownNameError
@@ -88,17 +88,43 @@ class RuleSet(Protocol):
     def process(self, trace: Trace) -> Corrections: ...
 
 
-RuleSetFactory = Callable[..., RuleSet]
-"""``factory(domain, **options) -> RuleSet``."""
+class RuleSetOptions(Protocol):
+    """A rule set's typed configuration, registered beside its factory: ``OPTIONS`` names the
+    keyword options ``BackwardFlow`` accepts for it, ``from_options`` parses them (a TypeError
+    or ValueError naming what is wrong)."""
+
+    OPTIONS: ClassVar[tuple[str, ...]]
+
+    @classmethod
+    def from_options(cls, options: Mapping[str, Any]) -> Any: ...
+
+
+@dataclass(frozen=True)
+class NoOptions:
+    """The configuration of a rule set that takes no options."""
+
+    OPTIONS: ClassVar[tuple[str, ...]] = ()
+
+    @classmethod
+    def from_options(cls, options: Mapping[str, Any]) -> NoOptions:
+        return cls()
+
+
+RuleSetFactory = Callable[[Domain, Any], RuleSet]
+"""``factory(domain, config) -> RuleSet``, ``config`` an instance of its registered options."""
 
 
 @dataclass(frozen=True)
 class RuleSetEntry:
-    """A registered rule set: its factory and the names of the options the factory accepts
-    (each parsed by the factory into its typed configuration)."""
+    """A registered rule set: its factory and its typed configuration (``RuleSetOptions``)."""
 
     factory: RuleSetFactory
-    options: frozenset[str]
+    config: type[RuleSetOptions]
+
+    @property
+    def options(self) -> frozenset[str]:
+        """The option names it accepts."""
+        return frozenset(self.config.OPTIONS)
 
 
 RULE_SETS: dict[str, RuleSetEntry] = {}
@@ -122,15 +148,15 @@ def load_builtin_rule_sets() -> None:
 
 
 def register_rule_set(
-    name: str, options: Iterable[str] = ()
+    name: str, config: type[RuleSetOptions] = NoOptions
 ) -> Callable[[RuleSetFactory], RuleSetFactory]:
-    """Decorator registering a rule-set factory under ``name`` (a duplicate name is an error);
-    ``options``: the option names it accepts (``BackwardFlow`` refuses any other)."""
+    """Decorator registering a rule-set factory under ``name`` with its typed configuration
+    ``config`` (a duplicate name is an error)."""
 
     def deco(factory: RuleSetFactory) -> RuleSetFactory:
         if name in RULE_SETS:
             raise ValueError(f"rule set {name!r} is already registered")
-        RULE_SETS[name] = RuleSetEntry(factory, frozenset(options))
+        RULE_SETS[name] = RuleSetEntry(factory, config)
         return factory
 
     return deco
@@ -163,7 +189,7 @@ class BackwardFlow:
             )
         self.domain = domain
         self.models = model_kinds(domain.neural())
-        self.rule_set: RuleSet = entry.factory(domain, **options)
+        self.rule_set: RuleSet = entry.factory(domain, entry.config.from_options(options))
 
     @property
     def name(self) -> str:
@@ -195,9 +221,11 @@ __all__ = [
     "RULE_SETS",
     "BackwardFlow",
     "Corrections",
+    "NoOptions",
     "RuleDecision",
     "RuleSet",
     "RuleSetEntry",
+    "RuleSetOptions",
     "Verdict",
     "register_rule_set",
     "rule_set_entry",

@@ -70,7 +70,7 @@ from __future__ import annotations
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass, field, fields
-from typing import Any
+from typing import Any, ClassVar
 
 import numpy as np
 
@@ -636,14 +636,28 @@ def trust_from_option(value: Any) -> TrustConfig | None:
     raise TypeError(f"trust must be a bool, a TrustConfig or a mapping, got {value!r}")
 
 
-@register_rule_set("geometric", options=(*GEOMETRY_OPTIONS, "store", "steps", "trust"))
-def _geometric(domain: Domain, **options: Any) -> RuleSet:
-    opts = dict(options)
-    geometry = geometry_from_options(opts, "geometric")
-    store = opts.pop("store", None)
-    steps = opts.pop("steps", "failed")
-    trust = trust_from_option(opts.pop("trust", None))
-    return GeometricRules(domain, geometry, store, steps, trust)
+@dataclass(frozen=True)
+class GeometricOptions:
+    """The ``geometric`` rule set's configuration, parsed from its options (module doc):
+    the ``GeometryConfig`` fields, ``store``, ``steps`` and ``trust`` (off by default)."""
+
+    geometry: GeometryConfig
+    store: StoreReader | None = None
+    steps: str = "failed"
+    trust: TrustConfig | None = None
+    OPTIONS: ClassVar[tuple[str, ...]] = (*GEOMETRY_OPTIONS, "store", "steps", "trust")
+
+    @classmethod
+    def from_options(cls, options: Mapping[str, Any]) -> GeometricOptions:
+        opts = dict(options)
+        geometry = geometry_from_options(opts, "geometric")
+        store, steps = opts.pop("store", None), opts.pop("steps", "failed")
+        return cls(geometry, store, steps, trust_from_option(opts.pop("trust", None)))
+
+
+@register_rule_set("geometric", GeometricOptions)
+def _geometric(domain: Domain, o: GeometricOptions) -> RuleSet:
+    return GeometricRules(domain, o.geometry, o.store, o.steps, o.trust)
 
 
 __all__ = [

@@ -48,8 +48,9 @@ the blame options of ``"probabilistic"`` (``threshold``, ``prior_strength``,
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, ClassVar
 
 from nesytamp.domain import Domain
 from nesytamp.domain.predicates import region_predicates
@@ -89,9 +90,10 @@ from nesytamp.learning.rules.probabilistic import (
     BLAME_OPTIONS,
     BLAME_RULE,
     BlameModel,
+    BlameOptions,
     Known,
     blame_labels,
-    blame_model_from_options,
+    blame_model,
 )
 from nesytamp.learning.rules.provisional import ProvisionalConfig, provisional_labels
 from nesytamp.learning.samples import Sample
@@ -266,19 +268,42 @@ class ImprovedRules:
         return Corrections(trace.task_id, self.name, tuple(samples), tuple(decisions))
 
 
-@register_rule_set(
-    "improved",
-    options=(*GEOMETRY_OPTIONS, *BLAME_OPTIONS, "store", "steps", "trust", "provisional"),
-)
-def _improved(domain: Domain, **options: Any) -> RuleSet:
-    opts = dict(options)
-    geometry = geometry_from_options(opts, "improved")
-    store = opts.pop("store", None)
-    steps = opts.pop("steps", "failed")
-    trust = trust_from_option(opts.pop("trust", True))
-    provisional = provisional_from_option(opts.pop("provisional", True))
-    model = blame_model_from_options(domain, opts)
-    return ImprovedRules(domain, geometry, model, store, trust, steps, provisional)
+@dataclass(frozen=True)
+class ImprovedOptions:
+    """The ``improved`` rule set's configuration, parsed from its options (module doc): the
+    geometric rules' (``trust`` on by default), the blame model's, and ``provisional`` (on by
+    default)."""
+
+    geometry: GeometryConfig
+    blame: BlameOptions
+    store: StoreReader | None = None
+    steps: str = "failed"
+    trust: TrustConfig | None = field(default_factory=TrustConfig)
+    provisional: ProvisionalConfig | None = field(default_factory=ProvisionalConfig)
+    OPTIONS: ClassVar[tuple[str, ...]] = (
+        *GEOMETRY_OPTIONS,
+        *BLAME_OPTIONS,
+        "store",
+        "steps",
+        "trust",
+        "provisional",
+    )
+
+    @classmethod
+    def from_options(cls, options: Mapping[str, Any]) -> ImprovedOptions:
+        opts = dict(options)
+        geometry = geometry_from_options(opts, "improved")
+        store = opts.pop("store", None)
+        steps = opts.pop("steps", "failed")
+        trust = trust_from_option(opts.pop("trust", True))
+        provisional = provisional_from_option(opts.pop("provisional", True))
+        return cls(geometry, BlameOptions.from_options(opts), store, steps, trust, provisional)
+
+
+@register_rule_set("improved", ImprovedOptions)
+def _improved(domain: Domain, o: ImprovedOptions) -> RuleSet:
+    model = blame_model(domain, o.blame)
+    return ImprovedRules(domain, o.geometry, model, o.store, o.trust, o.steps, o.provisional)
 
 
 def provisional_from_option(value: Any) -> ProvisionalConfig | None:

@@ -192,7 +192,7 @@ class PaperRules:
 
 
 @register_rule_set("paper")
-def _paper(domain: Domain) -> RuleSet:
+def _paper(domain: Domain, config: Any) -> RuleSet:
     return PaperRules(domain)
 
 

@@ -74,7 +74,7 @@ import math
 from collections.abc import Mapping, Sequence
 from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
-from typing import Any
+from typing import Any, ClassVar
 
 from nesytamp.atomic import write_text_atomic
 from nesytamp.domain import Domain
@@ -547,19 +547,40 @@ def blame_config_from_options(opts: dict[str, Any]) -> BlameConfig:
     return BlameConfig(**{k: opts.pop(k) for k in names if k in opts})
 
 
-def blame_model_from_options(domain: Domain, opts: dict[str, Any]) -> BlameModel:
-    """Pop the model options (``BlameConfig`` fields and ``state``) and build the model."""
-    state = opts.pop("state", None)
-    given = {k for k in asdict(BlameConfig()) if k in opts}
-    config = blame_config_from_options(opts)
+BLAME_OPTIONS = (*(f.name for f in fields(BlameConfig)), "state")
+"""The option names of the blame model: ``BlameConfig``'s fields and ``state`` (a saved
+model's file, read at start and written back by the harness)."""
+
+
+@dataclass(frozen=True)
+class BlameOptions:
+    """The blame model's configuration, parsed from its options: the ``BlameConfig``, which
+    of its fields were given (the others may come from a saved ``state``), and ``state``."""
+
+    config: BlameConfig
+    given: frozenset[str] = frozenset()
+    state: str | None = None
+    OPTIONS: ClassVar[tuple[str, ...]] = BLAME_OPTIONS
+
+    @classmethod
+    def from_options(cls, options: Mapping[str, Any]) -> BlameOptions:
+        opts = dict(options)
+        state = opts.pop("state", None)
+        given = frozenset(k for k in asdict(BlameConfig()) if k in opts)
+        return cls(blame_config_from_options(opts), given, None if state is None else str(state))
+
+
+def blame_model(domain: Domain, o: BlameOptions) -> BlameModel:
+    """The blame model ``o`` configures: fresh, or read from ``o.state`` (priors not given
+    explicitly then come from the file)."""
+    config, given, state = o.config, o.given, o.state
     if state is None:
         return BlameModel(domain, config)
     if not Path(state).exists():
         raise FileNotFoundError(f"probabilistic: no blame state at {state}")
-    # Priors not given explicitly come from the file.
     doc = json.loads(Path(state).read_text())
     saved = doc.get("priors", {}) if isinstance(doc, dict) else {}
-    fields = {
+    picked = {
         k: (getattr(config, k) if k in given else saved.get(k, getattr(config, k)))
         for k in ("prior_strength", "primitive_prior", "bins")
     }
@@ -567,27 +588,23 @@ def blame_model_from_options(domain: Domain, opts: dict[str, Any]) -> BlameModel
         threshold=config.threshold,
         effects=config.effects,
         label_failed_tasks=config.label_failed_tasks,
-        prior_strength=fields["prior_strength"],
-        primitive_prior=tuple(fields["primitive_prior"]),  # type: ignore[arg-type]
-        bins=tuple(fields["bins"]),
+        prior_strength=picked["prior_strength"],
+        primitive_prior=tuple(picked["primitive_prior"]),  # type: ignore[arg-type]
+        bins=tuple(picked["bins"]),
     )
     return BlameModel.from_dict(domain, doc, config)
 
 
-BLAME_OPTIONS = (*(f.name for f in fields(BlameConfig)), "state")
-"""The option names of the blame model: ``BlameConfig``'s fields and ``state`` (a saved
-model's file, read at start and written back by the harness)."""
-
-
-@register_rule_set("probabilistic", options=BLAME_OPTIONS)
-def _probabilistic(domain: Domain, **options: Any) -> RuleSet:
-    return ProbabilisticRules(domain, blame_model_from_options(domain, dict(options)))
+@register_rule_set("probabilistic", BlameOptions)
+def _probabilistic(domain: Domain, o: BlameOptions) -> RuleSet:
+    return ProbabilisticRules(domain, blame_model(domain, o))
 
 
 __all__ = [
     "BLAME_RULE",
     "BlameConfig",
     "BlameModel",
+    "BlameOptions",
     "BlameStateError",
     "Candidate",
     "ProbabilisticRules",
