@@ -13,7 +13,7 @@ export RAY_USAGE_STATS_ENABLED := 0
 .PHONY: run reproduce compare test lint format bench reliability venv clean chromium shipped-models
 
 # The install: uv (from the registry, into the venv) resolves the same pins as pip in a sixth of
-# the time (23 s against 141 s on the session-10 machine, the same versions). torch 2.13.0 CPU
+# the time (23 s against 141 s, the same versions). torch 2.13.0 CPU
 # is pinned through constraints.txt; its wheel lies on this machine's disk, where pip finds it
 # through PIP_FIND_LINKS. uv does not read pip's configuration, so it is given those links, and
 # without them (or if uv fails) pip installs as before: a registry torch is a CUDA build.

@@ -10,9 +10,11 @@ Format (documented because other tools may read it):
 - table ``samples(ref TEXT PRIMARY KEY, kind TEXT, meta TEXT, created REAL)``: ``meta`` is a
   JSON object (for an ``rgbd`` capture: ``tcp`` [x, y, z, yaw] and ``camera_pose`` at capture,
   ``intrinsics``, ``stamp_s``, plus whatever the caller adds, e.g. ``task_id``);
-- table ``arrays(ref TEXT, name TEXT, data BLOB, PRIMARY KEY(ref, name))``: each array is the
-  bytes of ``np.save(..., allow_pickle=False)`` (the ``.npy`` format), read back with
-  ``allow_pickle=False``: object arrays are refused both ways, nothing is ever unpickled;
+- table ``arrays(ref TEXT, name TEXT, data BLOB, PRIMARY KEY(ref, name))``: each array
+  losslessly compressed (``perception.array_codec``: WebP for RGB images, byte-shuffled zlib
+  for the rest), read back bit for bit; a store written before that encoding holds ``.npy``
+  bytes (``np.save(..., allow_pickle=False)``) and reads as before; object arrays are refused,
+  nothing is ever unpickled;
 - table ``dropped(ref TEXT PRIMARY KEY, policy TEXT, task INTEGER)``: the records a retention
   policy deleted (``drop_task_records``), so that asking for one names the policy that dropped
   it (``RecordDroppedError``) instead of saying it never existed. A store written before this
@@ -39,6 +41,7 @@ from typing import Any
 import numpy as np
 
 from nesytamp.errors import NesytampError
+from nesytamp.perception import array_codec
 
 _SCHEMA = """
 CREATE TABLE IF NOT EXISTS samples (
@@ -89,11 +92,11 @@ def _npy_bytes(name: str, arr: np.ndarray) -> bytes:
     return buf.getvalue()
 
 
-def _from_npy(ref: str, name: str, data: bytes) -> np.ndarray:
+def _from_blob(ref: str, name: str, data: bytes) -> np.ndarray:
     try:
-        arr = np.load(io.BytesIO(data), allow_pickle=False)
-    except ValueError as exc:
-        raise StoreError(f"{ref}: array {name!r} is not a plain .npy array: {exc}") from None
+        arr = array_codec.decode(data)
+    except ValueError as exc:  # ArrayCodecError, or np.load's for a damaged .npy blob
+        raise StoreError(f"{ref}: array {name!r} cannot be read: {exc}") from None
     arr.setflags(write=False)
     return arr
 
@@ -108,10 +111,13 @@ def _encode(
         meta_text = json.dumps(dict(meta), sort_keys=True, allow_nan=False)
     except (TypeError, ValueError) as exc:
         raise StoreError(f"{kind}: meta is not plain finite JSON: {exc}") from None
-    blobs = {str(n): _npy_bytes(n, a) for n, a in sorted(arrays.items())}
+    # The ref hashes the arrays' .npy bytes (what a record's content is, whatever the store's
+    # encoding), so the same input keeps its ref; the blobs are the encoded arrays.
     h = hashlib.sha256(kind.encode())
-    for name, blob in blobs.items():
-        h.update(b"\0" + name.encode() + b"\0" + blob)
+    blobs = {}
+    for name, arr in sorted(arrays.items()):
+        h.update(b"\0" + str(name).encode() + b"\0" + _npy_bytes(name, arr))
+        blobs[str(name)] = array_codec.encode(np.asarray(arr))
     h.update(b"\0meta\0" + meta_text.encode())
     return f"{kind}:{h.hexdigest()[:24]}", kind, meta_text, blobs
 
@@ -199,7 +205,7 @@ class SensorStore:
                     f"by the retention policy: {gone[0]}"
                 )
             raise KeyError(f"sensor sample {ref!r} is not in the store {self.path}")
-        arrays = {name: _from_npy(ref, name, bytes(data)) for name, data in rows}
+        arrays = {name: _from_blob(ref, name, bytes(data)) for name, data in rows}
         meta = json.loads(row[1])
         return StoredSample(ref, row[0], MappingProxyType(arrays), MappingProxyType(meta))
 
