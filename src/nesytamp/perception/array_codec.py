@@ -22,12 +22,14 @@ import zlib
 
 import numpy as np
 
+from nesytamp.errors import NesytampError
+
 MAGIC = b"NZA1"
 NPY_MAGIC = b"\x93NUMPY"
 WEBP, SHUFFLE_ZLIB = 1, 2
 
 
-class ArrayCodecError(ValueError):
+class ArrayCodecError(NesytampError, ValueError):
     """A blob that is neither an encoded array nor an ``.npy`` one (named by the caller)."""
 
 
