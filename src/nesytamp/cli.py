@@ -280,6 +280,7 @@ def _register_experiment_commands() -> None:
     from nesytamp.experiments.cli import (
         ablations_command,
         calibrate_command,
+        decompose_command,
         report_command,
         summarize_command,
     )
@@ -287,6 +288,7 @@ def _register_experiment_commands() -> None:
     app.command("ablations")(ablations_command)
     app.command("calibrate")(calibrate_command)
     app.command("summarize")(summarize_command)
+    app.command("decompose")(decompose_command)
     app.command("report")(report_command)
 
 

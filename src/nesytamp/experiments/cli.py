@@ -298,6 +298,26 @@ def report_command(
     typer.echo(f"report of {len(dirs)} run(s): {files.markdown} and {files.html}")
 
 
+def decompose_command(
+    runs: Annotated[Path, typer.Argument(help="A batch directory (e.g. runs/reproduce).")],
+    out: Annotated[
+        Path | None, typer.Option(help="Where decomposition.md goes (default: RUNS).")
+    ] = None,
+    scenario: Annotated[str, typer.Option(help="The scenario whose runs to take.")] = "all",
+) -> None:
+    """Take the improved mode's gain apart: paper, improved and the decomposition ablations
+    on the seeds they all finished (``nesytamp.experiments.decomposition``)."""
+    from nesytamp.atomic import write_text_atomic
+    from nesytamp.experiments.decomposition import DecompositionError, decompose
+
+    try:
+        text = decompose(runs, scenario)
+        write_text_atomic((out if out is not None else runs) / "decomposition.md", text)
+    except (DecompositionError, OSError, KeyError, ValueError) as exc:
+        raise fail(f"cannot decompose: {exc}") from exc
+    typer.echo(text)
+
+
 def summarize_command(
     run_dirs: Annotated[
         list[Path], typer.Argument(help="Run directories (or directories of runs).")
