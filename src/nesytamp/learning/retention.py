@@ -1,7 +1,7 @@
 """The sensor store's retention policy: what a long deployment may delete, and when.
 
-Every input perception reads is stored (``perception.store.SensorStore``), about 0.7 MB per
-task, so a store that never deletes grows without bound. The policy keeps every record some
+Every input perception reads is stored (``perception.store.SensorStore``), several hundred kB
+per task, so a store that never deletes grows without bound. The policy keeps every record some
 component still refers to and drops the rest once it is older than ``keep_tasks`` tasks:
 
 - kept, whatever their age: every buffer sample's input (pending, consumed by an update or held
@@ -14,9 +14,10 @@ component still refers to and drops the rest once it is older than ``keep_tasks`
 
 A sweep runs after every ``every_tasks`` tasks; each drops in one transaction (all or nothing)
 and remembers what it dropped, so asking for a dropped record raises
-``perception.store.RecordDroppedError`` naming this policy. The default keeps 200 tasks, about
-140 MB of loop records: enough for any rule to look back over the iteration in progress and for
-a person to inspect recent failures, bounded for a deployment of thousands of tasks.
+``perception.store.RecordDroppedError`` naming this policy. The default keeps 200 tasks:
+enough for any rule to look back over the iteration in progress and for a person to inspect
+recent failures, bounded for a deployment of thousands of tasks (the store's size under the
+policy, measured: docs/benchmarks.md, "Sensor storage").
 """
 
 from __future__ import annotations
