@@ -19,7 +19,8 @@ record per task), ``traces.jsonl`` (the full trace of each task, ``nesytamp.trac
 ``metrics.json`` (SUS and n̄ per iteration, label precision per rule, pose errors),
 ``updates.json`` (every background update: model, version, samples, duration, promoted or not),
 ``models/`` (the model registry: every version with its lineage), ``buffer.sqlite`` (the sample
-buffers), ``sensors.sqlite`` (every sensed input), ``truth.json`` (the graded truth per input),
+buffers), ``sensors.sqlite`` (every sensed input, and each task's telemetry:
+``execution.telemetry``), ``truth.json`` (the graded truth per input),
 ``priors.json`` (a mode with transition priors: each key's outcomes and prior);
 with ``return_nominal``, ``forgetting.json`` and ``return_nominal/`` (the two frozen runs).
 """
@@ -42,6 +43,7 @@ from nesytamp.execution.backend import RGBDFrame
 from nesytamp.execution.context import Perception, PerceptionWrapper, TaskContext
 from nesytamp.execution.exploration import ExplorationTrust
 from nesytamp.execution.primitives import PrimitiveConfig, make_primitives
+from nesytamp.execution.telemetry import StepClock, TelemetryBackend
 from nesytamp.experiments.grading import GradingHook
 from nesytamp.experiments.metrics import TaskOutcome, per_iteration
 from nesytamp.experiments.modes import (
@@ -161,6 +163,7 @@ class TaskRecord:
     wall_perception_s: float = 0.0
     message: str = ""
     verdicts: dict[str, int] = field(default_factory=dict)
+    telemetry: str | None = None  # the sensor store's ref of the task's TelemetryRecord
 
 
 class TimedPerception(PerceptionWrapper):
@@ -211,6 +214,7 @@ class ClosedLoopRun:
             self.out, None if config.domain is None else Path(config.domain)
         )
         self.twin = Twin.create(seed=config.seed, disturbance=config.disturbance_config())
+        self.telemetry = TelemetryBackend(self.twin.task_backend)
         self.registry = ModelRegistry(self.out / "models")
         self.store = SensorStore(self.out / "sensors.sqlite")
         self.buffer = SampleBuffer(self.out / "buffer.sqlite", model_kinds(self.domain.neural()))
@@ -256,7 +260,12 @@ class ClosedLoopRun:
             UPPlanner(self.domain),
             self.sensing.primitives(make_primitives(pconfig), pconfig),
             FlowConfig(n_th=config.n_th),
-            hooks=[self.grading, self.learning_hook, *([self.priors] if self.priors else [])],
+            hooks=[
+                self.grading,
+                self.learning_hook,
+                *([self.priors] if self.priors else []),
+                StepClock(self.telemetry),
+            ],
         )
         self.records: list[TaskRecord] = []
         cfg = asdict(config) | {"disturbance": asdict(config.disturbance_config())}
@@ -299,10 +308,14 @@ class ClosedLoopRun:
         served = dict(self.perception.unwrapped.served_versions())
         task = self.twin.new_task(index)
         rng = np.random.default_rng([self.config.seed, index])
-        ctx = TaskContext(task, self.twin.task_backend, self.flow_perception, rng)
-        t0, s0, p0 = time.perf_counter(), self.twin.task_backend.time_s(), self.perception.seconds
+        ctx = TaskContext(task, self.telemetry, self.flow_perception, rng)
+        self.telemetry.begin()
+        t0, s0, p0 = time.perf_counter(), self.telemetry.time_s(), self.perception.seconds
         trace = self.flow.run(ctx)
         wall = time.perf_counter() - t0
+        telemetry = self.store.put_record(
+            self.telemetry.record(), task_id=task.task_id, screw_id=task.screw_id
+        )
         corrections = self.learning_hook.corrections[-1]
         if self.config.sync_updates and self.updater is not None:
             self.updater.wait_idle()
@@ -327,11 +340,12 @@ class ClosedLoopRun:
             plans=[list(p) for p in trace.plans],
             served=served,
             samples=len(corrections.samples),
-            sim_s=self.twin.task_backend.time_s() - s0,
+            sim_s=self.telemetry.time_s() - s0,
             wall_s=wall,
             wall_perception_s=self.perception.seconds - p0,
             message=message,
             verdicts=verdicts,
+            telemetry=telemetry,
         )
         with open(self.out / "tasks.jsonl", "a") as f:
             f.write(json.dumps(asdict(record)) + "\n")
