@@ -23,10 +23,12 @@ $(STAMP): pyproject.toml constraints.txt
 	test -d $(VENV) || $(PY) -m venv $(VENV)
 	if [ -n "$(FIND_LINKS)" ] && $(BIN)/pip install --quiet uv \
 	  && VIRTUAL_ENV=$(abspath $(VENV)) $(BIN)/uv pip install --quiet $(FIND_LINKS) \
-	     -c constraints.txt -e '.[dev]'; then :; else \
+	     -c constraints.txt -e '.[dev,viewer]'; then :; else \
 	  $(BIN)/pip install --quiet --upgrade pip 2>/dev/null || true; \
-	  $(BIN)/pip install --quiet -c constraints.txt -e '.[dev]'; fi
+	  $(BIN)/pip install --quiet -c constraints.txt -e '.[dev,viewer]'; fi
 	$(BIN)/python -c "import torch; assert torch.__version__.endswith('+cpu'), torch.__version__"
+	# Rerun's viewer sends usage analytics unless told not to: nothing leaves this machine.
+	$(BIN)/rerun analytics disable >/dev/null
 	touch $(STAMP)
 
 venv: $(STAMP)

@@ -122,6 +122,14 @@ def task(
         Path, typer.Option(help="Pretraining output (from `nesytamp pretrain`).")
     ] = Path("runs/pretrain"),
     out: Annotated[Path, typer.Option(help="Where the task's records go.")] = Path("runs/task"),
+    rerun: Annotated[
+        Path | None,
+        typer.Option(
+            "--rerun",
+            help="Also write the task as a Rerun recording here (a .rrd file; open it with "
+            "`rerun FILE.rrd`).",
+        ),
+    ] = None,
 ) -> None:
     """Run one screw removal on the twin through the forward flow and print the step trace.
 
@@ -133,6 +141,10 @@ def task(
     Mate_force (the paper's S0') and the screw comes out: n = 1. With a lateral bias instead
     (e.g. task 34 of `all`), vision's target_aim sees the socket off the head and refuses
     Insert before it runs; the replan is the same.
+
+    With `--rerun FILE.rrd`, the task is also written as a Rerun recording: wrist images,
+    F/T wrench, TCP and pose estimates, predicate values, plans and replans on one timeline
+    of robot time (`nesytamp.viewer.rerun_log`).
     """
     from rich.console import Console
 
@@ -149,10 +161,25 @@ def task(
     config = _run_config(
         seed, sc.name, pretrained, disturbance=sc.run_disturbance, learning=False, max_tasks=1
     )
+    console = Console()
     try:
-        run_task(config, out, index, Console())
+        run_task(config, out, index, console)
     except RunError as exc:
         raise _fail(str(exc)) from exc
+    if rerun is not None:
+        from nesytamp.viewer.rerun_log import RerunUnavailable, write_task_recording
+        from nesytamp.viewer.task_view import load_task_view
+
+        try:
+            summary = write_task_recording(load_task_view(out, index), rerun)
+        except RerunUnavailable as exc:
+            raise _fail(str(exc)) from exc
+        console.print(
+            f"rerun recording: {summary.path} ({sum(summary.rows.values())} rows, "
+            f"{len(summary.rows)} entities); open it with `rerun {summary.path}`",
+            markup=False,
+            highlight=False,
+        )
 
 
 @app.command()

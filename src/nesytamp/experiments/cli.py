@@ -263,13 +263,20 @@ def expand_run_dirs(paths: Sequence[Path]) -> list[Path]:
         raise fail(str(exc)) from exc
 
 
-def report_runs(run_dirs: Sequence[Path], out: Path | None, episode: bool, refilm: bool):
+def report_runs(
+    run_dirs: Sequence[Path],
+    out: Path | None,
+    episode: bool,
+    refilm: bool,
+    recordings: Sequence[int | str] = (),
+):
     from nesytamp.experiments.report import write_report
     from nesytamp.experiments.results import ResultsError
+    from nesytamp.viewer.rerun_log import RerunUnavailable
 
     try:
-        return write_report(run_dirs, out, episode=episode, refilm=refilm)
-    except ResultsError as exc:
+        return write_report(run_dirs, out, episode=episode, refilm=refilm, recordings=recordings)
+    except (ResultsError, RerunUnavailable) as exc:
         raise fail(str(exc)) from exc
 
 
@@ -288,13 +295,28 @@ def report_command(
         bool, typer.Option(help="Film a task with a replan (re-simulated from the run).")
     ] = True,
     refilm: Annotated[bool, typer.Option(help="Film again even if a film is there.")] = False,
+    rerun: Annotated[
+        bool,
+        typer.Option(
+            "--rerun",
+            help="Write the episode's task (the one the report films) as a Rerun recording.",
+        ),
+    ] = False,
+    rerun_task: Annotated[
+        list[int] | None,
+        typer.Option("--rerun-task", help="Also write this task as a Rerun recording (repeat)."),
+    ] = None,
 ) -> None:
     """Write report.md and a self-contained report.html from finished runs (nothing is rerun;
-    the episode film re-simulates one task from the run's seed and models)."""
+    the episode film re-simulates one task from the run's seed and models). With `--rerun` /
+    `--rerun-task N`, the first run's episode task / task N are also written as Rerun
+    recordings (`report_assets/*.rrd`, from the run's stored records), linked from the
+    report."""
     dirs = expand_run_dirs(run_dirs)
     if out is None and len(run_dirs) == 1 and dirs != [run_dirs[0]]:
         out = run_dirs[0]  # a directory of runs: its report goes there
-    files = report_runs(dirs, out, episode, refilm)
+    recordings: list[int | str] = (["episode"] if rerun else []) + list(rerun_task or [])
+    files = report_runs(dirs, out, episode, refilm, recordings)
     typer.echo(f"report of {len(dirs)} run(s): {files.markdown} and {files.html}")
 
 

@@ -1,6 +1,6 @@
-"""A report as a list of blocks (headings, paragraphs, tables, images) and its two renderings:
-Markdown (images as files beside it) and one self-contained HTML page (images inlined as data
-URIs, no external resource)."""
+"""A report as a list of blocks (headings, paragraphs, tables, images, links) and its two
+renderings: Markdown (images as files beside it) and one self-contained HTML page (images
+inlined as data URIs, no external resource; a link points at a file beside the page)."""
 
 from __future__ import annotations
 
@@ -38,7 +38,16 @@ class Image:
     caption: str = ""
 
 
-Block = Heading | Para | Table | Image
+@dataclass(frozen=True)
+class Link:
+    """A file under the report directory (``rel``) linked, not inlined (e.g. a recording)."""
+
+    rel: str
+    text: str
+    caption: str = ""
+
+
+Block = Heading | Para | Table | Image | Link
 
 
 def _md_cell(s: str) -> str:
@@ -57,6 +66,8 @@ def to_markdown(title: str, blocks: Sequence[Block]) -> str:
             out.append("|" + "---|" * len(b.header))
             out += ["| " + " | ".join(_md_cell(c) for c in r) + " |" for r in b.rows]
             out.append("")
+        elif isinstance(b, Link):
+            out += [f"[{b.text}]({b.rel})" + (f": {b.caption}" if b.caption else ""), ""]
         else:
             out += [f"![{b.alt}]({b.rel})", ""]
             if b.caption:
@@ -108,6 +119,9 @@ def to_html(title: str, blocks: Sequence[Block]) -> str:
             for r in b.rows:
                 out.append("<tr>" + "".join(f"<td>{_inline(c)}</td>" for c in r) + "</tr>")
             out.append("</tbody></table>")
+        elif isinstance(b, Link):
+            cap = f": {_inline(b.caption)}" if b.caption else ""
+            out.append(f'<p><a href="{html.escape(b.rel)}">{html.escape(b.text)}</a>{cap}</p>')
         else:
             uri = f"data:{b.mime};base64,{base64.b64encode(b.data).decode('ascii')}"
             cap = f"<figcaption>{_inline(b.caption)}</figcaption>" if b.caption else ""

@@ -7,7 +7,9 @@ success, the screw was still in); figures (SUS and n̄ per iteration, the replan
 the pose error of every estimate over tasks, the label precision of each correction rule); the
 online accuracy of each neural predicate; the update log; and, for the first run, a film of a
 task with a replan, re-simulated from the run (``nesytamp.experiments.episode``; kept in
-``report_assets/`` with ``episode.json`` and reused by later reports of the same run).
+``report_assets/`` with ``episode.json`` and reused by later reports of the same run) and,
+when asked, Rerun recordings of tasks of the first run written from its stored records
+(``recordings_section``: the episode's task and any task index; ``nesytamp.viewer``), linked.
 
 With several runs (e.g. paper vs improved mode on one seed and scenario) a comparison table
 comes first: per run the scenario, mode, sensing and learning, tasks, SUS over all tasks, SUS
@@ -43,6 +45,7 @@ from nesytamp.experiments.document import (
     Block,
     Heading,
     Image,
+    Link,
     Para,
     Table,
     to_html,
@@ -343,6 +346,46 @@ def episode_section(r: RunResults, out: Path, prefix: str, refilm: bool) -> list
     ]
 
 
+def recordings_section(
+    r: RunResults, out: Path, prefix: str, tasks: Sequence[int | str]
+) -> list[Block]:
+    """Write each asked task of the run as a Rerun recording under ``report_assets/``
+    (``"episode"``: the task the episode films) and link it; a task whose records the
+    retention policy dropped, or that cannot be viewed, is named with the reason instead."""
+    from nesytamp.experiments.episode import pick_episode
+    from nesytamp.perception.store import RecordDroppedError
+    from nesytamp.viewer.rerun_log import write_task_recording
+    from nesytamp.viewer.task_view import ViewError, load_task_view
+
+    indices: list[int] = []
+    for t in tasks:
+        i = pick_episode(r.tasks) if t == "episode" else int(t)
+        if i not in indices:
+            indices.append(i)
+    blocks: list[Block] = [
+        Heading("Rerun recordings", 3),
+        Para(
+            "Each task on one timeline of robot time: wrist RGB and depth, the F/T wrench, the "
+            "TCP and the screw-pose estimates, every predicate value with its confidence, plans, "
+            "steps and replans; the oracle's truth under `grading/`. Open one with "
+            "`rerun FILE.rrd`."
+        ),
+    ]
+    for i in indices:
+        rel = f"{ASSETS}/{prefix}task{i:05d}.rrd"
+        try:
+            summary = write_task_recording(load_task_view(r.path, i), out / rel)
+        except (ViewError, RecordDroppedError) as exc:
+            blocks.append(Para(f"Task {i}: no recording: {exc}"))
+            continue
+        caption = (
+            f"task {i} ({summary.task_id}), {sum(summary.rows.values())} rows over "
+            f"{len(summary.rows)} entities"
+        )
+        blocks.append(Link(rel, f"{prefix}task{i:05d}.rrd", caption))
+    return blocks
+
+
 def _forget_label(key: str) -> str:
     """A ``forgetting.json`` loss key as a table label."""
     if key == "sus_points":
@@ -507,8 +550,11 @@ def write_report(
     episode: bool = True,
     refilm: bool = False,
     title: str | None = None,
+    recordings: Sequence[int | str] = (),
 ) -> ReportFiles:
-    """Write ``report.md`` and ``report.html`` for ``run_dirs`` into ``out`` (module doc)."""
+    """Write ``report.md`` and ``report.html`` for ``run_dirs`` into ``out`` (module doc);
+    ``recordings``: tasks of the first run to write as Rerun recordings (``"episode"`` for the
+    episode's task)."""
     if not run_dirs:
         raise ValueError("give at least one run directory")
     runs = [RunResults.load(d) for d in run_dirs]
@@ -530,6 +576,8 @@ def write_report(
         blocks += run_section(r, out, prefix, heading=len(runs) > 1)
         if episode and i == 0:
             blocks += episode_section(r, out, prefix, refilm)
+        if recordings and i == 0:
+            blocks += recordings_section(r, out, prefix, recordings)
     if title is None:
         title = "nesytamp run report" if len(runs) == 1 else f"nesytamp report: {len(runs)} runs"
     md, page = out / "report.md", out / "report.html"

@@ -98,7 +98,7 @@ def _step_text(step: StepRecord) -> tuple[str, str]:
             for n, v in check.observed.items()
         )
         if not check.ok:
-            return "WARN", f"{step.primitive}: verified {obs} → MISMATCH (cross-validation) → replan"
+            return "WARN", f"{step.primitive}: verified {obs} → MISMATCH → replan"
         return "INFO", f"{step.primitive}: done; verified {obs}"
     return "INFO", f"{step.primitive}: done"
 
@@ -118,9 +118,8 @@ class _Log:
     def columns(self, entity: str, t: np.ndarray, columns: Any) -> None:
         if len(t) == 0:
             return
-        self.rec.send_columns(
-            entity, indexes=[self.rr.TimeColumn(TIMELINE, duration=t.astype(float))], columns=columns
-        )
+        index = self.rr.TimeColumn(TIMELINE, duration=t.astype(float))
+        self.rec.send_columns(entity, indexes=[index], columns=columns)
         self.rows[entity] = self.rows.get(entity, 0) + len(t)
 
     def static(self, entity: str, *archetypes: Any) -> None:
@@ -248,7 +247,8 @@ def write_task_recording(view: TaskView, path: Path | str) -> RecordingSummary:
     log.at("events/replans", 0.0, rr.Scalars([0.0]))
     plan_no = 1
     for k, step in enumerate(trace.steps):
-        log.at("events", times[k, 0], rr.TextLog(f"n={step.replans_before} {step.primitive}"))
+        start = f"n={step.replans_before} {step.primitive}"
+        log.at("events", times[k, 0], rr.TextLog(start, level="INFO"))
         level, text = _step_text(step)
         log.at("events", times[k, 1], rr.TextLog(text, level=level))
         if step.failed:
