@@ -5,11 +5,14 @@ One closed-loop run, seed 0, scenario ``all``, paper mode, threshold 75, updates
 120 tasks, ``retention_tasks=20`` (a sweep every 2 tasks): short enough for ``make bench``, long
 enough to pass the knock at task 50, whose replans store the most records per task. The file
 stops growing once the sweeps free as many pages as the new tasks fill (SQLite reuses freed
-pages; it never shrinks the file).
+pages; it never shrinks the file). Each task's own records are also weighed as the task ends
+(before any sweep can reach them): the encoded bytes per task by record kind, the telemetry
+record included.
 """
 
 from __future__ import annotations
 
+import sqlite3
 import tempfile
 from pathlib import Path
 
@@ -17,9 +20,16 @@ TASKS = 120
 KEEP = 20
 
 
+_TASK_BYTES = (
+    "SELECT s.kind, SUM(LENGTH(a.data)) FROM samples s JOIN arrays a ON a.ref = s.ref "
+    "WHERE json_extract(s.meta, '$.task_id') = ? GROUP BY s.kind"
+)
+
+
 def measure(root: Path, tasks: int = TASKS, keep: int = KEEP) -> list[dict[str, float]]:
     """Run the workload under ``root``; one row per task: size of ``sensors.sqlite`` and of its
-    write-ahead log (MB), records held, records dropped so far."""
+    write-ahead log (MB), records held, records dropped so far, and the encoded bytes of the
+    task's own records by kind (``bytes:<kind>``)."""
     from nesytamp.experiments.closed_loop import ClosedLoopRun, RunConfig
     from nesytamp.perception.shipped import install_shipped
 
@@ -38,8 +48,13 @@ def measure(root: Path, tasks: int = TASKS, keep: int = KEEP) -> list[dict[str, 
     run = ClosedLoopRun(config, out)
     rows: list[dict[str, float]] = []
 
+    reader: list[sqlite3.Connection] = []
+
     def progress(record) -> None:  # type: ignore[no-untyped-def]
         wal = out / "sensors.sqlite-wal"
+        if not reader:
+            reader.append(sqlite3.connect(f"file:{out / 'sensors.sqlite'}?mode=ro", uri=True))
+        weighed = reader[0].execute(_TASK_BYTES, (record.task_id,)).fetchall()
         rows.append(
             {
                 "task": record.index + 1,
@@ -47,10 +62,15 @@ def measure(root: Path, tasks: int = TASKS, keep: int = KEEP) -> list[dict[str, 
                 "wal_mb": wal.stat().st_size / 1e6 if wal.exists() else 0.0,
                 "records": len(run.store),
                 "dropped": run.store.dropped(),
+                **{f"bytes:{kind}": float(n) for kind, n in weighed},
             }
         )
 
-    run.run(progress=progress)
+    try:
+        run.run(progress=progress)
+    finally:
+        for c in reader:
+            c.close()
     return rows
 
 
@@ -84,7 +104,17 @@ def format_section(rows: list[dict[str, float]], tasks: int = TASKS, keep: int =
         f"and did not grow after it over the {tasks - first_peak} tasks left: SQLite reuses "
         "the pages a sweep frees (it never shrinks the file), so the size is the most the "
         "window ever held.",
+        "",
+        "Encoded bytes each task stored (its own records, weighed as it ended), mean over the "
+        f"{tasks} tasks:",
+        "",
+        "| record kind | kB per task |",
+        "|---|---:|",
     ]
+    kinds = sorted({k for r in rows for k in r if k.startswith("bytes:")})
+    per = {k.split(":", 1)[1]: sum(r.get(k, 0.0) for r in rows) / len(rows) / 1e3 for k in kinds}
+    lines += [f"| `{k}` | {v:.1f} |" for k, v in sorted(per.items(), key=lambda kv: -kv[1])]
+    lines.append(f"| all | {sum(per.values()):.1f} |")
     return "\n".join(lines) + "\n"
 
 
