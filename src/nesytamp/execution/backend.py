@@ -11,6 +11,9 @@ Frames and units, everywhere in this interface:
 - wrenches are [Fx, Fy, Fz, Tx, Ty, Tz] in N and N·m, in the F/T sensor frame, whose axes are
   aligned with the world's when yaw = 0; Fz > 0 means the tool is pushed up (contact below);
 - spindle angles are radians, positive = counter-clockwise seen from above (the unscrewing sense).
+
+``nesytamp check-backend MODULE:FACTORY`` runs this contract against a backend
+(``nesytamp.execution.conformance``; docs/backends.md).
 """
 
 from __future__ import annotations
@@ -122,6 +125,53 @@ class SensorFault(NesytampError, RuntimeError):
         self.sensor = sensor
 
 
+# The sensors a ``SensorFault`` can name.
+SENSORS = ("camera", "force_torque")
+
+
+@dataclass(frozen=True)
+class BackendCapabilities:
+    """What a backend declares about itself, so that a conformance check knows what it may
+    test (``nesytamp check-backend``); each field must be true of the backend.
+
+    ``deterministic``: two backends built by the same factory call, given the same command
+    sequence, return identical results (readings, frames and motion results, bit for bit).
+    A real cell is not; a seeded simulator can be.
+    ``sensor_faults``: the sensors (names of ``SENSORS``) whose dropout the backend can strike
+    on request through ``SensorFaultInjection.inject_sensor_fault``: a simulator's or a test
+    rig's facility, never a production cell's.
+    """
+
+    deterministic: bool = False
+    sensor_faults: frozenset[str] = frozenset()
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.deterministic, bool):
+            raise ValueError(
+                f"BackendCapabilities.deterministic must be a bool, got {self.deterministic!r}"
+            )
+        if not isinstance(self.sensor_faults, frozenset):
+            raise ValueError("BackendCapabilities.sensor_faults must be a frozenset of names")
+        unknown = sorted(self.sensor_faults - set(SENSORS))
+        if unknown:
+            raise ValueError(
+                f"BackendCapabilities.sensor_faults: unknown sensors {unknown}; known: "
+                f"{list(SENSORS)}"
+            )
+
+
+@runtime_checkable
+class SensorFaultInjection(Protocol):
+    """A backend that can strike a sensor dropout on request (those its
+    ``capabilities.sensor_faults`` name)."""
+
+    def inject_sensor_fault(self, sensor: str) -> None:
+        """From now on, for the backend's life, ``sensor`` gives no valid data: the method
+        reading it raises ``SensorFault(sensor, ...)``. ``ValueError`` for a sensor not in
+        ``capabilities.sensor_faults``."""
+        ...
+
+
 @runtime_checkable
 class RobotBackend(Protocol):
     """What the primitives may ask of a robot cell. All methods block until done.
@@ -130,7 +180,12 @@ class RobotBackend(Protocol):
     whose status says why it stopped. It raises ``ValueError`` only for malformed arguments
     (NaN, wrong shape) or commands outside the cell's safety limits, before anything is
     commanded, and ``SensorFault`` when a sensor gave no valid data.
+
+    ``capabilities`` declares what the backend is (``BackendCapabilities``): what a
+    conformance check may rely on.
     """
+
+    capabilities: BackendCapabilities
 
     def tcp_pose(self) -> TcpPose:
         """Current socket-tip pose (from the arm's forward kinematics)."""

@@ -15,6 +15,10 @@ status WORKSPACE and leaves every actuator untouched. Ordinary endings are resul
 exceptions. After a FAULT (simulator instability) the backend refuses motions with FAULT until
 ``reset`` (the real robot would need a restart too).
 
+Capabilities (``RobotBackend.capabilities``): the twin is deterministic (same seed, same
+commands, same results: ``Twin``), and ``MujocoBackend.inject_sensor_fault`` strikes an F/T or
+camera dropout at once; the task loop's ``BackendView`` offers no fault injection.
+
 Timing: every method that moves advances the simulation clock (``time_s``); ``capture_rgbd``
 holds the arm still for one frame period (1/30 s) and renders the state at its end, as a
 camera running at 30 fps would; ``read_wrench`` and ``tcp_pose`` take no time.
@@ -23,11 +27,12 @@ camera running at 30 fps would; ``read_wrench`` and ``tcp_pose`` take no time.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field, fields
+from dataclasses import dataclass, field, fields, replace
 
 import numpy as np
 
 from nesytamp.execution.backend import (
+    BackendCapabilities,
     MotionResult,
     MotionStatus,
     RGBDFrame,
@@ -37,6 +42,7 @@ from nesytamp.execution.backend import (
 )
 from nesytamp.sim.control_config import ControllerConfig, Stop
 from nesytamp.sim.controller import CellController, MotionLog
+from nesytamp.sim.dropouts import DroppingCamera, DroppingForceTorque
 from nesytamp.sim.pack import PackLayout
 from nesytamp.sim.rendering import CameraNoise, CameraRenderer, add_noise
 from nesytamp.sim.scene import Scene
@@ -203,6 +209,28 @@ class MujocoBackend:
         # The reduced-speed zone: everything below this height over the pack (its highest
         # surfaces are the seated head tops, every screw of a pack being of one size).
         self.zone_top_z = lay.cover_top_z + lay.screw.head_height + self.limits.zone_clearance_m
+
+    capabilities = BackendCapabilities(
+        deterministic=True, sensor_faults=frozenset({"camera", "force_torque"})
+    )
+
+    def inject_sensor_fault(self, sensor: str) -> None:
+        """``SensorFaultInjection.inject_sensor_fault``: from now on the F/T sensor reads NaN
+        (``"force_torque"``: ``read_wrench`` raises ``SensorFault``, a motion ends with FAULT) or
+        the camera delivers nothing (``"camera"``: ``capture_rgbd`` raises ``SensorFault``).
+        Not undone by ``Twin.reset``: a twin under a struck fault is for that check only
+        (``faults.FaultInjector`` strikes and removes them around a task)."""
+        if sensor == "force_torque":
+            dropping = DroppingForceTorque(self.controller.ft)
+            self.controller.ft = self.ft = dropping  # type: ignore[assignment]
+            dropping.drop()
+        elif sensor == "camera":
+            self.camera = DroppingCamera(self.camera, frame=0)  # type: ignore[assignment]
+        else:
+            raise ValueError(
+                f"no fault injection for sensor {sensor!r}; this backend strikes "
+                f"{sorted(self.capabilities.sensor_faults)}"
+            )
 
     # --- state -----------------------------------------------------------------------------
     def tcp_pose(self) -> TcpPose:
@@ -486,9 +514,11 @@ def _forward(method):
 
 class BackendView:
     """Only the ``RobotBackend`` methods of a backend, and no attribute that leads back to its
-    internals: what the framework's task loop is handed (``Twin.task_backend``)."""
+    internals: what the framework's task loop is handed (``Twin.task_backend``). Its
+    ``capabilities`` are the backend's, without fault injection (the view offers none)."""
 
     __slots__ = (
+        "capabilities",
         "capture_rgbd",
         "guarded_move",
         "joint_positions",
@@ -500,8 +530,10 @@ class BackendView:
     )
 
     def __init__(self, backend: MujocoBackend) -> None:
-        for name in self.__slots__:
+        for name in self.__slots__[1:]:
             object.__setattr__(self, name, _forward(getattr(backend, name)))
+        capabilities = replace(backend.capabilities, sensor_faults=frozenset())
+        object.__setattr__(self, "capabilities", capabilities)
 
     def __setattr__(self, name: str, value: object) -> None:
         raise AttributeError("BackendView is read-only")

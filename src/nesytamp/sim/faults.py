@@ -39,6 +39,8 @@ from typing import TYPE_CHECKING, Any
 import mujoco
 import numpy as np
 
+from nesytamp.sim.dropouts import DroppingCamera, DroppingForceTorque
+
 if TYPE_CHECKING:
     from nesytamp.sim.twin import Twin
 
@@ -81,52 +83,6 @@ class FaultPlan:
                 raise ValueError(f"FaultPlan.{name} must be > 0, got {v}")
         if isinstance(self.frame, bool) or not isinstance(self.frame, int) or self.frame < 0:
             raise ValueError(f"FaultPlan.frame must be an int >= 0, got {self.frame!r}")
-
-
-class DroppingForceTorque:
-    """The twin's F/T sensor, except that from ``drop()`` on every reading is NaN."""
-
-    def __init__(self, real: Any) -> None:
-        self._real = real
-        self.dropped = False
-
-    def drop(self) -> None:
-        self.dropped = True
-
-    def read(self) -> np.ndarray:
-        return np.full(6, np.nan) if self.dropped else self._real.read()
-
-    def raw_force_n(self) -> float:
-        return math.nan if self.dropped else self._real.raw_force_n()
-
-    def last_raw_force_n(self) -> float:
-        return math.nan if self.dropped else self._real.last_raw_force_n()
-
-    def __getattr__(self, name: str) -> Any:
-        return getattr(self._real, name)
-
-
-class DroppingCamera:
-    """The wrist camera's renderer, except that from its ``frame``-th frame on it delivers
-    nothing (``rgbd`` returns ``(None, None)``, what a driver's timed-out wait gives)."""
-
-    def __init__(self, real: Any, frame: int, on_drop: Any = None) -> None:
-        self._real = real
-        self._left = frame
-        self._on_drop = on_drop
-        self.dropped = False
-
-    def rgbd(self, data: Any) -> tuple[np.ndarray | None, np.ndarray | None]:
-        if self._left <= 0:
-            self.dropped = True
-            if self._on_drop is not None:
-                self._on_drop()
-            return None, None
-        self._left -= 1
-        return self._real.rgbd(data)
-
-    def __getattr__(self, name: str) -> Any:
-        return getattr(self._real, name)
 
 
 class FaultInjector:
