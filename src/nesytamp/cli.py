@@ -276,6 +276,86 @@ def experiment(
         raise _fail(str(exc)) from exc
 
 
+@app.command("check-backend")
+def check_backend(
+    factory: Annotated[
+        str,
+        typer.Argument(
+            metavar="MODULE:CALLABLE",
+            help="A callable with no arguments returning a RobotBackend, e.g. "
+            "`nesytamp.sim.conformance:twin_backend` (the twin).",
+        ),
+    ],
+    backend_arg: Annotated[
+        list[str] | None,
+        typer.Option("--backend-arg", help="KEY=VALUE, passed to the callable as a string."),
+    ] = None,
+    allow_motion: Annotated[
+        bool,
+        typer.Option(
+            "--allow-motion/--dry-run",
+            help="Run the checks that move the robot (slowly, inside --workspace). "
+            "Default: dry run, nothing moves.",
+        ),
+    ] = False,
+    workspace: Annotated[
+        str | None,
+        typer.Option(
+            help="xmin,xmax,ymin,ymax,zmin,zmax (m, world frame): every checker motion stays "
+            "inside; required with --allow-motion."
+        ),
+    ] = None,
+    fixture: Annotated[
+        str | None,
+        typer.Option(
+            help="x,y,z (m, world frame): a point of a rigid surface a guarded move may press "
+            "down on; without it the contact check is skipped."
+        ),
+    ] = None,
+    speed: Annotated[
+        float, typer.Option(help="Speed of the checker's free moves (m/s, at most 0.1).")
+    ] = 0.02,
+) -> None:
+    """Check a robot backend against the RobotBackend contract (docs/backends.md), in the
+    manner of Gymnasium's `check_env`: frames and units, outcomes, refusals, sensor faults,
+    guarded contact, determinism. Each check prints passed, FAILED with the reason or skipped
+    with why.
+
+    Exit code 0 when no check failed; 1 when one did; 2 for bad arguments (a module that does
+    not import, a callable that gives no RobotBackend, a malformed option).
+    """
+    import os
+    import sys
+
+    from nesytamp.conformance import (
+        BackendLoadError,
+        CheckOptions,
+        ConformanceOptionError,
+        Workspace,
+        load_factory,
+        parse_fixture,
+        run_checks,
+    )
+
+    if os.getcwd() not in sys.path:  # a cell's own module beside where the command runs
+        sys.path.insert(0, os.getcwd())
+    try:
+        options = CheckOptions(
+            allow_motion=allow_motion,
+            workspace=Workspace.parse(workspace) if workspace is not None else None,
+            fixture=parse_fixture(fixture) if fixture is not None else None,
+            speed_m_s=speed,
+        )
+        report = run_checks(load_factory(factory, backend_arg or ()), options)
+    except (BackendLoadError, ConformanceOptionError) as exc:
+        raise _fail(str(exc)) from exc
+    for result in report.results:
+        typer.echo(result.line())
+    typer.echo(report.summary())
+    if not report.ok:
+        raise typer.Exit(code=1)
+
+
 def _register_experiment_commands() -> None:
     from nesytamp.experiments.cli import (
         ablations_command,

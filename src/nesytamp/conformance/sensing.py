@@ -46,7 +46,7 @@ def finite_array(name: str, value: object, shape: tuple[int | None, ...]) -> np.
     ok_shape = value.ndim == len(shape) and all(
         n is None or n == m for n, m in zip(shape, value.shape, strict=True)
     )
-    want = "(" + ", ".join("T" if n is None else str(n) for n in shape) + ")"
+    want = str(tuple("T" if n is None else n for n in shape)).replace("'", "")
     expect(ok_shape, f"{name} has shape {value.shape}, expected {want}")
     expect(np.issubdtype(value.dtype, np.floating), f"{name} has dtype {value.dtype}, not float")
     expect(bool(np.isfinite(value).all()), f"{name} holds NaN or Inf")
