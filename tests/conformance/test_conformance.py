@@ -5,6 +5,8 @@ the checker's motions stay inside the declared workspace, the options refuse uns
 from __future__ import annotations
 
 import math
+import re
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -210,3 +212,10 @@ def test_a_factory_that_gives_no_backend_is_named():
 def test_backend_args_reach_the_factory_as_strings():
     report = run_checks(load_factory("nesytamp.sim.conformance:twin_backend", ["seed=3"]))
     assert report.ok
+
+
+def test_docs_give_every_check_and_the_twins_command():
+    text = (Path(__file__).resolve().parents[2] / "docs" / "backends.md").read_text()
+    flat = " ".join(text.replace("\\\n", " ").split())
+    assert twin_conformance.COMMAND.replace("nesytamp", ".venv/bin/nesytamp", 1) in flat
+    assert [c.name for c in CHECKS] == re.findall(r"^\| `(\w+)` \|", text, flags=re.M)
