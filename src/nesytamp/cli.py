@@ -119,8 +119,12 @@ def task(
     ] = "camera_up",
     seed: Annotated[int, typer.Option(help="Seed of the twin and the task.")] = 0,
     pretrained: Annotated[
-        Path, typer.Option(help="Pretraining output (from `nesytamp pretrain`).")
-    ] = Path("runs/pretrain"),
+        Path | None,
+        typer.Option(
+            help="Pretraining output (from `nesytamp pretrain`). Default: runs/pretrain, where "
+            "the shipped models are installed if none are there."
+        ),
+    ] = None,
     out: Annotated[Path, typer.Option(help="Where the task's records go.")] = Path("runs/task"),
 ) -> None:
     """Run one screw removal on the twin through the forward flow and print the step trace.
@@ -134,10 +138,9 @@ def task(
     (e.g. task 34 of `all`), vision's target_aim sees the socket off the head and refuses
     Insert before it runs; the replan is the same.
     """
-    from rich.console import Console
-
+    from nesytamp.console import make_console
     from nesytamp.experiments.closed_loop import RunError
-    from nesytamp.experiments.commands import run_task
+    from nesytamp.experiments.commands import default_pretrained, run_task
     from nesytamp.experiments.scenarios import ScenarioError, load_scenario
 
     try:
@@ -146,11 +149,14 @@ def task(
         raise _fail(str(exc)) from exc
     except KeyError as exc:
         raise _fail(str(exc.args[0])) from exc
+    console = make_console()
+    if pretrained is None:
+        pretrained = default_pretrained(seed, console)
     config = _run_config(
         seed, sc.name, pretrained, disturbance=sc.run_disturbance, learning=False, max_tasks=1
     )
     try:
-        run_task(config, out, index, Console())
+        run_task(config, out, index, console)
     except RunError as exc:
         raise _fail(str(exc)) from exc
 
@@ -230,8 +236,7 @@ def experiment(
     seeds or more, the figures over seeds (mean and 95 % bootstrap interval per iteration,
     the seeds that collapse) are printed and written to `OUT/summary.json`.
     """
-    from rich.console import Console
-
+    from nesytamp.console import make_console
     from nesytamp.experiments.closed_loop import RunError
     from nesytamp.experiments.commands import run_experiment
 
@@ -260,7 +265,7 @@ def experiment(
     if len(specs) > 1 or workers is not None or ray_address is not None:
         from nesytamp.experiments.cli import report_runs, summarise_batch
 
-        console = Console()
+        console = make_console()
         outcomes = run_specs(specs, workers, ray_address, max_retries, rerun, console)
         summarise_batch(outcomes, out)  # several seeds: OUT/summary.json, printed
         ok = [Path(o.out) for o in outcomes if o.status != "failed"]
@@ -271,7 +276,7 @@ def experiment(
             raise typer.Exit(code=1)
         return
     try:
-        run_experiment(specs[0].config, Path(specs[0].out), Console())
+        run_experiment(specs[0].config, Path(specs[0].out), make_console())
     except RunError as exc:
         raise _fail(str(exc)) from exc
 

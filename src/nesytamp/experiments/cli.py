@@ -222,8 +222,7 @@ def ablations_command(
     Runs go to `OUT/<scenario>/<ablation>/seed<k>`; finished ones are not run again. With two
     seeds or more, the figures over seeds are printed and written to `OUT/summary.json`.
     """
-    from rich.console import Console
-
+    from nesytamp.console import make_console
     from nesytamp.experiments.closed_loop import RunConfig
 
     try:
@@ -240,7 +239,7 @@ def ablations_command(
     except (ValueError, KeyError) as exc:
         raise fail(str(exc)) from exc
     specs = plan_from_cli(base, scenario, seed_list, ablations, out, explicit_fields(ctx))
-    console = Console()
+    console = make_console()
     outcomes = run_specs(specs, workers, ray_address, max_retries, rerun, console)
     summarise_batch(outcomes, out)
     ok = [o for o in outcomes if o.status != "failed"]
@@ -392,8 +391,7 @@ def calibrate_command(
     """Calibrate a scenario's iteration 0 on frozen models: its magnitudes scaled and its
     camera knock turned to other directions, each over development seeds; prints the table
     (mean SUS and n̄ with 95 % intervals) and writes OUT/calibration.md."""
-    from rich.console import Console
-
+    from nesytamp.console import make_console
     from nesytamp.errors import NesytampError
     from nesytamp.experiments.batch import plan_runs
     from nesytamp.experiments.calibration import row_from_runs, variants, write_calibration
@@ -418,7 +416,7 @@ def calibrate_command(
             plans.append((v, specs))
     except (NesytampError, ValueError) as exc:
         raise fail(str(exc)) from exc
-    console = Console()
+    console = make_console()
     outcomes = run_specs([s for _, specs in plans for s in specs], workers, None, 2, False, console)
     if any(o.status == "failed" for o in outcomes):
         raise typer.Exit(code=1)

@@ -82,6 +82,17 @@ def ensure_pretrained(path: Path, seed: int, console: Console, needs_data: bool 
     console.print(f"pretrained {len(result.versions)} models in {time.perf_counter() - t0:.0f} s")
 
 
+def default_pretrained(seed: int, console: Console) -> Path:
+    """``DEFAULT_PRETRAINED`` (``runs/pretrain``), made ready by ``ensure_pretrained``: for a
+    command whose ``--pretrained`` was left at its default, the shipped models are installed
+    there when none are (and the console says so). A path given explicitly is the caller's:
+    it is used as it is, and its absence is an error."""
+    from nesytamp.experiments.closed_loop import DEFAULT_PRETRAINED
+
+    ensure_pretrained(DEFAULT_PRETRAINED, seed, console)
+    return DEFAULT_PRETRAINED
+
+
 def _models_seed(path: Path, default: int) -> int:
     """The pretraining seed of the models at ``path`` (its data manifest, if any), else
     ``default``: regenerated data must be the models' own."""

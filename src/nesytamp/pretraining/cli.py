@@ -31,10 +31,10 @@ def pretrain_command(
     perception model under OUT/models, and prints held-out test figures.
     """
     os.environ.setdefault("MUJOCO_GL", "egl")
-    from rich.console import Console
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TimeElapsedColumn
     from rich.table import Table
 
+    from nesytamp.console import make_console
     from nesytamp.pretraining.config import PretrainConfig, PretrainError
     from nesytamp.pretraining.pretrain import pretrain
 
@@ -42,7 +42,7 @@ def pretrain_command(
         raise typer.BadParameter("--scale must be > 0")
     cfg = PretrainConfig()
     cfg = replace(cfg.scaled(scale), workers=workers or min(2, os.cpu_count() or 1))
-    console = Console()
+    console = make_console()
     counts = cfg.counts()
     with Progress(
         "[progress.description]{task.description}",
@@ -77,8 +77,14 @@ def pretrain_command(
 
 def eval_command(
     models: Annotated[
-        Path, typer.Option("--models", "-m", help="Model registry to evaluate.")
-    ] = Path("runs/pretrain/models"),
+        Path | None,
+        typer.Option(
+            "--models",
+            "-m",
+            help="Model registry to evaluate. Default: runs/pretrain/models, where the shipped "
+            "models are installed if none are there.",
+        ),
+    ] = None,
     work: Annotated[Path, typer.Option("--work", help="Where the evaluation data goes.")] = Path(
         "runs/eval-perception"
     ),
@@ -95,8 +101,7 @@ def eval_command(
     the work directory.
     """
     os.environ.setdefault("MUJOCO_GL", "egl")
-    from rich.console import Console
-
+    from nesytamp.console import make_console
     from nesytamp.perception.registry import ModelRegistry, NoModelError
     from nesytamp.pretraining.evaluate import (
         EvalConfig,
@@ -116,7 +121,11 @@ def eval_command(
         n_unscrew=max(2, round(base.n_unscrew * scale)),
         workers=workers or min(2, os.cpu_count() or 1),
     )
-    console = Console()
+    console = make_console()
+    if models is None:
+        from nesytamp.experiments.commands import default_pretrained
+
+        models = default_pretrained(0, console) / "models"
     try:
         with console.status("generating evaluation data and scoring ..."):
             results = evaluate_perception(ModelRegistry(models), work, cfg, seed)
