@@ -1,6 +1,6 @@
-"""The parts meant for a real cell (perception, learning, execution) never import MuJoCo or the
-twin: the bridge from the twin to perception is ``nesytamp.pretraining``, and the experiment
-harness (``nesytamp.experiments``) sits above them all."""
+"""The parts meant for a real cell (perception, learning, execution, conformance) never import
+MuJoCo or the twin: the bridge from the twin to perception is ``nesytamp.pretraining``, and the
+experiment harness (``nesytamp.experiments``) sits above them all."""
 
 from __future__ import annotations
 
@@ -12,7 +12,7 @@ from pathlib import Path
 
 import nesytamp
 
-PACKAGES = ("perception", "learning", "execution")
+PACKAGES = ("perception", "learning", "execution", "conformance")
 FORBIDDEN = ("mujoco", "nesytamp.sim", "nesytamp.pretraining", "nesytamp.experiments")
 ROOT = Path(nesytamp.__file__).parent
 

@@ -75,3 +75,17 @@ def test_bad_arguments_exit_2_with_the_cause(args, message):
     result = runner.invoke(app, ["check-backend", *args])
     assert result.exit_code == 2, result.output
     assert message in result.output
+
+
+def test_a_cells_own_module_in_the_working_directory_is_found(tmp_path, monkeypatch):
+    (tmp_path / "my_cell_backend.py").write_text(
+        "from nesytamp.sim.conformance import twin_backend\n\n\n"
+        "def connect(seed='0'):\n    return twin_backend(seed)\n"
+    )
+    monkeypatch.chdir(tmp_path)
+    monkeypatch.setattr("sys.path", [p for p in __import__("sys").path if p not in ("", ".")])
+    result = runner.invoke(
+        app, ["check-backend", "my_cell_backend:connect", "--backend-arg", "seed=1"]
+    )
+    assert result.exit_code == 0, result.output
+    assert "0 failed" in result.output
