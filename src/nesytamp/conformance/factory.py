@@ -26,7 +26,7 @@ def protocol_members() -> list[str]:
 
 
 def parse_backend_args(args: Sequence[str]) -> dict[str, str]:
-    """``["k=v", ...]`` → ``{"k": "v"}``; a malformed or repeated key is a ``BackendLoadError``."""
+    """``["k=v", ...]`` → ``{"k": "v"}``; a malformed or repeated key: ``BackendLoadError``."""
     out: dict[str, str] = {}
     for arg in args:
         key, sep, value = arg.partition("=")

@@ -7,6 +7,7 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Callable
+from typing import Any
 
 import numpy as np
 
@@ -47,23 +48,25 @@ def _invalid_commands(
     b: RobotBackend, ctx: CheckContext, target: TcpPose
 ) -> list[tuple[str, Callable[[], object], bool]]:
     """(what, call, may_return_workspace): commands the contract says must be refused before
-    anything moves; only the last, outside every workspace, may return a WORKSPACE result."""
+    anything moves; only the last two, outside every workspace, may return a WORKSPACE result."""
     o, nan = ctx.options, math.nan
     bad = TcpPose(nan, target.y, target.z, 0.0)
     # 1 km away: outside any cell's workspace and any arm's reach.
     far = TcpPose(target.x + 1000.0, target.y, target.z, 0.0)
-    as_tuple = (target.x, target.y, target.z, target.yaw)
+    # Arguments of the wrong type (typed Any: the point is to pass them).
+    as_tuple: Any = (target.x, target.y, target.z, target.yaw)
+    as_text: Any = "0.5"
     thr, gs, s = o.contact_threshold_n, o.guarded_speed_m_s, o.speed_m_s
     return [
         ("move_tcp to a NaN target", lambda: b.move_tcp(bad, s), False),
-        ("move_tcp to a target given as a tuple", lambda: b.move_tcp(as_tuple, s), False),  # type: ignore[arg-type]
+        ("move_tcp to a target given as a tuple", lambda: b.move_tcp(as_tuple, s), False),
         ("move_tcp at a negative speed", lambda: b.move_tcp(target, -s), False),
         ("move_tcp at a NaN speed", lambda: b.move_tcp(target, nan), False),
         ("guarded_move to a NaN target", lambda: b.guarded_move(bad, thr, gs), False),
         ("guarded_move with a negative threshold", lambda: b.guarded_move(target, -thr, gs), False),
         ("guarded_move at a negative speed", lambda: b.guarded_move(target, thr, -gs), False),
         ("rotate_spindle by a NaN angle", lambda: b.rotate_spindle(nan), False),
-        ("rotate_spindle by a string angle", lambda: b.rotate_spindle("0.5"), False),  # type: ignore[arg-type]
+        ("rotate_spindle by a string angle", lambda: b.rotate_spindle(as_text), False),
         ("rotate_spindle at a negative speed", lambda: b.rotate_spindle(0.5, -1.0), False),
         ("move_tcp to a target 1 km outside the workspace", lambda: b.move_tcp(far, s), True),
         ("guarded_move to a target 1 km outside", lambda: b.guarded_move(far, thr, gs), True),
