@@ -119,8 +119,12 @@ def task(
     ] = "camera_up",
     seed: Annotated[int, typer.Option(help="Seed of the twin and the task.")] = 0,
     pretrained: Annotated[
-        Path, typer.Option(help="Pretraining output (from `nesytamp pretrain`).")
-    ] = Path("runs/pretrain"),
+        Path | None,
+        typer.Option(
+            help="Pretraining output (from `nesytamp pretrain`). Default: runs/pretrain, where "
+            "the shipped models are installed if none are there."
+        ),
+    ] = None,
     out: Annotated[Path, typer.Option(help="Where the task's records go.")] = Path("runs/task"),
     rerun: Annotated[
         Path | None,
@@ -146,10 +150,9 @@ def task(
     F/T wrench, TCP and pose estimates, predicate values, plans and replans on one timeline
     of robot time (`nesytamp.viewer.rerun_log`).
     """
-    from rich.console import Console
-
+    from nesytamp.console import make_console
     from nesytamp.experiments.closed_loop import RunError
-    from nesytamp.experiments.commands import run_task
+    from nesytamp.experiments.commands import default_pretrained, run_task
     from nesytamp.experiments.scenarios import ScenarioError, load_scenario
 
     try:
@@ -158,6 +161,9 @@ def task(
         raise _fail(str(exc)) from exc
     except KeyError as exc:
         raise _fail(str(exc.args[0])) from exc
+    console = make_console()
+    if pretrained is None:
+        pretrained = default_pretrained(seed, console)
     config = _run_config(
         seed, sc.name, pretrained, disturbance=sc.run_disturbance, learning=False, max_tasks=1
     )
@@ -257,8 +263,7 @@ def experiment(
     seeds or more, the figures over seeds (mean and 95 % bootstrap interval per iteration,
     the seeds that collapse) are printed and written to `OUT/summary.json`.
     """
-    from rich.console import Console
-
+    from nesytamp.console import make_console
     from nesytamp.experiments.closed_loop import RunError
     from nesytamp.experiments.commands import run_experiment
 
@@ -287,7 +292,7 @@ def experiment(
     if len(specs) > 1 or workers is not None or ray_address is not None:
         from nesytamp.experiments.cli import report_runs, summarise_batch
 
-        console = Console()
+        console = make_console()
         outcomes = run_specs(specs, workers, ray_address, max_retries, rerun, console)
         summarise_batch(outcomes, out)  # several seeds: OUT/summary.json, printed
         ok = [Path(o.out) for o in outcomes if o.status != "failed"]
@@ -298,9 +303,89 @@ def experiment(
             raise typer.Exit(code=1)
         return
     try:
-        run_experiment(specs[0].config, Path(specs[0].out), Console())
+        run_experiment(specs[0].config, Path(specs[0].out), make_console())
     except RunError as exc:
         raise _fail(str(exc)) from exc
+
+
+@app.command("check-backend")
+def check_backend(
+    factory: Annotated[
+        str,
+        typer.Argument(
+            metavar="MODULE:CALLABLE",
+            help="A callable with no arguments returning a RobotBackend, e.g. "
+            "`nesytamp.sim.conformance:twin_backend` (the twin).",
+        ),
+    ],
+    backend_arg: Annotated[
+        list[str] | None,
+        typer.Option("--backend-arg", help="KEY=VALUE, passed to the callable as a string."),
+    ] = None,
+    allow_motion: Annotated[
+        bool,
+        typer.Option(
+            "--allow-motion/--dry-run",
+            help="Run the checks that move the robot (slowly, inside --workspace). "
+            "Default: dry run, nothing moves.",
+        ),
+    ] = False,
+    workspace: Annotated[
+        str | None,
+        typer.Option(
+            help="xmin,xmax,ymin,ymax,zmin,zmax (m, world frame): every checker motion stays "
+            "inside; required with --allow-motion."
+        ),
+    ] = None,
+    fixture: Annotated[
+        str | None,
+        typer.Option(
+            help="x,y,z (m, world frame): a point of a rigid surface a guarded move may press "
+            "down on; without it the contact check is skipped."
+        ),
+    ] = None,
+    speed: Annotated[
+        float, typer.Option(help="Speed of the checker's free moves (m/s, at most 0.1).")
+    ] = 0.02,
+) -> None:
+    """Check a robot backend against the RobotBackend contract (docs/backends.md), in the
+    manner of Gymnasium's `check_env`: frames and units, outcomes, refusals, sensor faults,
+    guarded contact, determinism. Each check prints passed, FAILED with the reason or skipped
+    with why.
+
+    Exit code 0 when no check failed; 1 when one did; 2 for bad arguments (a module that does
+    not import, a callable that gives no RobotBackend, a malformed option).
+    """
+    import os
+    import sys
+
+    from nesytamp.conformance import (
+        BackendLoadError,
+        CheckOptions,
+        ConformanceOptionError,
+        Workspace,
+        load_factory,
+        parse_fixture,
+        run_checks,
+    )
+
+    if os.getcwd() not in sys.path:  # a cell's own module beside where the command runs
+        sys.path.insert(0, os.getcwd())
+    try:
+        options = CheckOptions(
+            allow_motion=allow_motion,
+            workspace=Workspace.parse(workspace) if workspace is not None else None,
+            fixture=parse_fixture(fixture) if fixture is not None else None,
+            speed_m_s=speed,
+        )
+        report = run_checks(load_factory(factory, backend_arg or ()), options)
+    except (BackendLoadError, ConformanceOptionError) as exc:
+        raise _fail(str(exc)) from exc
+    for result in report.results:
+        typer.echo(result.line())
+    typer.echo(report.summary())
+    if not report.ok:
+        raise typer.Exit(code=1)
 
 
 def _register_experiment_commands() -> None:
