@@ -142,7 +142,9 @@ def task(
     Vision's pose estimate is 5-10 mm low (5.2 mm, 2 mm laterally off force's, with the models
     pretrained on an AVX2-only EPYC), target_aim sees the socket over the head and lets Insert
     go, force perception says not socketed (the cross-validation), the flow replans with
-    Mate_force (the paper's S0') and the screw comes out: n = 1. With a lateral bias instead
+    Mate_force (the paper's S0') and the screw comes out: n = 1 (where the floating-point
+    path differs, task 0 can need no replan; task 1 then replans the same way, `--index 1`,
+    the task tests/viewer records). With a lateral bias instead
     (e.g. task 34 of `all`), vision's target_aim sees the socket off the head and refuses
     Insert before it runs; the replan is the same.
 
@@ -167,7 +169,6 @@ def task(
     config = _run_config(
         seed, sc.name, pretrained, disturbance=sc.run_disturbance, learning=False, max_tasks=1
     )
-    console = Console()
     try:
         run_task(config, out, index, console)
     except RunError as exc:

@@ -124,3 +124,22 @@ def test_begin_starts_a_new_record_and_bad_use_is_refused() -> None:
         TelemetryRecord(0.0, [float("nan")], [[0, 0, 0, 0]], np.zeros((1, 6)), [], (), [])
     with pytest.raises(ValueError, match="rows for"):
         TelemetryRecord(0.0, [0.0, 1.0], [[0, 0, 0, 0]], np.zeros((1, 6)), [], (), [])
+
+
+def test_the_wrapped_twin_still_honours_the_backend_contract() -> None:
+    """The telemetry wrapper is a RobotBackend like the one it wraps: `nesytamp check-backend`'s
+    checks pass on it (capabilities and fault injection reach the twin through it)."""
+    from nesytamp.conformance.checks import CHECKS, run_checks
+    from nesytamp.conformance.options import CheckOptions, Workspace, parse_fixture
+    from nesytamp.conformance.result import Verdict
+    from nesytamp.sim import conformance as twin_conformance
+
+    options = CheckOptions(
+        allow_motion=True,
+        workspace=Workspace.parse(twin_conformance.WORKSPACE),
+        fixture=parse_fixture(twin_conformance.FIXTURE),
+    )
+    report = run_checks(lambda: TelemetryBackend(twin_conformance.twin_backend()), options)
+    verdicts = {r.name: (r.verdict, r.reason) for r in report.results}
+    assert all(v is Verdict.PASSED for v, _ in verdicts.values()), verdicts
+    assert len(verdicts) == len(CHECKS)
