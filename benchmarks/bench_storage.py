@@ -7,7 +7,8 @@ enough to pass the knock at task 50, whose replans store the most records per ta
 stops growing once the sweeps free as many pages as the new tasks fill (SQLite reuses freed
 pages; it never shrinks the file). Each task's own records are also weighed as the task ends
 (before any sweep can reach them): the encoded bytes per task by record kind, the telemetry
-record included.
+record included; a second run of the same workload stores depth in 0.01 mm steps
+(``RunConfig.depth_quantum_m``) and is weighed the same way.
 """
 
 from __future__ import annotations
@@ -26,7 +27,9 @@ _TASK_BYTES = (
 )
 
 
-def measure(root: Path, tasks: int = TASKS, keep: int = KEEP) -> list[dict[str, float]]:
+def measure(
+    root: Path, tasks: int = TASKS, keep: int = KEEP, depth_quantum_m: float | None = None
+) -> list[dict[str, float]]:
     """Run the workload under ``root``; one row per task: size of ``sensors.sqlite`` and of its
     write-ahead log (MB), records held, records dropped so far, and the encoded bytes of the
     task's own records by kind (``bytes:<kind>``)."""
@@ -34,8 +37,9 @@ def measure(root: Path, tasks: int = TASKS, keep: int = KEEP) -> list[dict[str, 
     from nesytamp.perception.shipped import install_shipped
 
     pre = root / "pretrain"
-    install_shipped(pre)
-    out = root / "run"
+    if not pre.exists():
+        install_shipped(pre)
+    out = root / ("run" if depth_quantum_m is None else "run_quantized")
     config = RunConfig(
         seed=0,
         scenario="all",
@@ -44,6 +48,7 @@ def measure(root: Path, tasks: int = TASKS, keep: int = KEEP) -> list[dict[str, 
         retention_tasks=keep,
         pretrained=str(pre),
         sync_updates=True,
+        depth_quantum_m=depth_quantum_m,
     )
     run = ClosedLoopRun(config, out)
     rows: list[dict[str, float]] = []
@@ -74,7 +79,18 @@ def measure(root: Path, tasks: int = TASKS, keep: int = KEEP) -> list[dict[str, 
     return rows
 
 
-def format_section(rows: list[dict[str, float]], tasks: int = TASKS, keep: int = KEEP) -> str:
+def _per_kind(rows: list[dict[str, float]]) -> dict[str, float]:
+    """Mean kB per task of each record kind."""
+    kinds = sorted({k for r in rows for k in r if k.startswith("bytes:")})
+    return {k.split(":", 1)[1]: sum(r.get(k, 0.0) for r in rows) / len(rows) / 1e3 for k in kinds}
+
+
+def format_section(
+    rows: list[dict[str, float]],
+    quantized: list[dict[str, float]],
+    tasks: int = TASKS,
+    keep: int = KEEP,
+) -> str:
     lines = [
         "## Sensor storage under the retention policy",
         "",
@@ -106,18 +122,23 @@ def format_section(rows: list[dict[str, float]], tasks: int = TASKS, keep: int =
         "window ever held.",
         "",
         "Encoded bytes each task stored (its own records, weighed as it ended), mean over the "
-        f"{tasks} tasks:",
+        f"{tasks} tasks; beside it the same workload with depth stored in 0.01 mm steps "
+        "(`RunConfig.depth_quantum_m`; not the default: a different run, see "
+        "`perception.store`):",
         "",
-        "| record kind | kB per task |",
-        "|---|---:|",
+        "| record kind | kB per task | with depth in 0.01 mm steps |",
+        "|---|---:|---:|",
     ]
-    kinds = sorted({k for r in rows for k in r if k.startswith("bytes:")})
-    per = {k.split(":", 1)[1]: sum(r.get(k, 0.0) for r in rows) / len(rows) / 1e3 for k in kinds}
-    lines += [f"| `{k}` | {v:.1f} |" for k, v in sorted(per.items(), key=lambda kv: -kv[1])]
-    lines.append(f"| all | {sum(per.values()):.1f} |")
+    per, per_q = _per_kind(rows), _per_kind(quantized)
+    for k in sorted(per, key=lambda k: -per[k]):
+        lines.append(f"| `{k}` | {per[k]:.1f} | {per_q.get(k, 0.0):.1f} |")
+    lines.append(f"| all | {sum(per.values()):.1f} | {sum(per_q.values()):.1f} |")
     return "\n".join(lines) + "\n"
 
 
 def run() -> str:
+    from nesytamp.perception.store import DEPTH_QUANTUM_M
+
     with tempfile.TemporaryDirectory(prefix="nesytamp-bench-storage-") as tmp:
-        return format_section(measure(Path(tmp)))
+        rows = measure(Path(tmp))
+        return format_section(rows, measure(Path(tmp), depth_quantum_m=DEPTH_QUANTUM_M))

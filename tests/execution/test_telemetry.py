@@ -91,8 +91,9 @@ def test_samples_at_50_hz_calls_and_steps(tmp_path: Path) -> None:
     g0, g1 = rec.calls[2]
     during = (rec.t > g0) & (rec.t <= g1 + 1e-6)
     assert during.any() and np.abs(rec.wrench[during, 2]).max() > 1.0
-    # the wrench reading is kept as read
-    np.testing.assert_allclose(rec.wrench[-1], results[4], rtol=1e-6, atol=1e-6)
+    # the wrench reading is kept as read, to its step (0.01 N, 0.1 mN·m)
+    np.testing.assert_allclose(rec.wrench[-1], results[4], rtol=0, atol=5e-3 + 1e-9)
+    np.testing.assert_allclose(rec.wrench[-1, 3:], results[4][3:], rtol=0, atol=5e-5 + 1e-9)
     with SensorStore(tmp_path / "s.sqlite") as store:
         ref = store.put_record(rec, task_id="task00000")
         got = store.get(ref)

@@ -88,3 +88,56 @@ def test_a_wrist_capture_takes_less_room() -> None:
         raw += len(buf.getvalue())
         enc += len(array_codec.encode(arr))
     assert enc < 0.75 * raw, (enc, raw)
+
+
+# --- the quantized depth (the task loop's store) ------------------------------------------
+
+QUANTUM = 1e-5
+
+
+def test_a_quantized_depth_reads_back_within_half_a_quantum() -> None:
+    # a tilted plane 15 cm away with the camera's noise (σ 0.1 mm), as the wrist camera sees
+    plane = 0.15 + 1e-3 * np.arange(30)[None, :] + 5e-4 * np.arange(40)[:, None]
+    depth = (plane + RNG.normal(0.0, 1e-4, (40, 30))).astype(np.float32)
+    depth[:4, :6] = 0.0  # no return
+    blob = array_codec.encode(depth, QUANTUM)
+    assert blob[len(array_codec.MAGIC)] == array_codec.DEPTH_QUANTUM
+    out = array_codec.decode(blob)
+    assert out.dtype == depth.dtype and out.shape == depth.shape
+    assert np.abs(out.astype(np.float64) - depth).max() <= QUANTUM / 2 + 1e-7
+    assert (out[:4, :6] == 0).all() and (out[4:] > 0).all()
+    assert len(blob) < 0.6 * len(array_codec.encode(depth))
+
+
+@pytest.mark.parametrize(
+    "arr",
+    [
+        np.full((3, 3), 0.7, np.float32),  # beyond 65535 quanta (0.655 m)
+        np.array([[0.1, -0.01]], np.float32),  # negative
+        np.array([[0.1, np.nan]], np.float32),  # not finite
+        RNG.random(10),  # not an image
+        RNG.integers(0, 9, (4, 4)),  # not float
+    ],
+    ids=["far", "negative", "nan", "1-d", "int"],
+)
+def test_what_does_not_fit_the_quantum_stays_lossless(arr: np.ndarray) -> None:
+    blob = array_codec.encode(arr, QUANTUM)
+    assert blob[len(array_codec.MAGIC)] != array_codec.DEPTH_QUANTUM
+    assert array_codec.decode(blob).tobytes() == arr.tobytes()
+
+
+def test_only_an_rgbd_depth_is_quantized_and_the_ref_is_the_sensed_inputs(tmp_path) -> None:
+    depth = (0.1 + 0.2 * RNG.random((16, 16))).astype(np.float32)
+    arrays, meta = {"depth": depth, "rgb": ARRAYS[0][:16, :16]}, {"task_id": "task00002"}
+    with SensorStore(tmp_path / "lossless.sqlite") as lossless:
+        ref = lossless.put("rgbd", arrays, meta)
+        assert np.array_equal(lossless.get(ref).arrays["depth"], depth)
+    with SensorStore(tmp_path / "loop.sqlite", depth_quantum_m=QUANTUM) as loop:
+        assert loop.put("rgbd", arrays, meta) == ref  # the ref names the input as sensed
+        got = loop.get(ref).arrays
+        assert 0 < np.abs(got["depth"] - depth).max() <= QUANTUM / 2 + 1e-7
+        assert np.array_equal(got["rgb"], arrays["rgb"])
+        other = loop.put("other", {"depth": depth}, meta)  # not an rgbd record: lossless
+        assert np.array_equal(loop.get(other).arrays["depth"], depth)
+    with pytest.raises(StoreError, match="depth_quantum_m"):
+        SensorStore(tmp_path / "bad.sqlite", depth_quantum_m=0.01)

@@ -92,7 +92,7 @@ def test_telemetry_values(worked) -> None:
     np.testing.assert_array_equal(np.array(wrench.columns["Scalars:scalars"]), tel.wrench)
     tcp = data["world/tcp"]
     translation = np.array([row[0] for row in tcp.columns["Transform3D:translation"]])
-    np.testing.assert_array_equal(translation, tel.tcp[:, :3])
+    np.testing.assert_allclose(translation, tel.tcp[:, :3], atol=1e-7)  # Rerun keeps float32
     yaw = np.array([row[0]["angle"] for row in tcp.columns["Transform3D:rotation_axis_angle"]])
     np.testing.assert_allclose(yaw, tel.tcp[:, 3], atol=1e-6)
     # 50 Hz while the robot moves: most sample gaps are 20 ms

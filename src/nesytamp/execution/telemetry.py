@@ -17,8 +17,10 @@ policy drops it with the task's other unreferenced records). Times are seconds o
 clock (``RobotBackend.time_s``) since the task started; poses and wrenches follow
 ``execution.backend`` (world frame, metres, radians; wrench in the sensor frame, N and N·m).
 
-Storage: float32 samples, about 11 values per sample at 50 Hz (a 30 s task: ~1,500 samples,
-66 kB raw before the store's compression).
+Telemetry is for viewing, never for perception, so it is kept at fixed steps: times in 1 µs,
+positions in 1 µm, yaw in 1 µrad, forces in 0.01 N, torques in 0.1 mN·m (``QUANTA``; a 20th and
+a 50th of the twin's F/T noise σ, 0.2 N and 5 mN·m); stored as integer differences between
+successive samples, which the store's compression shrinks to about 8 kB a 17 s task.
 """
 
 from __future__ import annotations
@@ -40,18 +42,56 @@ from nesytamp.execution.backend import (
 TELEMETRY_HZ = 50.0  # samples per second of robot time: enough to see a contact, ~1/2 the logs
 
 
-def _f32(owner: str, name: str, value: Any, width: int | None) -> np.ndarray:
-    arr = np.asarray(value, dtype=np.float32)
+# The step each stored column is kept in (module docstring): s; m, m, m, rad; N, N, N, N·m x 3.
+QUANTA = {
+    "t": np.array([1e-6]),
+    "tcp": np.array([1e-6, 1e-6, 1e-6, 1e-6]),
+    "wrench": np.array([1e-2, 1e-2, 1e-2, 1e-4, 1e-4, 1e-4]),
+    "calls": np.array([1e-6, 1e-6]),
+    "steps": np.array([1e-6, 1e-6]),
+}
+
+
+def _steps(owner: str, name: str, value: Any, width: int | None) -> np.ndarray:
+    """``value`` as float64 rows rounded to ``QUANTA[name]`` (read-only)."""
+    arr = np.asarray(value, dtype=np.float64)
     arr = arr.reshape(-1) if width is None else arr.reshape(-1, width)
     if not np.isfinite(arr).all():
         raise ValueError(f"{owner}.{name}: contains NaN or Inf")
+    quantum = QUANTA[name] if width is not None else QUANTA[name][0]
+    arr = _counts(arr, quantum) * quantum
     arr.setflags(write=False)
     return arr
+
+
+def _counts(arr: np.ndarray, quantum: np.ndarray | float) -> np.ndarray:
+    counts = np.rint(arr / quantum)
+    if np.abs(counts).max(initial=0) >= 2**62:
+        raise ValueError("telemetry value beyond its integer range")
+    return counts.astype(np.int64)
+
+
+def _pack(arr: np.ndarray, quantum: np.ndarray | float) -> np.ndarray:
+    """Integer steps of ``arr`` (rounded to ``quantum``), each row minus the row before,
+    zigzagged (0, -1, 1, -2 ... -> 0, 1, 2, 3 ...) so that small steps of either sign have zero
+    high bytes; uint32 when they fit, else uint64."""
+    counts = _counts(arr, quantum)
+    d = np.diff(counts, axis=0, prepend=np.zeros_like(counts[:1]))
+    z = ((d << 1) ^ (d >> 63)).astype(np.uint64)
+    return z.astype(np.uint32) if z.max(initial=0) < 2**32 else z
+
+
+def _unpack(packed: np.ndarray, quantum: np.ndarray | float) -> np.ndarray:
+    z = np.asarray(packed).astype(np.uint64)
+    d = (z >> np.uint64(1)).astype(np.int64) ^ -(z & np.uint64(1)).astype(np.int64)
+    return np.cumsum(d, axis=0) * quantum
 
 
 @dataclass(frozen=True)
 class TelemetryRecord:
     """One task's telemetry (module docstring).
+
+    Every array is float64 held at its ``QUANTA`` step (rounded on construction).
 
     - ``start_s``: the backend clock when the task started (s);
     - ``t`` (T,): sample times, s since ``start_s``; ``tcp`` (T, 4): TCP [x, y, z, yaw];
@@ -76,41 +116,40 @@ class TelemetryRecord:
         n = "TelemetryRecord"
         if not np.isfinite(self.start_s):
             raise ValueError(f"{n}.start_s: not finite")
-        t = _f32(n, "t", self.t, None)
+        t = _steps(n, "t", self.t, None)
         object.__setattr__(self, "t", t)
         for name, width in (("tcp", 4), ("wrench", 6)):
-            arr = _f32(n, name, getattr(self, name), width)
+            arr = _steps(n, name, getattr(self, name), width)
             if arr.shape[0] != t.shape[0]:
                 raise ValueError(f"{n}.{name}: {arr.shape[0]} rows for {t.shape[0]} times")
             object.__setattr__(self, name, arr)
-        calls = _f32(n, "calls", self.calls, 2)
+        calls = _steps(n, "calls", self.calls, 2)
         names = tuple(str(c) for c in self.call_names)
         if len(names) != calls.shape[0]:
             raise ValueError(f"{n}.call_names: {len(names)} names for {calls.shape[0]} calls")
         object.__setattr__(self, "calls", calls)
         object.__setattr__(self, "call_names", names)
-        object.__setattr__(self, "steps", _f32(n, "steps", self.steps, 2))
+        object.__setattr__(self, "steps", _steps(n, "steps", self.steps, 2))
 
     def to_arrays(self) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
-        arrays = {
-            "t": self.t,
-            "tcp": self.tcp,
-            "wrench": self.wrench,
-            "calls": self.calls,
-            "steps": self.steps,
-        }
+        """Each array as its integer steps, row minus row before (``from_arrays`` inverts it
+        exactly)."""
+        names = ("t", "tcp", "wrench", "calls", "steps")
+        arrays = {f"{k}_steps": _pack(getattr(self, k), QUANTA[k]) for k in names}
+        arrays["t_steps"] = _pack(self.t, QUANTA["t"][0])
         return arrays, {"start_s": float(self.start_s), "call_names": list(self.call_names)}
 
     @classmethod
     def from_arrays(cls, arrays: Mapping[str, np.ndarray], meta: Mapping[str, Any]):
+        get = lambda k, q: _unpack(arrays[f"{k}_steps"], q)  # noqa: E731
         return cls(
             start_s=float(meta["start_s"]),
-            t=arrays["t"],
-            tcp=arrays["tcp"],
-            wrench=arrays["wrench"],
-            calls=arrays["calls"],
+            t=get("t", QUANTA["t"][0]),
+            tcp=get("tcp", QUANTA["tcp"]),
+            wrench=get("wrench", QUANTA["wrench"]),
+            calls=get("calls", QUANTA["calls"]),
             call_names=tuple(meta["call_names"]),
-            steps=arrays["steps"],
+            steps=get("steps", QUANTA["steps"]),
         )
 
 

@@ -104,7 +104,11 @@ class RunConfig:
     ``nesytamp.perception.training.FINETUNE_POLICIES``. ``domain``: the PDDL file the run
     plans with (its ``<stem>.json`` metadata beside it; None: the packaged domain).
     ``retention_tasks``: the sensor store drops unreferenced records older than this many
-    tasks (``nesytamp.learning.retention``; 0 keeps every record)."""
+    tasks (``nesytamp.learning.retention``; 0 keeps every record). ``depth_quantum_m``: store
+    the wrist depth in this step (metres; e.g. ``perception.store.DEPTH_QUANTUM_M``, 0.01 mm:
+    0.43 of the lossless bytes) instead of losslessly (None); the loop's own decisions are
+    unchanged, but the backward flow and the updates read the stored frames (see
+    ``perception.store``)."""
 
     seed: int = 0
     scenario: str = "all"
@@ -123,6 +127,7 @@ class RunConfig:
     finetune: str = "default"  # a row of perception.training.FINETUNE_POLICIES
     domain: str | None = None  # a PDDL file, its metadata beside it; None: the packaged one
     retention_tasks: int = RetentionPolicy().keep_tasks  # 0: the sensor store keeps everything
+    depth_quantum_m: float | None = None  # None: depth stored losslessly
 
     def __post_init__(self) -> None:
         for name in ("iterations", "tasks_last_iteration", "max_tasks", "n_th", "threshold"):
@@ -133,6 +138,9 @@ class RunConfig:
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, int) or v < 0:
                 raise ValueError(f"RunConfig.{name} must be an int >= 0, got {v!r}")
+        q = self.depth_quantum_m
+        if q is not None and (isinstance(q, bool) or not isinstance(q, float) or not 0 < q < 1e-3):
+            raise ValueError(f"RunConfig.depth_quantum_m must be None or in (0, 1e-3) m, got {q!r}")
         learning_mode(self.mode)  # KeyError listing the modes
         sensing_variant(self.sensing)  # KeyError listing the variants
         finetune_policy(self.finetune)  # KeyError listing the policies
@@ -216,7 +224,7 @@ class ClosedLoopRun:
         self.twin = Twin.create(seed=config.seed, disturbance=config.disturbance_config())
         self.telemetry = TelemetryBackend(self.twin.task_backend)
         self.registry = ModelRegistry(self.out / "models")
-        self.store = SensorStore(self.out / "sensors.sqlite")
+        self.store = SensorStore(self.out / "sensors.sqlite", config.depth_quantum_m)
         self.buffer = SampleBuffer(self.out / "buffer.sqlite", model_kinds(self.domain.neural()))
         self.mode = learning_mode(config.mode)
         self.perception, self.priors, self.flow_perception = self._stack_perception()

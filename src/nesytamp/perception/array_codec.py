@@ -1,11 +1,20 @@
 """How the sensor store keeps one array on disk: losslessly compressed, read back bit for bit.
 
-- ``uint8`` images of shape (H, W, 3) (the wrist camera's RGB): WebP lossless (Pillow), about
-  half the bytes of the raw pixels at WebP's fastest setting;
+- ``uint8`` images of shape (H, W, 3) (the wrist camera's RGB): WebP lossless (Pillow, method
+  2: smaller than its fastest method 0 and no slower on the wrist frames, 20.3 against 23.1 kB
+  for a 128 x 128 frame, 6.2 against 7.8 ms);
 - every other numeric array (depth in metres, F/T and TCP logs, flags): its bytes shuffled by
   significance (all first bytes of the elements, then all second bytes, ...), then zlib at its
   fastest level. Shuffling puts the slowly varying high bytes of floats side by side, which
   zlib then finds; depth keeps about 0.58 of its bytes, noisy F/T logs about 0.9.
+- a depth image (2-D float, metres, 0 = no return) when the caller gives a ``quantum_m``: as
+  uint16 multiples of the quantum (``DEPTH_QUANTUM``), each the difference to its left
+  neighbour, zigzagged, byte-shuffled, zlib. The one lossy encoding: every value comes back
+  within half a quantum (plus float32 rounding) and a 0 stays 0. An image with a value below 0
+  or beyond 65535 quanta, or not finite, is kept lossless instead. At 0.01 mm (a run's
+  choice: ``perception.store``) a wrist depth frame takes 16.5 kB against 38.3 kB lossless: the
+  twin's depth noise (σ 0.05-0.2 mm) fills the low bits of the float, which no lossless coder
+  removes.
 
 A blob is ``MAGIC`` + one codec byte + a 4-byte little-endian header length + a JSON header
 (``dtype``, ``shape``) + the payload. A blob that starts with NumPy's ``.npy`` magic instead is
@@ -26,7 +35,8 @@ from nesytamp.errors import NesytampError
 
 MAGIC = b"NZA1"
 NPY_MAGIC = b"\x93NUMPY"
-WEBP, SHUFFLE_ZLIB = 1, 2
+WEBP, SHUFFLE_ZLIB, DEPTH_QUANTUM = 1, 2, 3
+_U16_MAX = 65535
 
 
 class ArrayCodecError(NesytampError, ValueError):
@@ -37,17 +47,69 @@ def _is_rgb(arr: np.ndarray) -> bool:
     return arr.dtype == np.uint8 and arr.ndim == 3 and arr.shape[2] == 3 and arr.size > 0
 
 
-def encode(arr: np.ndarray) -> bytes:
-    """``arr`` (numeric, no objects) as a blob that ``decode`` turns back into it exactly."""
+def _quantized(arr: np.ndarray, quantum_m: float | None) -> np.ndarray | None:
+    """``arr`` as uint16 multiples of ``quantum_m``, or None when it is not a depth image
+    that fits (module docstring)."""
+    if quantum_m is None or arr.ndim != 2 or arr.dtype.kind != "f" or arr.size == 0:
+        return None
+    if not np.isfinite(arr).all() or arr.min() < 0:
+        return None
+    q = np.rint(arr.astype(np.float64) / quantum_m)
+    if q.max() > _U16_MAX:
+        return None
+    return q.astype(np.uint16)
+
+
+def _zigzag_rows(q: np.ndarray) -> np.ndarray:
+    """Each value minus its left neighbour (the first of a row: itself), modulo 2^16, as an
+    int16 folded to uint16 by zigzag (0, -1, 1, -2 ... -> 0, 1, 2, 3 ...): small steps of
+    either sign become small numbers."""
+    d = q.copy()
+    d[:, 1:] -= q[:, :-1]  # uint16 arithmetic wraps modulo 2^16
+    r = d.view(np.int16).astype(np.int32)
+    return ((r << 1) ^ (r >> 15)).astype(np.uint16)
+
+
+def _unzigzag_rows(z: np.ndarray) -> np.ndarray:
+    zi = z.astype(np.int32)
+    d = ((zi >> 1) ^ -(zi & 1)).astype(np.int16).view(np.uint16)
+    return np.cumsum(d, axis=1, dtype=np.uint16)  # wraps back modulo 2^16
+
+
+def _shuffled(raw: bytes, itemsize: int) -> bytes:
+    planes = np.frombuffer(raw, np.uint8).reshape(-1, itemsize)
+    return zlib.compress(np.ascontiguousarray(planes.T).tobytes(), 1)
+
+
+def _unshuffled(payload: bytes, count: int, itemsize: int) -> np.ndarray:
+    try:
+        raw = zlib.decompress(payload)
+    except zlib.error as exc:
+        raise ArrayCodecError(f"damaged zlib payload: {exc}") from None
+    if len(raw) != count * itemsize:
+        raise ArrayCodecError(f"payload of {len(raw)} bytes for {count} x {itemsize} bytes")
+    return np.ascontiguousarray(np.frombuffer(raw, np.uint8).reshape(itemsize, count).T)
+
+
+def encode(arr: np.ndarray, quantum_m: float | None = None) -> bytes:
+    """``arr`` (numeric, no objects) as a blob that ``decode`` turns back into it exactly; a
+    depth image within half of ``quantum_m`` when one is given (module docstring)."""
     arr = np.asarray(arr)
     if not arr.flags.c_contiguous:
         arr = arr.copy(order="C")
-    header = json.dumps({"dtype": arr.dtype.str, "shape": list(arr.shape)}).encode()
+    meta: dict = {"dtype": arr.dtype.str, "shape": list(arr.shape)}
+    q = _quantized(arr, quantum_m)
+    if q is not None:
+        meta["quantum_m"] = float(quantum_m)  # type: ignore[arg-type]
+        payload = _shuffled(_zigzag_rows(q).tobytes(), 2)
+        header = json.dumps(meta).encode()
+        return MAGIC + bytes([DEPTH_QUANTUM]) + struct.pack("<I", len(header)) + header + payload
+    header = json.dumps(meta).encode()
     if _is_rgb(arr):
         from PIL import Image
 
         out = io.BytesIO()
-        Image.fromarray(arr, "RGB").save(out, format="WEBP", lossless=True, method=0, quality=0)
+        Image.fromarray(arr, "RGB").save(out, format="WEBP", lossless=True, method=2, quality=100)
         codec, payload = WEBP, out.getvalue()
     else:
         raw = np.frombuffer(arr.tobytes(), np.uint8).reshape(-1, arr.itemsize)
@@ -80,15 +142,14 @@ def decode(blob: bytes) -> np.ndarray:
         except Exception as exc:  # Pillow raises many types for a damaged image
             raise ArrayCodecError(f"damaged WebP payload: {type(exc).__name__}: {exc}") from None
     elif codec == SHUFFLE_ZLIB:
-        try:
-            raw = zlib.decompress(payload)
-        except zlib.error as exc:
-            raise ArrayCodecError(f"damaged zlib payload: {exc}") from None
         count = int(np.prod(shape))
-        if len(raw) != count * dtype.itemsize:
-            raise ArrayCodecError(f"payload of {len(raw)} bytes for {count} x {dtype}")
-        planes = np.frombuffer(raw, np.uint8).reshape(dtype.itemsize, count)
-        arr = np.ascontiguousarray(planes.T).view(dtype).reshape(shape)
+        arr = _unshuffled(payload, count, dtype.itemsize).view(dtype).reshape(shape)
+    elif codec == DEPTH_QUANTUM:
+        quantum = header.get("quantum_m")
+        if len(shape) != 2 or dtype.kind != "f" or not isinstance(quantum, float) or quantum <= 0:
+            raise ArrayCodecError(f"bad quantized-depth header {header}")
+        z = _unshuffled(payload, int(np.prod(shape)), 2).view(np.uint16).reshape(shape)
+        arr = (_unzigzag_rows(z).astype(np.float64) * quantum).astype(dtype)
     else:
         raise ArrayCodecError(f"unknown codec {codec}")
     if arr.shape != shape:

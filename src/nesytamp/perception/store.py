@@ -11,9 +11,11 @@ Format (documented because other tools may read it):
   JSON object (for an ``rgbd`` capture: ``tcp`` [x, y, z, yaw] and ``camera_pose`` at capture,
   ``intrinsics``, ``stamp_s``, plus whatever the caller adds, e.g. ``task_id``);
 - table ``arrays(ref TEXT, name TEXT, data BLOB, PRIMARY KEY(ref, name))``: each array
-  losslessly compressed (``perception.array_codec``: WebP for RGB images, byte-shuffled zlib
-  for the rest), read back bit for bit; a store written before that encoding holds ``.npy``
-  bytes (``np.save(..., allow_pickle=False)``) and reads as before; object arrays are refused,
+  compressed (``perception.array_codec``: WebP for RGB images, byte-shuffled zlib for the rest),
+  read back bit for bit, except the ``depth`` of an ``rgbd`` record in a store opened with
+  ``depth_quantum_m`` (a run's choice: ``RunConfig.depth_quantum_m``), which reads back within
+  half a quantum; a store written before that encoding holds ``.npy`` bytes
+  (``np.save(..., allow_pickle=False)``) and reads as before; object arrays are refused,
   nothing is ever unpickled;
 - table ``dropped(ref TEXT PRIMARY KEY, policy TEXT, task INTEGER)``: the records a retention
   policy deleted (``drop_task_records``), so that asking for one names the policy that dropped
@@ -22,6 +24,18 @@ Format (documented because other tools may read it):
 
 A ref is ``"<kind>:<sha256 of kind, arrays and meta, 24 hex>"``: content-addressed, so the
 same input gives the same ref in a re-run with the same seed, and storing it twice is a no-op.
+It hashes the arrays as they were given (sensed), not as stored: a quantized depth keeps the
+ref its input had, whatever the store's encoding.
+
+Quantized depth (``depth_quantum_m``, e.g. ``DEPTH_QUANTUM_M`` = 0.01 mm): a frame's depth is
+the largest part of what a task stores (38 kB lossless, 16.5 kB at 0.01 mm: the camera's noise,
+σ 0.05-0.2 mm, fills the float's low bits), 0.01 mm is far below that noise and moves a vision
+feature by at most 5e-4 (the relief channel's unit is 1 cm), and every vision model decides on a
+stored frame what it decided on the sensed one (``tests/perception/test_depth_quantum.py``).
+But the backward flow's rules and the updates read the stored frames, so a run that quantizes
+is not the same run as one that does not (in the behaviour fingerprint, one improved-mode
+target_aim label of 16 tasks differs): lossless is the default. The pretraining data is always
+lossless, so that its features hash to the shipped models' cards.
 """
 
 from __future__ import annotations
@@ -59,6 +73,9 @@ _TASK_INDEX_SQL = (
     "CASE WHEN json_extract(meta, '$.task_id') GLOB 'task[0-9]*' "
     "THEN CAST(substr(json_extract(meta, '$.task_id'), 5) AS INTEGER) END"
 )
+
+
+DEPTH_QUANTUM_M = 1e-5  # 0.01 mm: the depth step the decision test checks (module docstring)
 
 
 class StoreError(NesytampError, ValueError):
@@ -102,9 +119,13 @@ def _from_blob(ref: str, name: str, data: bytes) -> np.ndarray:
 
 
 def _encode(
-    kind: str, arrays: Mapping[str, np.ndarray], meta: Mapping[str, Any]
+    kind: str,
+    arrays: Mapping[str, np.ndarray],
+    meta: Mapping[str, Any],
+    depth_quantum_m: float | None = None,
 ) -> tuple[str, str, str, dict[str, bytes]]:
-    """(ref, kind, meta JSON, array blobs) of one input; StoreError if it cannot be stored."""
+    """(ref, kind, meta JSON, array blobs) of one input; StoreError if it cannot be stored.
+    ``depth_quantum_m``: the step the ``depth`` of an ``rgbd`` input is stored in."""
     if not kind or ":" in kind:
         raise StoreError(f"kind must be a non-empty name without ':', got {kind!r}")
     try:
@@ -117,7 +138,8 @@ def _encode(
     blobs = {}
     for name, arr in sorted(arrays.items()):
         h.update(b"\0" + str(name).encode() + b"\0" + _npy_bytes(name, arr))
-        blobs[str(name)] = array_codec.encode(np.asarray(arr))
+        quantum = depth_quantum_m if (kind, name) == ("rgbd", "depth") else None
+        blobs[str(name)] = array_codec.encode(np.asarray(arr), quantum)
     h.update(b"\0meta\0" + meta_text.encode())
     return f"{kind}:{h.hexdigest()[:24]}", kind, meta_text, blobs
 
@@ -127,9 +149,14 @@ class SensorStore:
 
     Safe to share between the task loop and a background updater thread (one connection
     behind a lock); another process may open the same file (WAL allows concurrent readers).
+    ``depth_quantum_m``: store ``rgbd`` depth in this step (metres; module docstring), None
+    keeps it lossless. It applies to what this instance writes; any store reads every encoding.
     """
 
-    def __init__(self, path: Path | str) -> None:
+    def __init__(self, path: Path | str, depth_quantum_m: float | None = None) -> None:
+        if depth_quantum_m is not None and not (0 < depth_quantum_m < 1e-3):
+            raise StoreError(f"depth_quantum_m must be in (0, 1 mm), got {depth_quantum_m}")
+        self.depth_quantum_m = depth_quantum_m
         self.path = Path(path)
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self._lock = threading.Lock()
@@ -150,7 +177,7 @@ class SensorStore:
     ) -> list[str]:
         """Store several inputs in one transaction (one fsync: bulk data generation); returns
         their refs once it has committed. All or nothing."""
-        rows = [_encode(kind, arrays, meta) for kind, arrays, meta in items]
+        rows = [_encode(k, arrays, meta, self.depth_quantum_m) for k, arrays, meta in items]
         with self._lock:
             self._db.execute("BEGIN IMMEDIATE")
             try:
