@@ -48,3 +48,29 @@ def test_no_common_seed_is_an_error(tmp_path: Path) -> None:
     _run(tmp_path / "all" / "paper" / "seed0", [1])
     with pytest.raises(DecompositionError, match="no seed has a finished run of every"):
         decompose(tmp_path)
+
+
+def _insert_step(value: bool, ref: str, ok: bool | None = None) -> dict:
+    check = None if ok is None else {"expected": {}, "observed": {"socketed": {}}, "ok": ok}
+    pre = {"target_aim": {"value": value, "input_ref": ref}}
+    return {"primitive": "Insert", "preconditions": pre, "effect_check": check}
+
+
+def test_the_veto_is_graded_against_the_truth_log(tmp_path: Path) -> None:
+    from nesytamp.experiments.decomposition import veto_figures
+
+    d = tmp_path / "run"
+    d.mkdir()
+    traces = [
+        {"steps": [_insert_step(False, "a"), _insert_step(True, "b", ok=False)]},
+        {"steps": [_insert_step(True, "c", ok=True), {"primitive": "Move", "preconditions": {}}]},
+    ]
+    (d / "traces.jsonl").write_text("".join(json.dumps(t) + "\n" for t in traces))
+    truth = [["a", "target_aim", True], ["b", "target_aim", False], ["c", "target_aim", True]]
+    (d / "truth.json").write_text(json.dumps({"predicates": truth, "poses": {}}))
+    f = veto_figures(d)
+    # 3 checks over 2 tasks; "a" refused although aimed; "b" let go although not aimed and force
+    # found the socket off
+    assert (f.checks, f.refused, f.refused_aimed) == (1.5, 0.5, 0.5)
+    assert (f.passed_unaimed, f.mismatches) == (0.5, 0.5)
+    assert veto_figures(tmp_path / "none") is None

@@ -10,6 +10,12 @@ configurations that differ by one mechanism, each as a share of the gain from pa
 the improved mode. The differences are measured, not assumed to add up: the mechanisms
 interact (the improved learning on the paper's primitives is not the improved learning on the
 improved primitives). n̄ follows ``nesytamp.experiments.metrics``: a failed task counts n_th.
+
+Then the vision veto before Insert, graded (``veto_figures``): per task, how often each
+configuration checked ``target_aim`` before Insert, refused Insert on it, refused although the
+tool was aimed, let Insert go although it was not (by the run's truth log: grading only), and
+how often force then found the socket off (the cross-validation mismatch after Insert). This
+is where the transition priors' cost shows.
 """
 
 from __future__ import annotations
@@ -79,6 +85,81 @@ def seed_figures(run: Path, n_th: int) -> SeedFigures:
     )
 
 
+@dataclass(frozen=True)
+class VetoFigures:
+    """Per task: ``checks`` of target_aim before Insert (perceived, not reused), ``refused``
+    (judged false: Insert not run), ``refused_aimed`` (refused, the truth log says aimed),
+    ``passed_unaimed`` (judged true, the truth log says not aimed), ``mismatches`` (Insert ran,
+    force did not confirm socketed)."""
+
+    checks: float
+    refused: float
+    refused_aimed: float
+    passed_unaimed: float
+    mismatches: float
+
+
+def veto_figures(run: Path) -> VetoFigures | None:
+    """A finished run's ``VetoFigures`` from its ``traces.jsonl`` and ``truth.json``; None
+    when it has neither."""
+    traces, truth_path = run / "traces.jsonl", run / "truth.json"
+    if not (traces.exists() and truth_path.exists()):
+        return None
+    truth = {(r, n): v for r, n, v in json.loads(truth_path.read_text())["predicates"]}
+    tasks = checks = refused = refused_aimed = passed_unaimed = mismatches = 0
+    for line in traces.read_text().splitlines():
+        if not line.strip():
+            continue
+        tasks += 1
+        for step in json.loads(line)["steps"]:
+            if step["primitive"] != "Insert":
+                continue
+            check = step["effect_check"]
+            if check is not None and check["observed"] and not check["ok"]:
+                mismatches += 1
+            v = step["preconditions"].get("target_aim")
+            if not v or not v.get("input_ref"):
+                continue
+            checks += 1
+            aimed = truth.get((v["input_ref"], "target_aim"))
+            if not v["value"]:
+                refused += 1
+                refused_aimed += aimed is True
+            elif aimed is False:
+                passed_unaimed += 1
+    if tasks == 0:
+        return None
+    return VetoFigures(
+        *(x / tasks for x in (checks, refused, refused_aimed, passed_unaimed, mismatches))
+    )
+
+
+def _veto_table(root: Path, scenario: str, seeds: list[int]) -> list[str]:
+    rows = []
+    for name, _ in CONFIGURATIONS:
+        figs = [veto_figures(root / scenario / name / f"seed{s}") for s in seeds]
+        if any(f is None for f in figs):
+            return []
+        mean = {
+            k: sum(getattr(f, k) for f in figs) / len(figs) for k in VetoFigures.__annotations__
+        }
+        rows.append(
+            f"| `{name}` | {mean['checks']:.3f} | {mean['refused']:.3f} | "
+            f"{mean['refused_aimed']:.3f} | {mean['passed_unaimed']:.3f} | "
+            f"{mean['mismatches']:.3f} |"
+        )
+    return [
+        "",
+        "The vision veto before Insert, per task (mean over the same seeds; aimed / not aimed "
+        "by the run's truth log, grading only):",
+        "",
+        "| configuration | target_aim checks | Insert refused | refused, tool aimed | let go, "
+        "tool not aimed | socketed mismatch after Insert |",
+        "|---|---|---|---|---|---|",
+        *rows,
+    ]
+
+
 def decompose(root: Path, scenario: str = "all") -> str:
     """The Markdown decomposition of the runs under ``root/<scenario>/<configuration>/seed<k>``
     (a batch's layout)."""
@@ -142,7 +223,16 @@ def decompose(root: Path, scenario: str = "all") -> str:
     for s in seeds:
         row = " | ".join(f"{figures[c][s].nbar:.3f}" for c, _ in CONFIGURATIONS)
         lines.append(f"| {s} | {row} |")
+    lines += _veto_table(root, scenario, seeds)
     return "\n".join(lines) + "\n"
 
 
-__all__ = ["CONFIGURATIONS", "STEPS", "DecompositionError", "decompose", "seed_figures"]
+__all__ = [
+    "CONFIGURATIONS",
+    "STEPS",
+    "DecompositionError",
+    "VetoFigures",
+    "decompose",
+    "seed_figures",
+    "veto_figures",
+]
