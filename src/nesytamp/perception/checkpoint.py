@@ -163,16 +163,34 @@ def jsonable(obj: Any) -> Any:
 
 
 def code_version() -> str:
-    """``nesytamp <version>`` plus ``+git.<commit12>`` when running from a git checkout."""
+    """``nesytamp <version>`` plus ``+git.<commit12>`` when running from a git checkout (a
+    clone, or a worktree of one)."""
     base = f"nesytamp {nesytamp.__version__}"
-    root = Path(nesytamp.__file__).resolve().parents[2] / ".git"
-    with contextlib.suppress(OSError, IndexError):
-        head = (root / "HEAD").read_text().strip()
+    commit = git_commit(Path(nesytamp.__file__).resolve().parents[2])
+    return base if commit is None else f"{base}+git.{commit[:12]}"
+
+
+def git_commit(checkout: Path) -> str | None:
+    """The commit checked out at ``checkout`` (40 hex digits), read from its ``.git``, or None.
+    A worktree's ``.git`` is a file naming its git directory (``gitdir: …``), whose branch refs
+    live in the common directory its ``commondir`` names. Packed refs are not read."""
+    git = checkout / ".git"
+    with contextlib.suppress(OSError, IndexError, ValueError):
+        if git.is_file():
+            text = git.read_text().strip()
+            if not text.startswith("gitdir: "):
+                return None
+            git = (checkout / text[len("gitdir: ") :]).resolve()
+        head = (git / "HEAD").read_text().strip()
         if head.startswith("ref: "):
-            head = (root / head[5:]).read_text().strip()
-        if len(head) == 40:
-            return f"{base}+git.{head[:12]}"
-    return base
+            ref = head[len("ref: ") :]
+            common = git
+            if (git / "commondir").is_file():
+                common = (git / (git / "commondir").read_text().strip()).resolve()
+            head = next((d / ref).read_text().strip() for d in (git, common) if (d / ref).is_file())
+        if len(head) == 40 and all(c in "0123456789abcdef" for c in head):
+            return head
+    return None
 
 
 @functools.cache
