@@ -136,7 +136,6 @@ class TelemetryRecord:
         exactly)."""
         names = ("t", "tcp", "wrench", "calls", "steps")
         arrays = {f"{k}_steps": _pack(getattr(self, k), QUANTA[k]) for k in names}
-        arrays["t_steps"] = _pack(self.t, QUANTA["t"][0])
         return arrays, {"start_s": float(self.start_s), "call_names": list(self.call_names)}
 
     @classmethod

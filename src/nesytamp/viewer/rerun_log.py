@@ -257,8 +257,7 @@ def write_task_recording(view: TaskView, path: Path | str) -> RecordingSummary:
                 plan = " → ".join(trace.plans[plan_no])
                 log.at("events", times[k, 1], rr.TextLog(f"replan {plan_no}: {plan}", level="WARN"))
                 plan_no += 1
-    end = float(tel.t[-1]) if len(tel.t) else float(times[-1, 1]) if len(times) else 0.0
-    end = max([end, *times[:, 1].tolist()]) if len(times) else end
+    end = max([0.0, *tel.t[-1:].tolist(), *times[:, 1].tolist()])  # the last thing logged
     level = "INFO" if trace.success else "ERROR"
     log.at("events", end, rr.TextLog(f"task {trace.status} with n={trace.replans}", level=level))
     rec.flush()
