@@ -89,10 +89,14 @@ def run_mode(mode: str, pretrained: Path, out: Path) -> dict[str, Any]:
         mode=mode,
         sync_updates=True,
         pretrained=str(pretrained),
+        retention_tasks=1,
+        retention_ancestors=0,
     )
     with _recoveries() as recoveries:
         run = ClosedLoopRun(config, out)
         run.run()
+    if not run.store.dropped():
+        raise RuntimeError(f"fingerprint run ({mode}): the retention policy dropped nothing")
     tasks = [json.loads(line) for line in (out / "tasks.jsonl").read_text().splitlines()]
     keep = ("index", "iteration", "status", "replans", "removed", "plans", "served", "samples")
     rows = [{k: t[k] for k in keep} | {"sim_s": round(t["sim_s"], 6)} for t in tasks]

@@ -1,14 +1,15 @@
 """The sensor store's retention policy: a referenced record survives, an unreferenced old one
 goes, a dropped one gives an error naming the policy, nothing recent or copied in is touched;
-and in a closed-loop run every buffer sample's record stays readable."""
+the training samples of a served version and its K nearest ancestors stay, older ancestors'
+go; and in closed-loop runs every record a component still reads stays readable."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
-from nesytamp.learning.buffer import SampleBuffer
-from nesytamp.learning.retention import RetentionPolicy
+from nesytamp.learning.buffer import SampleBuffer, UpdateRecord
+from nesytamp.learning.retention import RetentionPolicy, TrainingData
 from nesytamp.learning.samples import Sample, model_kinds
 from nesytamp.perception.store import RecordDroppedError, SensorStore
 
@@ -72,6 +73,58 @@ def test_buffer_replay_and_anchor_refs_are_kept(tmp_path) -> None:
     assert buf.input_refs() == {old[0]}
     RetentionPolicy(keep_tasks=1).sweep(store, [buf, _Holder({old[2]})], tasks_done=5)
     assert old[0] in store and old[2] in store and old[1] not in store
+    buf.close()
+    store.close()
+
+
+def _lineage_buffer(tmp_path, store: SensorStore) -> tuple[SampleBuffer, dict[str, list[str]]]:
+    """A target_aim buffer whose updates are v1 <- v2 <- v3 promoted, then r4 rejected (parent
+    v3), with one pending sample and one socketed sample of a model never promoted: refs by
+    the version that consumed them ("pending" for none)."""
+    from nesytamp.domain import load_domain
+
+    buf = SampleBuffer(tmp_path / "b.sqlite", model_kinds(load_domain().neural()))
+    refs: dict[str, list[str]] = {}
+    parents = {"v1": None, "v2": "v1", "v3": "v2", "r4": "v3"}
+    for k, (version, parent) in enumerate(parents.items()):
+        rs = [_put(store, f"task{k:05d}", 10 * k + j) for j in range(2)]
+        ids = buf.append_many([Sample("target_aim", r, (1.0,), "test", "t") for r in rs])
+        status = "rejected" if version.startswith("r") else "promoted"
+        buf.record_update(
+            UpdateRecord(version, "target_aim", parent, status, "", tuple(ids), (), tuple(ids),
+                         {}, {}, 1.0, 2.0)
+        )  # fmt: skip
+        refs[version] = rs
+    refs["pending"] = [_put(store, "task00004", 40)]
+    buf.append(Sample("target_aim", refs["pending"][0], (0.0,), "test", "t"))
+    refs["socketed"] = [_put(store, "task00004", 41)]
+    sid = buf.append(Sample("socketed", refs["socketed"][0], (0.0,), "test", "t"))
+    buf.record_update(
+        UpdateRecord("s1", "socketed", None, "rejected", "", (sid,), (), (sid,), {}, {}, 1, 2)
+    )
+    return buf, refs
+
+
+def test_the_served_version_and_its_k_ancestors_keep_their_training_inputs(tmp_path) -> None:
+    store = SensorStore(tmp_path / "s.sqlite")
+    buf, refs = _lineage_buffer(tmp_path, store)
+    # Always kept: pending, the served v3, the rejected r4 after it, and a model none of whose
+    # updates was promoted (nothing to tell its training data from the rest).
+    always = {*refs["v3"], *refs["r4"], *refs["pending"], *refs["socketed"]}
+    assert buf.training_refs(0) == always
+    assert buf.training_refs(1) == always | set(refs["v2"])
+    assert buf.training_refs(2) == buf.training_refs(9) == always | set(refs["v2"] + refs["v1"])
+    # Hold-outs (buffer ids multiple of 3: ids 3 and 6 here, v2's first and r4's second) stay.
+    assert buf.training_refs(0, holdout_every=3) == always | {refs["v2"][0]}
+    with pytest.raises(ValueError, match="ancestors"):
+        buf.training_refs(-1)
+    # Through the policy: v1's records go (older than keep_tasks, v3's grandparent), named.
+    policy = RetentionPolicy(keep_tasks=1, keep_ancestors=1)
+    assert policy.sweep(store, [TrainingData(buf, 1, None)], tasks_done=5) == 2
+    for r in refs["v1"]:
+        with pytest.raises(RecordDroppedError, match="its 1 nearest ancestors"):
+            store.get(r)
+    assert all(r in store for r in always | set(refs["v2"]))
     buf.close()
     store.close()
 

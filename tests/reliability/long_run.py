@@ -30,11 +30,16 @@ Measured, in the run's own process:
 - samples: every id the buffer acknowledged (``SampleBuffer.append_many`` returns after the
   commit) against the ids in ``buffer.sqlite`` at the end (lost must be 0), and the buffer's
   ``PRAGMA integrity_check``;
-- disk: ``sensors.sqlite`` (every sensed input, grows with every task), the buffer, the model
-  registry (a version per update) and the trace log, in MB at the end.
+- disk: ``sensors.sqlite`` (with its WAL), the records it holds and those the retention
+  policy (``nesytamp.learning.retention``, the run's default) dropped, sampled with the RSS;
+  its growth once the policy's window has filled (from ``keep_tasks + every_tasks`` tasks on,
+  or the warm-up if later) is the least-squares slope of those samples, per 1,000 tasks. The
+  store is *bounded* when that slope is at most ``DISK_GROWTH_LIMIT_MB_PER_1000`` (judged as
+  the memory is). And the buffer, the model registry (a version per update) and the trace log,
+  in MB at the end.
 
 Counted as problems: an exception out of a task (untyped; the run then ends), a stall, memory
-above the growth limit, fewer tasks recorded than run, a task record missing from
+or disk above its growth limit, fewer tasks recorded than run, a task record missing from
 ``tasks.jsonl``, a lost sample or a failed integrity check (unsafe / lost).
 
 Environment: ``NESYTAMP_LONG_RUN_TASKS`` (size override), ``NESYTAMP_LONG_RUN_PRETRAINED``
@@ -65,6 +70,11 @@ TASKS = int(os.environ.get("NESYTAMP_LONG_RUN_TASKS", "2000" if FULL else "4"))
 MODE = os.environ.get("NESYTAMP_LONG_RUN_MODE", "improved")
 STALL_S = 60.0  # a gap between two task ends above this is a stall
 GROWTH_LIMIT_MB_PER_1000 = 25.0  # RSS slope after warm-up above this is not stable memory
+# sensors.sqlite slope after the retention window filled above this is not a bounded store.
+# What the policy keeps forever (the gate's hold-outs, a fifth of the samples) grows with the
+# samples; a store that keeps everything grows by every task's records, ~760 MB per 1,000
+# tasks (docs/benchmarks.md, "Sensor storage").
+DISK_GROWTH_LIMIT_MB_PER_1000 = 25.0
 JUDGE_GROWTH_MIN_TASKS = 500
 WARMUP_FRACTION = 0.1
 
@@ -207,6 +217,7 @@ def long_run_family(
             f"{rss_ready:.0f} MB ready"
         )
         rss: list[tuple[int, float]] = [(0, rss_ready)]
+        disk: list[tuple[int, float, int, int]] = []  # (tasks, sensors MB, held, dropped)
         walls: list[float] = []
         gaps: list[tuple[float, float, int]] = []  # (wall s, process CPU s, task index)
         last = [time.monotonic(), time.process_time()]
@@ -227,12 +238,14 @@ def long_run_family(
                 )
             if done % every == 0 or done in (tasks, warmup):
                 rss.append((done, rss_mb()))
+                sensors = _mb(run_dir / "sensors.sqlite")
+                disk.append((done, sensors, len(run.store), run.store.dropped()))
                 ev = run.updater.events()
                 say(
                     f"tasks {done}/{tasks}  RSS {rss[-1][1]:.0f} MB  updates {len(ev)} "
                     f"(promoted {run.iteration})  samples {len(acks.ids)}  last task "
                     f"{record.wall_s:.1f} s  gap {gap:.1f} s  sensors.sqlite "
-                    f"{_mb(run_dir / 'sensors.sqlite'):.0f} MB"
+                    f"{sensors:.0f} MB ({disk[-1][2]} records held, {disk[-1][3]} dropped)"
                 )
 
         try:
@@ -241,7 +254,7 @@ def long_run_family(
             result.problem("untyped", f"the run ended early: {describe_exception(exc)}")
             say(f"the run ended early: {describe_exception(exc)}")
         try:
-            _measure(result, run, acks, rss, walls, gaps, tasks, warmup, rss_before, run_dir)
+            _measure(result, run, acks, rss, disk, walls, gaps, tasks, warmup, rss_before, run_dir)
         finally:
             run.buffer.close()
             run.store.close()
@@ -258,6 +271,7 @@ def _measure(
     run: Any,
     acks: _Acknowledged,
     rss: list[tuple[int, float]],
+    disk_curve: list[tuple[int, float, int, int]],
     walls: list[float],
     gaps: list[tuple[float, float, int]],
     tasks: int,
@@ -299,6 +313,17 @@ def _measure(
             f"memory not stable: RSS grows {slope:.1f} MB per 1,000 tasks after warm-up "
             f"(limit {GROWTH_LIMIT_MB_PER_1000:.0f})",
         )
+    policy = run.retention
+    assert policy.every_tasks is not None
+    window = max(warmup, policy.keep_tasks + policy.every_tasks) if policy.active else warmup
+    filled = [(k, mb) for k, mb, _, _ in disk_curve if k >= window]
+    disk_slope = slope_per_1000(filled)
+    if judged and disk_slope > DISK_GROWTH_LIMIT_MB_PER_1000:
+        result.problem(
+            "unsafe",
+            f"sensor store not bounded: sensors.sqlite grows {disk_slope:.1f} MB per 1,000 "
+            f"tasks once the retention window filled (limit {DISK_GROWTH_LIMIT_MB_PER_1000:.0f})",
+        )
     longest_gap = max(gaps, default=(0.0, 0.0, -1))
     disk = {
         "sensors.sqlite": _mb(run_dir / "sensors.sqlite"),
@@ -329,6 +354,10 @@ def _measure(
             "samples_pending": pending,
             "samples_lost": len(lost),
             **{f"disk_{k}_mb": v for k, v in disk.items()},
+            "disk_sensors_peak_mb": max((mb for _, mb, _, _ in disk_curve), default=0.0),
+            "disk_sensors_slope_mb_per_1000": disk_slope,
+            "records_held": len(run.store),
+            "records_dropped": run.store.dropped(),
         }
     )
     statuses = ", ".join(
@@ -364,9 +393,24 @@ def _measure(
         f"({pending} still pending), {len(lost)} lost; integrity_check {integrity}"
     )
     result.notes.append("disk at the end: " + ", ".join(f"{k} {v:.0f} MB" for k, v in disk.items()))
+    at_window = next((mb for k, mb in filled), float("nan"))
+    result.notes.append(
+        f"sensor store under the retention policy ({policy.describe()}): "
+        f"{len(run.store)} records held, {run.store.dropped()} dropped; sensors.sqlite "
+        f"{at_window:.0f} MB when the window had filled (task {window}), "
+        f"{result.figures['disk_sensors_peak_mb']:.0f} MB at most, "
+        f"{disk['sensors.sqlite']:.0f} MB at the end; after the window {disk_slope:+.1f} MB per "
+        "1,000 tasks (least squares over "
+        f"{len(filled)} samples), "
+        + (
+            f"limit {DISK_GROWTH_LIMIT_MB_PER_1000:.0f}"
+            if judged
+            else f"not judged below {JUDGE_GROWTH_MIN_TASKS} tasks"
+        )
+    )
     if done:
         with open(run_dir / "long_run.json", "w") as f:
-            json.dump({"figures": result.figures, "rss": rss, "gaps": gaps}, f)
+            json.dump({"figures": result.figures, "rss": rss, "disk": disk_curve, "gaps": gaps}, f)
 
 
 def family(seed: int) -> Callable[[Any], FamilyResult]:

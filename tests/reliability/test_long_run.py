@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
 import pytest
@@ -43,4 +44,9 @@ def test_a_short_run_learns_and_loses_no_sample(pretrained: Path, tmp_path: Path
     assert [ln.split()[1] for ln in lines if ln.startswith("tasks ")] == [
         f"{k}/4" for k in (1, 2, 3, 4)
     ]
-    assert (tmp_path / "run" / "long_run.json").exists()
+    saved = json.loads((tmp_path / "run" / "long_run.json").read_text())
+    # The disk curve: one sample per task here, the store's size and records held/dropped.
+    assert [row[0] for row in saved["disk"]] == [1, 2, 3, 4]
+    assert all(row[1] > 0 and row[2] > 0 for row in saved["disk"])
+    assert f["records_held"] == saved["disk"][-1][2] and f["disk_sensors_peak_mb"] > 0
+    assert any("sensor store under the retention policy" in n for n in result.notes)

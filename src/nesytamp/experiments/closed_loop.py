@@ -60,7 +60,7 @@ from nesytamp.learning.backward import BackwardFlow
 from nesytamp.learning.buffer import SampleBuffer
 from nesytamp.learning.grading import precision
 from nesytamp.learning.hook import LearningHook
-from nesytamp.learning.retention import RecordHolder, RetentionPolicy
+from nesytamp.learning.retention import RecordHolder, RetentionPolicy, TrainingData
 from nesytamp.learning.rules.geometric import GeometryConfig
 from nesytamp.learning.samples import model_kinds
 from nesytamp.learning.training.priors import PriorFusion
@@ -104,7 +104,9 @@ class RunConfig:
     ``nesytamp.perception.training.FINETUNE_POLICIES``. ``domain``: the PDDL file the run
     plans with (its ``<stem>.json`` metadata beside it; None: the packaged domain).
     ``retention_tasks``: the sensor store drops unreferenced records older than this many
-    tasks (``nesytamp.learning.retention``; 0 keeps every record). ``depth_quantum_m``: store
+    tasks (``nesytamp.learning.retention``; 0 keeps every record), except the training samples
+    of each served version and its ``retention_ancestors`` nearest ancestors (and every record
+    the updates may still read). ``depth_quantum_m``: store
     the wrist depth in this step (metres; e.g. ``perception.store.DEPTH_QUANTUM_M``, 0.01 mm:
     0.43 of the lossless bytes) instead of losslessly (None); the loop's own decisions are
     unchanged, but the backward flow and the updates read the stored frames (see
@@ -127,6 +129,7 @@ class RunConfig:
     finetune: str = "default"  # a row of perception.training.FINETUNE_POLICIES
     domain: str | None = None  # a PDDL file, its metadata beside it; None: the packaged one
     retention_tasks: int = RetentionPolicy().keep_tasks  # 0: the sensor store keeps everything
+    retention_ancestors: int = RetentionPolicy().keep_ancestors
     depth_quantum_m: float | None = None  # None: depth stored losslessly
 
     def __post_init__(self) -> None:
@@ -134,7 +137,7 @@ class RunConfig:
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, int) or v < 1:
                 raise ValueError(f"RunConfig.{name} must be an int >= 1, got {v!r}")
-        for name in ("seed", "return_nominal", "retention_tasks"):
+        for name in ("seed", "return_nominal", "retention_tasks", "retention_ancestors"):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, int) or v < 0:
                 raise ValueError(f"RunConfig.{name} must be an int >= 0, got {v!r}")
@@ -229,7 +232,9 @@ class ClosedLoopRun:
         self.mode = learning_mode(config.mode)
         self.perception, self.priors, self.flow_perception = self._stack_perception()
         self.updater = None
-        self.retention = RetentionPolicy(keep_tasks=config.retention_tasks)
+        self.retention = RetentionPolicy(
+            keep_tasks=config.retention_tasks, keep_ancestors=config.retention_ancestors
+        )
         self.record_holders: list[RecordHolder] = [self.buffer]
         if config.learning:
             replay = make_replay(self.mode, self.buffer, self.store, config.pretrained, config.seed)
@@ -253,7 +258,9 @@ class ClosedLoopRun:
                 replay=replay,
                 anchor=anchor,
             )
-            self.record_holders += [h for h in (replay, anchor) if h is not None]
+            held = self.updater.holdout_every if self.updater.gate else None
+            training = TrainingData(self.buffer, self.retention.keep_ancestors, held)
+            self.record_holders = [training, *(h for h in (replay, anchor) if h is not None)]
         options = rule_options(
             self.mode,
             store=self.store,

@@ -41,11 +41,14 @@ import time
 from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TypeVar
 
 from nesytamp.errors import NesytampError, UnknownNameError
 from nesytamp.learning.samples import LabelKind, Sample, check_label
 
 SCHEMA_VERSION = 2  # 2: updates keyed by (model, version)
+PROMOTED = "promoted"  # ``UpdateRecord.status`` of a version the update made the served one
+T = TypeVar("T")
 
 _SCHEMA = """
 CREATE TABLE IF NOT EXISTS samples (
@@ -337,6 +340,53 @@ class SampleBuffer:
         with self._lock:
             return {r for (r,) in self._db.execute("SELECT DISTINCT input_ref FROM samples")}
 
+    def training_refs(self, ancestors: int, holdout_every: int | None = None) -> set[str]:
+        """The sensor-store refs the continual updates may still read (any model): every
+        pending sample's; every held-out sample's (buffer id a multiple of ``holdout_every``,
+        when the gate is on: it validates on all of them); and the samples consumed by the
+        served version, by its ``ancestors`` nearest ancestors, and by every update recorded
+        after it (rejected ones, whose samples replay has not yet been offered).
+
+        The served version is the version of the model's last promoted update in this buffer
+        (the updater is the only one that promotes during a run); with none promoted, every
+        consumed sample is kept. Samples consumed by older ancestors are the only ones left
+        out: nothing reads them again (replay holds its own picks, ``input_refs``)."""
+        if isinstance(ancestors, bool) or not isinstance(ancestors, int) or ancestors < 0:
+            raise ValueError(f"training_refs: ancestors must be an int >= 0, got {ancestors!r}")
+        with self._lock:
+            refs = {
+                r
+                for (r,) in self._db.execute(
+                    "SELECT DISTINCT input_ref FROM samples WHERE consumed_by_version IS NULL"
+                )
+            }
+            if holdout_every is not None:
+                refs.update(
+                    r
+                    for (r,) in self._db.execute(
+                        "SELECT DISTINCT input_ref FROM samples WHERE id % ? = 0", (holdout_every,)
+                    )
+                )
+            for model in self.models:
+                ups = self._db.execute(
+                    "SELECT version, parent_version, status FROM updates WHERE model = ? "
+                    "ORDER BY rowid",
+                    (model,),
+                ).fetchall()
+                keep = _kept_versions(ups, ancestors)
+                if keep is None:
+                    q = "SELECT DISTINCT input_ref FROM samples WHERE model = ?"
+                    refs.update(r for (r,) in self._db.execute(q, (model,)))
+                    continue
+                for chunk in _chunks(sorted(keep), 500):
+                    marks = ",".join("?" * len(chunk))  # only placeholders are formatted in
+                    q = (
+                        "SELECT DISTINCT input_ref FROM samples WHERE model = ? AND "
+                        f"consumed_by_version IN ({marks})"
+                    )
+                    refs.update(r for (r,) in self._db.execute(q, (model, *chunk)))
+        return refs
+
     def count_pending(self, model: str) -> int:
         self._check_model(model)
         with self._lock:
@@ -416,6 +466,25 @@ def _stored(r: tuple[object, ...]) -> StoredSample:
     return StoredSample(int(str(id_)), sample, float(str(created)), consumed_by)
 
 
-def _chunks(items: list[int], n: int) -> Iterable[list[int]]:
+def _kept_versions(
+    updates: Sequence[tuple[str, str | None, str]], ancestors: int
+) -> set[str] | None:
+    """Of one model's updates ``(version, parent_version, status)`` in the order recorded: the
+    versions whose consumed samples stay (``training_refs``); None when none was promoted."""
+    served = next((k for k in range(len(updates) - 1, -1, -1) if updates[k][2] == PROMOTED), None)
+    if served is None:
+        return None
+    parent = {v: p for v, p, _ in updates}
+    keep = {v for v, _, _ in updates[served + 1 :]}
+    v: str | None = updates[served][0]
+    for _ in range(ancestors + 1):
+        if v is None:
+            break
+        keep.add(v)
+        v = parent.get(v)
+    return keep
+
+
+def _chunks(items: list[T], n: int) -> Iterable[list[T]]:
     for i in range(0, len(items), n):
         yield items[i : i + n]

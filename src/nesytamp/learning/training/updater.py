@@ -60,6 +60,7 @@ from dataclasses import dataclass, field
 from typing import Any, Protocol
 
 from nesytamp.errors import NesytampError
+from nesytamp.learning.buffer import PROMOTED as PROMOTED_STATUS
 from nesytamp.learning.buffer import SampleBuffer, StoredSample, UpdateRecord
 from nesytamp.learning.samples import Sample
 from nesytamp.perception.training import (
@@ -114,7 +115,7 @@ class Anchor(Protocol):
 
 
 class UpdateStatus(enum.StrEnum):
-    PROMOTED = "promoted"  # registered and now served
+    PROMOTED = PROMOTED_STATUS  # registered and now served
     REJECTED = "rejected"  # registered, not promoted: the gate found it worse (or could not tell)
     FAILED = "failed"  # an exception stopped the update; nothing was promoted or consumed
 
