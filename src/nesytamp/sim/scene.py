@@ -9,8 +9,10 @@ on the table at ``SceneConfig.base_pos`` and faces +x, towards the pack.
 
 Physics: timestep 1 ms with ``implicitfast`` (the stiff servos and the pack's steel contact
 solref of 0.002 s are stable at this step; a scripted removal at 0.5 ms gives the same outcome
-and peak forces within ~2 N, at half the speed), pyramidal friction cones (MuJoCo's default,
-as the pack's own rig uses; elliptic cones doubled the contact cost for no change in outcome).
+and peak forces within ~2 N, at half the speed; at 2 ms MuJoCo softens every 2 ms time constant
+to two steps, and the unscrewing torque drops by 16 %: ``benchmarks/bench_timestep.py``),
+pyramidal friction cones (MuJoCo's default, as the pack's own rig uses; elliptic cones doubled
+the contact cost for no change in outcome).
 
 Sleeping screws: inside ``Scene.step`` MuJoCo's sleeping is on (``mjENBL_SLEEP``), so a screw at
 rest that nothing touches (every screw but the one the socket works on) is put to sleep after a
