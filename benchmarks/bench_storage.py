@@ -17,6 +17,8 @@ import sqlite3
 import tempfile
 from pathlib import Path
 
+from nesytamp.learning.retention import RetentionPolicy
+
 TASKS = 120
 KEEP = 20
 
@@ -115,7 +117,9 @@ def format_section(
     lines += [
         "",
         f"{total} records sensed, {int(last['records'])} held at the end "
-        f"({100 * last['records'] / total:.0f} %): every buffer sample's input and the last "
+        f"({100 * last['records'] / total:.0f} %): the inputs the updates may still read "
+        "(`retention.TrainingData`: pending samples, the training samples of each served "
+        f"version and of its {RetentionPolicy().keep_ancestors} nearest ancestors) and the last "
         f"{keep} tasks'. The file reached its largest, {peak:.1f} MB, at task {first_peak} "
         f"and did not grow after it over the {tasks - first_peak} tasks left: SQLite reuses "
         "the pages a sweep frees (it never shrinks the file), so the size is the most the "
