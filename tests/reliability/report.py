@@ -82,7 +82,9 @@ CHECKS = {
     "background updates at 75 samples, real pretrained models) on one process; RSS sampled "
     "through the run, the gap between task ends timed (a stall: above 60 s), acknowledged "
     "sample ids checked against `buffer.sqlite` at the end; memory is stable when RSS grows "
-    "at most 25 MB per 1,000 tasks after the warm-up (the first 10 %)",
+    "at most 25 MB per 1,000 tasks after the warm-up (the first 10 %); the sensor store, under "
+    "the default retention policy, is bounded when `sensors.sqlite` grows at most 25 MB per "
+    "1,000 tasks once the policy's window has filled",
 }
 
 
