@@ -21,10 +21,10 @@ A sweep runs after every ``every_tasks`` tasks; each drops in one transaction (a
 and remembers what it dropped, so asking for a dropped record raises
 ``perception.store.RecordDroppedError`` naming this policy. The default keeps 200 tasks and 3
 ancestors: enough for any rule to look back over the iteration in progress, for a person to
-inspect recent failures and to retrain any of the last three versions from its own samples;
-with learning off, every buffer sample's input is kept. Measured: the store stays bounded over
-a 2,000-task run (docs/reliability.md, the long run) and its size per task is in
-docs/benchmarks.md ("Sensor storage").
+inspect recent failures and to retrain the served version or any of its three nearest
+ancestors from its own samples; with learning off, every buffer sample's input is kept.
+Measured: the store stays bounded over a 2,000-task run (docs/reliability.md, the long run)
+and its size per task is in docs/benchmarks.md ("Sensor storage").
 """
 
 from __future__ import annotations
