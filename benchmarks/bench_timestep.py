@@ -97,7 +97,7 @@ def format_section(result: dict) -> str:
     cpu2 = statistics.median(r["cpu_s"] for r in r2)
     robot1 = statistics.mean(r["robot_s"] for r in r1)
     robot2 = statistics.mean(r["robot_s"] for r in r2)
-    steps = [s for s in r1[0]["peaks"]]
+    steps = list(r1[0]["peaks"])
     lines = [
         "## Physics step: 1 ms against 2 ms",
         "",
