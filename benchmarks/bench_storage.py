@@ -7,8 +7,10 @@ enough to pass the knock at task 50, whose replans store the most records per ta
 stops growing once the sweeps free as many pages as the new tasks fill (SQLite reuses freed
 pages; it never shrinks the file). Each task's own records are also weighed as the task ends
 (before any sweep can reach them): the encoded bytes per task by record kind, the telemetry
-record included; a second run of the same workload stores depth in 0.01 mm steps
-(``RunConfig.depth_quantum_m``) and is weighed the same way.
+record included. The run uses the default store (``RunConfig.compact_store``: each frame's
+vision window, float32 logs); two more runs of the same workload are weighed the same way, one
+storing whole frames and float64 (``compact_store=False``, every record as sensed), one
+compact with depth in 0.01 mm steps (``RunConfig.depth_quantum_m``).
 """
 
 from __future__ import annotations
@@ -21,27 +23,35 @@ from nesytamp.learning.retention import RetentionPolicy
 
 TASKS = 120
 KEEP = 20
+BUDGET_KB = 250  # per task (issue: throughput and storage)
 
 
 _TASK_BYTES = (
     "SELECT s.kind, SUM(LENGTH(a.data)) FROM samples s JOIN arrays a ON a.ref = s.ref "
     "WHERE json_extract(s.meta, '$.task_id') = ? GROUP BY s.kind"
 )
+_TASK_FRAMES = (
+    "SELECT COUNT(*) FROM samples WHERE kind = 'rgbd' AND json_extract(meta, '$.task_id') = ?"
+)
 
 
 def measure(
-    root: Path, tasks: int = TASKS, keep: int = KEEP, depth_quantum_m: float | None = None
+    root: Path,
+    tasks: int = TASKS,
+    keep: int = KEEP,
+    depth_quantum_m: float | None = None,
+    compact: bool = True,
 ) -> list[dict[str, float]]:
     """Run the workload under ``root``; one row per task: size of ``sensors.sqlite`` and of its
-    write-ahead log (MB), records held, records dropped so far, and the encoded bytes of the
-    task's own records by kind (``bytes:<kind>``)."""
+    write-ahead log (MB), records held, records dropped so far, the encoded bytes of the
+    task's own records by kind (``bytes:<kind>``) and its frame count (``frames``)."""
     from nesytamp.experiments.closed_loop import ClosedLoopRun, RunConfig
     from nesytamp.perception.shipped import install_shipped
 
     pre = root / "pretrain"
     if not pre.exists():
         install_shipped(pre)
-    out = root / ("run" if depth_quantum_m is None else "run_quantized")
+    out = root / f"run-{'compact' if compact else 'whole'}-{depth_quantum_m}"
     config = RunConfig(
         seed=0,
         scenario="all",
@@ -51,6 +61,7 @@ def measure(
         pretrained=str(pre),
         sync_updates=True,
         depth_quantum_m=depth_quantum_m,
+        compact_store=compact,
     )
     run = ClosedLoopRun(config, out)
     rows: list[dict[str, float]] = []
@@ -62,6 +73,7 @@ def measure(
         if not reader:
             reader.append(sqlite3.connect(f"file:{out / 'sensors.sqlite'}?mode=ro", uri=True))
         weighed = reader[0].execute(_TASK_BYTES, (record.task_id,)).fetchall()
+        (frames,) = reader[0].execute(_TASK_FRAMES, (record.task_id,)).fetchone()
         rows.append(
             {
                 "task": record.index + 1,
@@ -69,6 +81,7 @@ def measure(
                 "wal_mb": wal.stat().st_size / 1e6 if wal.exists() else 0.0,
                 "records": len(run.store),
                 "dropped": run.store.dropped(),
+                "frames": float(frames),
                 **{f"bytes:{kind}": float(n) for kind, n in weighed},
             }
         )
@@ -89,6 +102,7 @@ def _per_kind(rows: list[dict[str, float]]) -> dict[str, float]:
 
 def format_section(
     rows: list[dict[str, float]],
+    whole: list[dict[str, float]],
     quantized: list[dict[str, float]],
     tasks: int = TASKS,
     keep: int = KEEP,
@@ -97,9 +111,9 @@ def format_section(
         "## Sensor storage under the retention policy",
         "",
         f"One run (`benchmarks/bench_storage.py`): seed 0, scenario `all`, paper mode, threshold "
-        f"75, `--sync-updates`, {tasks} tasks, `retention_tasks={keep}`. Every 10 tasks: the "
-        "store's database file and its write-ahead log, the records it holds, the records the "
-        "sweeps dropped.",
+        f"75, `--sync-updates`, {tasks} tasks, `retention_tasks={keep}`, the default store. "
+        "Every 10 tasks: the store's database file and its write-ahead log, the records it "
+        "holds, the records the sweeps dropped.",
         "",
         "| tasks | sensors.sqlite (MB) | WAL (MB) | records held | records dropped |",
         "|---:|---:|---:|---:|---:|",
@@ -114,6 +128,9 @@ def format_section(
     total = int(last["records"] + last["dropped"])
     peak = max(r["db_mb"] for r in rows)
     first_peak = next(int(r["task"]) for r in rows if r["db_mb"] == peak)
+    per, per_w, per_q = _per_kind(rows), _per_kind(whole), _per_kind(quantized)
+    frames = sum(r["frames"] for r in rows) / len(rows)
+    kb = sum(per.values())
     lines += [
         "",
         f"{total} records sensed, {int(last['records'])} held at the end "
@@ -126,17 +143,27 @@ def format_section(
         "window ever held.",
         "",
         "Encoded bytes each task stored (its own records, weighed as it ended), mean over the "
-        f"{tasks} tasks; beside it the same workload with depth stored in 0.01 mm steps "
-        "(`RunConfig.depth_quantum_m`; not the default: a different run, see "
-        "`perception.store`):",
+        f"{tasks} tasks, in three runs of the same workload: the default store "
+        "(`RunConfig.compact_store`: of each wrist frame the 64 x 64 square the vision models "
+        "read, lossless; float64 logs as float32), every record as sensed "
+        "(`compact_store=False`: whole 128 x 128 frames, float64), and the default with depth "
+        "in 0.01 mm steps (`RunConfig.depth_quantum_m`; see `perception.store`):",
         "",
-        "| record kind | kB per task | with depth in 0.01 mm steps |",
-        "|---|---:|---:|",
+        "| record kind | kB per task (default) | as sensed | default, depth in 0.01 mm |",
+        "|---|---:|---:|---:|",
     ]
-    per, per_q = _per_kind(rows), _per_kind(quantized)
-    for k in sorted(per, key=lambda k: -per[k]):
-        lines.append(f"| `{k}` | {per[k]:.1f} | {per_q.get(k, 0.0):.1f} |")
-    lines.append(f"| all | {sum(per.values()):.1f} | {sum(per_q.values()):.1f} |")
+    for k in sorted(per_w, key=lambda k: -per_w[k]):
+        lines.append(
+            f"| `{k}` | {per.get(k, 0.0):.1f} | {per_w[k]:.1f} | {per_q.get(k, 0.0):.1f} |"
+        )
+    lines += [
+        f"| all | **{kb:.1f}** | {sum(per_w.values()):.1f} | {sum(per_q.values()):.1f} |",
+        "",
+        f"Default store: **{kb:.1f} kB per task** against the budget of {BUDGET_KB} kB "
+        f"({'within' if kb <= BUDGET_KB else 'over'}), "
+        f"{sum(per_w.values()) / kb:.2f}x less than as sensed; {frames:.1f} wrist frames per "
+        "task.",
+    ]
     return "\n".join(lines) + "\n"
 
 
@@ -145,4 +172,6 @@ def run() -> str:
 
     with tempfile.TemporaryDirectory(prefix="nesytamp-bench-storage-") as tmp:
         rows = measure(Path(tmp))
-        return format_section(rows, measure(Path(tmp), depth_quantum_m=DEPTH_QUANTUM_M))
+        whole = measure(Path(tmp), compact=False)
+        quantized = measure(Path(tmp), depth_quantum_m=DEPTH_QUANTUM_M)
+        return format_section(rows, whole, quantized)

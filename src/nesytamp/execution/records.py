@@ -89,6 +89,11 @@ def sensor_to_world(wrench: np.ndarray, yaw: np.ndarray | float) -> np.ndarray:
 # ---------------------------------------------------------------------------------------------
 # vision
 
+# An rgbd record's meta key when its images are a square cut from the frame (a sensor store
+# that keeps only the pixels the vision models read, ``perception.store``): [top, left, frame
+# height, frame width] (px). Without it, the images are the whole frame.
+STORED_WINDOW = "stored_window"
+
 
 @dataclass(frozen=True)
 class VisionCapture:
@@ -145,7 +150,12 @@ class VisionCapture:
 
     @classmethod
     def from_arrays(cls, arrays: Mapping[str, np.ndarray], meta: Mapping[str, Any]):
+        """The capture of a stored record; a cut one (``STORED_WINDOW``) is a frame of its
+        window's size, its principal point moved with the cut (the same camera rays)."""
         fx, fy, cx, cy = meta["intrinsics"]
+        window = meta.get(STORED_WINDOW)
+        if window is not None:
+            cx, cy = cx - float(window[1]), cy - float(window[0])
         frame = RGBDFrame(arrays["rgb"], arrays["depth"], fx, fy, cx, cy, meta["stamp_s"])
         cam = meta.get("camera_pose")
         return cls(frame, TcpPose(*meta["tcp"]), None if cam is None else tuple(cam))

@@ -66,6 +66,7 @@ from nesytamp.learning.samples import model_kinds
 from nesytamp.learning.training.priors import PriorFusion
 from nesytamp.learning.training.updater import perception_updater
 from nesytamp.perception.checkpoint import code_version
+from nesytamp.perception.features import vision_window
 from nesytamp.perception.neural import NeuralPerception
 from nesytamp.perception.registry import ModelRegistry
 from nesytamp.perception.store import SensorStore
@@ -106,7 +107,10 @@ class RunConfig:
     ``retention_tasks``: the sensor store drops unreferenced records older than this many
     tasks (``nesytamp.learning.retention``; 0 keeps every record), except the training samples
     of each served version and its ``retention_ancestors`` nearest ancestors (and every record
-    the updates may still read). ``depth_quantum_m``: store
+    the updates may still read). ``compact_store``: the sensor store keeps of each wrist frame
+    only the square the vision models read and rounds float64 logs (F/T, TCP) to float32
+    (``perception.store``; every feature as sensed, within float32 rounding for the force
+    models); False keeps whole frames and float64. ``depth_quantum_m``: store
     the wrist depth in this step (metres; e.g. ``perception.store.DEPTH_QUANTUM_M``, 0.01 mm:
     0.43 of the lossless bytes) instead of losslessly (None); the loop's own decisions are
     unchanged, but the backward flow and the updates read the stored frames (see
@@ -130,6 +134,7 @@ class RunConfig:
     domain: str | None = None  # a PDDL file, its metadata beside it; None: the packaged one
     retention_tasks: int = RetentionPolicy().keep_tasks  # 0: the sensor store keeps everything
     retention_ancestors: int = RetentionPolicy().keep_ancestors
+    compact_store: bool = True  # False: whole frames, float64 logs
     depth_quantum_m: float | None = None  # None: depth stored losslessly
 
     def __post_init__(self) -> None:
@@ -147,7 +152,7 @@ class RunConfig:
         learning_mode(self.mode)  # KeyError listing the modes
         sensing_variant(self.sensing)  # KeyError listing the variants
         finetune_policy(self.finetune)  # KeyError listing the policies
-        for name in ("learning", "sync_updates"):
+        for name in ("learning", "sync_updates", "compact_store"):
             if not isinstance(getattr(self, name), bool):
                 raise ValueError(f"RunConfig.{name} must be a bool, got {getattr(self, name)!r}")
 
@@ -227,7 +232,12 @@ class ClosedLoopRun:
         self.twin = Twin.create(seed=config.seed, disturbance=config.disturbance_config())
         self.telemetry = TelemetryBackend(self.twin.task_backend)
         self.registry = ModelRegistry(self.out / "models")
-        self.store = SensorStore(self.out / "sensors.sqlite", config.depth_quantum_m)
+        self.store = SensorStore(
+            self.out / "sensors.sqlite",
+            config.depth_quantum_m,
+            window=vision_window if config.compact_store else None,
+            float32=config.compact_store,
+        )
         self.buffer = SampleBuffer(self.out / "buffer.sqlite", model_kinds(self.domain.neural()))
         self.mode = learning_mode(config.mode)
         self.perception, self.priors, self.flow_perception = self._stack_perception()

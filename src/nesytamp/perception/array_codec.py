@@ -7,10 +7,15 @@
   significance (all first bytes of the elements, then all second bytes, ...), then zlib at its
   fastest level. Shuffling puts the slowly varying high bytes of floats side by side, which
   zlib then finds; depth keeps about 0.58 of its bytes, noisy F/T logs about 0.9.
+- a float64 array when the caller asks for ``float32``: its values rounded to float32 (relative
+  error at most 2^-24, 6e-8: 3 µN at 50 N, 0.03 µm at 0.5 m), byte-shuffled, zlib; it reads
+  back as float64. An array that float32 cannot hold (beyond its range) is kept lossless. The
+  F/T and TCP logs of Insert and Unscrew are noise-filled float64 that shuffling barely
+  shrinks (0.9 of their bytes); as float32 they take half.
 - a depth image (2-D float, metres, 0 = no return) when the caller gives a ``quantum_m``: as
   uint16 multiples of the quantum (``DEPTH_QUANTUM``), each the difference to its left
-  neighbour, zigzagged, byte-shuffled, zlib. The one lossy encoding: every value comes back
-  within half a quantum (plus float32 rounding) and a 0 stays 0. An image with a value below 0
+  neighbour, zigzagged, byte-shuffled, zlib. Every value comes back within half a
+  quantum (plus float32 rounding) and a 0 stays 0. An image with a value below 0
   or beyond 65535 quanta, or not finite, is kept lossless instead. At 0.01 mm (a run's
   choice: ``perception.store``) a wrist depth frame takes 16.5 kB against 38.3 kB lossless: the
   twin's depth noise (σ 0.05-0.2 mm) fills the low bits of the float, which no lossless coder
@@ -35,7 +40,7 @@ from nesytamp.errors import NesytampError
 
 MAGIC = b"NZA1"
 NPY_MAGIC = b"\x93NUMPY"
-WEBP, SHUFFLE_ZLIB, DEPTH_QUANTUM = 1, 2, 3
+WEBP, SHUFFLE_ZLIB, DEPTH_QUANTUM, FLOAT32 = 1, 2, 3, 4
 _U16_MAX = 65535
 
 
@@ -91,13 +96,30 @@ def _unshuffled(payload: bytes, count: int, itemsize: int) -> np.ndarray:
     return np.ascontiguousarray(np.frombuffer(raw, np.uint8).reshape(itemsize, count).T)
 
 
-def encode(arr: np.ndarray, quantum_m: float | None = None) -> bytes:
+def _as_float32(arr: np.ndarray) -> np.ndarray | None:
+    """``arr`` rounded to float32, or None when it is not float64 or float32 cannot hold it."""
+    if arr.dtype != np.float64 or arr.size == 0:
+        return None
+    with np.errstate(over="ignore"):
+        a32 = arr.astype(np.float32)
+    if not np.array_equal(np.isfinite(a32), np.isfinite(arr)):
+        return None  # a value beyond float32's range
+    return a32
+
+
+def encode(arr: np.ndarray, quantum_m: float | None = None, float32: bool = False) -> bytes:
     """``arr`` (numeric, no objects) as a blob that ``decode`` turns back into it exactly; a
-    depth image within half of ``quantum_m`` when one is given (module docstring)."""
+    depth image within half of ``quantum_m`` when one is given, a float64 array rounded to
+    float32 when ``float32`` (module docstring)."""
     arr = np.asarray(arr)
     if not arr.flags.c_contiguous:
         arr = arr.copy(order="C")
     meta: dict = {"dtype": arr.dtype.str, "shape": list(arr.shape)}
+    a32 = _as_float32(arr) if float32 else None
+    if a32 is not None:
+        header = json.dumps(meta).encode()
+        payload = _shuffled(a32.tobytes(), 4)
+        return MAGIC + bytes([FLOAT32]) + struct.pack("<I", len(header)) + header + payload
     q = _quantized(arr, quantum_m)
     if q is not None:
         meta["quantum_m"] = float(quantum_m)  # type: ignore[arg-type]
@@ -144,6 +166,11 @@ def decode(blob: bytes) -> np.ndarray:
     elif codec == SHUFFLE_ZLIB:
         count = int(np.prod(shape))
         arr = _unshuffled(payload, count, dtype.itemsize).view(dtype).reshape(shape)
+    elif codec == FLOAT32:
+        if dtype != np.float64:
+            raise ArrayCodecError(f"float32-rounded payload for dtype {dtype}")
+        count = int(np.prod(shape))
+        arr = _unshuffled(payload, count, 4).view(np.float32).reshape(shape).astype(dtype)
     elif codec == DEPTH_QUANTUM:
         quantum = header.get("quantum_m")
         if len(shape) != 2 or dtype.kind != "f" or not isinstance(quantum, float) or quantum <= 0:

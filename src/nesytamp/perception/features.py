@@ -29,7 +29,7 @@ import torch
 import torch.nn.functional as F
 
 from nesytamp.errors import NesytampError
-from nesytamp.execution.records import PUSH_DIRECTIONS, sensor_to_world
+from nesytamp.execution.records import PUSH_DIRECTIONS, STORED_WINDOW, sensor_to_world
 
 
 class FeatureError(NesytampError, ValueError):
@@ -102,6 +102,39 @@ DEPTH_CLIP = 5.0  # relief clipped to +-5 cm: farther structure carries no screw
 MEDIAN_SCALE_M = 0.1  # absolute-height channel unit: 1 = 10 cm
 
 
+def crop_box(h: int, w: int, cfg: VisionFeatureConfig) -> tuple[int, int, int]:
+    """``(top, left, side)``: the square, in pixels of an ``h`` x ``w`` frame, that a vision
+    model with ``cfg`` reads (``VisionFeatureConfig``), clamped into the frame."""
+    side = max(2, round(cfg.crop_frac * min(h, w)))
+    cy = round(cfg.center_frac[1] * h - side / 2)
+    cx = round(cfg.center_frac[0] * w - side / 2)
+    return min(max(cy, 0), h - side), min(max(cx, 0), w - side), side
+
+
+def stored_window(meta: Mapping[str, Any], shape: tuple[int, ...]) -> tuple[int, int, int, int]:
+    """``(top, left, frame height, frame width)`` of an rgbd record's pixels within the frame
+    it was cut from: a store that keeps only the vision window (``perception.store``) says so
+    in the meta under ``STORED_WINDOW``; a whole frame is its own window at (0, 0)."""
+    window = meta.get(STORED_WINDOW)
+    if window is None:
+        return 0, 0, int(shape[0]), int(shape[1])
+    try:
+        top, left, h, w = (int(v) for v in window)
+    except (TypeError, ValueError):
+        raise FeatureError(f"rgbd record: bad {STORED_WINDOW} {window!r}") from None
+    if top < 0 or left < 0 or top + shape[0] > h or left + shape[1] > w:
+        raise FeatureError(
+            f"rgbd record: {STORED_WINDOW} {window!r} does not hold pixels of shape {shape[:2]}"
+        )
+    return top, left, h, w
+
+
+def vision_window(h: int, w: int) -> tuple[int, int, int]:
+    """``crop_box`` of the vision models' featurisation (every vision model reads the default
+    ``VisionFeatureConfig``: ``perception.specs``): the only pixels of a frame they read."""
+    return crop_box(h, w, VisionFeatureConfig())
+
+
 def rgbd_features(
     arrays: Mapping[str, np.ndarray], meta: Mapping[str, Any], cfg: VisionFeatureConfig
 ) -> np.ndarray:
@@ -117,11 +150,15 @@ def rgbd_features(
     depth = _get(arrays, "depth", "rgbd").astype(np.float32)
     if rgb.ndim != 3 or rgb.shape[2] != 3 or depth.shape != rgb.shape[:2]:
         raise FeatureError(f"rgbd record: rgb {rgb.shape} / depth {depth.shape} do not match")
-    h, w = depth.shape
-    side = max(2, round(cfg.crop_frac * min(h, w)))
-    cy = round(cfg.center_frac[1] * h - side / 2)
-    cx = round(cfg.center_frac[0] * w - side / 2)
-    top, left = min(max(cy, 0), h - side), min(max(cx, 0), w - side)
+    w_top, w_left, h, w = stored_window(meta, depth.shape)
+    top, left, side = crop_box(h, w, cfg)
+    top, left = top - w_top, left - w_left  # into the stored pixels
+    if top < 0 or left < 0 or top + side > depth.shape[0] or left + side > depth.shape[1]:
+        raise FeatureError(
+            f"rgbd record: the crop ({side} px at row {top + w_top}, column {left + w_left} of "
+            f"the {h} x {w} frame) is not inside the stored window {depth.shape} at row "
+            f"{w_top}, column {w_left}"
+        )
     rgb = rgb[top : top + side, left : left + side]
     depth = depth[top : top + side, left : left + side]
     valid = depth > 0

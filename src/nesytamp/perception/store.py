@@ -9,14 +9,13 @@ Format (documented because other tools may read it):
 
 - table ``samples(ref TEXT PRIMARY KEY, kind TEXT, meta TEXT, created REAL)``: ``meta`` is a
   JSON object (for an ``rgbd`` capture: ``tcp`` [x, y, z, yaw] and ``camera_pose`` at capture,
-  ``intrinsics``, ``stamp_s``, plus whatever the caller adds, e.g. ``task_id``);
+  ``intrinsics``, ``stamp_s``, plus whatever the caller adds, e.g. ``task_id``; for a frame
+  the store cut, ``stored_window``: ``execution.records.STORED_WINDOW``);
 - table ``arrays(ref TEXT, name TEXT, data BLOB, PRIMARY KEY(ref, name))``: each array
   compressed (``perception.array_codec``: WebP for RGB images, byte-shuffled zlib for the rest),
-  read back bit for bit, except the ``depth`` of an ``rgbd`` record in a store opened with
-  ``depth_quantum_m`` (a run's choice: ``RunConfig.depth_quantum_m``), which reads back within
-  half a quantum; a store written before that encoding holds ``.npy`` bytes
-  (``np.save(..., allow_pickle=False)``) and reads as before; object arrays are refused,
-  nothing is ever unpickled;
+  read back bit for bit, except where the store was opened to write less (below); a store
+  written before that encoding holds ``.npy`` bytes (``np.save(..., allow_pickle=False)``) and
+  reads as before; object arrays are refused, nothing is ever unpickled;
 - table ``dropped(ref TEXT PRIMARY KEY, policy TEXT, task INTEGER)``: the records a retention
   policy deleted (``drop_task_records``), so that asking for one names the policy that dropped
   it (``RecordDroppedError``) instead of saying it never existed. A store written before this
@@ -24,18 +23,40 @@ Format (documented because other tools may read it):
 
 A ref is ``"<kind>:<sha256 of kind, arrays and meta, 24 hex>"``: content-addressed, so the
 same input gives the same ref in a re-run with the same seed, and storing it twice is a no-op.
-It hashes the arrays as they were given (sensed), not as stored: a quantized depth keeps the
-ref its input had, whatever the store's encoding.
+It hashes the arrays and meta as they were given (sensed), not as stored: a cut frame, a
+float32 log or a quantized depth keeps the ref its input had, whatever the store's encoding.
+(A record read back from a cut store and stored again is hashed as it now is: copies keep
+their refs when they come from a store that keeps records as sensed, as the pretraining data
+does.)
 
-Quantized depth (``depth_quantum_m``, e.g. ``DEPTH_QUANTUM_M`` = 0.01 mm): a frame's depth is
-the largest part of what a task stores (38 kB lossless, 16.5 kB at 0.01 mm: the camera's noise,
-σ 0.05-0.2 mm, fills the float's low bits), 0.01 mm is far below that noise and moves a vision
-feature by at most 5e-4 (the relief channel's unit is 1 cm), and every vision model decides on a
-stored frame what it decided on the sensed one (``tests/perception/test_depth_quantum.py``).
-But the backward flow's rules and the updates read the stored frames, so a run that quantizes
-is not the same run as one that does not (in the behaviour fingerprint, one improved-mode
-target_aim label of 16 tasks differs): lossless is the default. The pretraining data is always
-lossless, so that its features hash to the shipped models' cards.
+What a store may write instead of the input as sensed (its constructor's options):
+
+- ``window`` (a run's default, ``RunConfig.compact_store``): of an ``rgbd`` frame, only the
+  square the vision models read (``features.vision_window``: 64 x 64 of the 128 x 128 wrist
+  frame), lossless, the meta saying where it was cut; every vision feature of the stored
+  record is the one of the sensed frame bit for bit (``features.rgbd_features`` reads the
+  window), so nothing that learns from it changes. What is lost is the frame outside the
+  window, which no model reads: a model that would read more needs whole frames
+  (``compact_store=False``). 15 kB per frame instead of 59 kB.
+- ``float32`` (the same default): float64 arrays (the F/T and TCP logs of Insert, Unscrew,
+  the probe and the task telemetry) rounded to float32, a relative error of at most 6e-8, far
+  below any F/T sensor's resolution; half the bytes. Every model decides on the stored record
+  what it decided on the sensed one (``tests/perception/test_compact_store.py``, on real loop
+  records), and the behaviour fingerprint, which runs the default, is unchanged.
+- ``depth_quantum_m`` (e.g. ``DEPTH_QUANTUM_M`` = 0.01 mm; off by default): depth in that
+  step. The camera's noise (σ 0.05-0.2 mm) fills the float's low bits, so lossless depth is the
+  largest part of a frame (38 kB of a whole frame, 16.5 kB at 0.01 mm); 0.01 mm is far below
+  that noise and moves a vision feature by at most 5e-4 (the relief channel's unit is 1 cm),
+  and every vision model decides on a stored frame what it decided on the sensed one
+  (``tests/perception/test_depth_quantum.py``). But the backward flow's rules and the updates
+  read the stored frames, so a run that quantizes is not the same run as one that does not (in
+  the behaviour fingerprint, one improved-mode target_aim label of 16 tasks differs).
+
+A model card's ``training_data_hash`` hashes the features of the records as decoded from the
+store (what the model trained on): a cut frame gives the sensed frame's features, so only a
+force model's hash tells a compact store from one as sensed, and a re-run with the same seed
+hashes the same. The pretraining data is always stored as sensed, so that its features hash to
+the shipped models' cards.
 """
 
 from __future__ import annotations
@@ -46,7 +67,7 @@ import json
 import sqlite3
 import threading
 import time
-from collections.abc import Iterable, Iterator, Mapping, Sequence
+from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from types import MappingProxyType
@@ -55,6 +76,7 @@ from typing import Any
 import numpy as np
 
 from nesytamp.errors import NesytampError
+from nesytamp.execution.records import STORED_WINDOW
 from nesytamp.perception import array_codec
 
 _SCHEMA = """
@@ -118,29 +140,65 @@ def _from_blob(ref: str, name: str, data: bytes) -> np.ndarray:
     return arr
 
 
+# A window function: frame height, width (px) -> (top, left, side) of the square kept.
+Window = Callable[[int, int], tuple[int, int, int]]
+
+
+def _windowed(
+    arrays: Mapping[str, np.ndarray], meta: Mapping[str, Any], window: Window
+) -> tuple[Mapping[str, np.ndarray], Mapping[str, Any]]:
+    """An ``rgbd`` input's ``rgb`` and ``depth`` cut to ``window``, its meta saying where
+    (``STORED_WINDOW``); an input already cut, or without both images, as it is."""
+    if STORED_WINDOW in meta or "rgb" not in arrays or "depth" not in arrays:
+        return arrays, meta
+    depth = np.asarray(arrays["depth"])
+    if depth.ndim != 2 or np.asarray(arrays["rgb"]).shape[:2] != depth.shape:
+        return arrays, meta  # not a frame: the featurisers name what is wrong with it
+    h, w = depth.shape
+    top, left, side = window(h, w)
+    if not (top >= 0 and left >= 0 and side >= 1 and top + side <= h and left + side <= w):
+        raise StoreError(f"rgbd window ({top}, {left}, {side}) is not inside a {h} x {w} frame")
+    cut = {
+        n: np.ascontiguousarray(np.asarray(a)[top : top + side, left : left + side])
+        if n in ("rgb", "depth")
+        else a
+        for n, a in arrays.items()
+    }
+    return cut, {**meta, STORED_WINDOW: [top, left, h, w]}
+
+
 def _encode(
     kind: str,
     arrays: Mapping[str, np.ndarray],
     meta: Mapping[str, Any],
     depth_quantum_m: float | None = None,
+    window: Window | None = None,
+    float32: bool = False,
 ) -> tuple[str, str, str, dict[str, bytes]]:
     """(ref, kind, meta JSON, array blobs) of one input; StoreError if it cannot be stored.
-    ``depth_quantum_m``: the step the ``depth`` of an ``rgbd`` input is stored in."""
+    ``depth_quantum_m``: the step the ``depth`` of an ``rgbd`` input is stored in; ``window``:
+    the part of an ``rgbd`` frame kept; ``float32``: float64 arrays rounded to float32."""
     if not kind or ":" in kind:
         raise StoreError(f"kind must be a non-empty name without ':', got {kind!r}")
     try:
         meta_text = json.dumps(dict(meta), sort_keys=True, allow_nan=False)
     except (TypeError, ValueError) as exc:
         raise StoreError(f"{kind}: meta is not plain finite JSON: {exc}") from None
-    # The ref hashes the arrays' .npy bytes (what a record's content is, whatever the store's
-    # encoding), so the same input keeps its ref; the blobs are the encoded arrays.
+    # The ref hashes the arrays' .npy bytes and the meta as given (what a record's content is,
+    # whatever the store's encoding), so the same input keeps its ref; the blobs are the
+    # encoded arrays, and the stored meta says where a cut frame was cut from.
     h = hashlib.sha256(kind.encode())
-    blobs = {}
     for name, arr in sorted(arrays.items()):
         h.update(b"\0" + str(name).encode() + b"\0" + _npy_bytes(name, arr))
-        quantum = depth_quantum_m if (kind, name) == ("rgbd", "depth") else None
-        blobs[str(name)] = array_codec.encode(np.asarray(arr), quantum)
     h.update(b"\0meta\0" + meta_text.encode())
+    if window is not None and kind == "rgbd":
+        arrays, cut_meta = _windowed(arrays, meta, window)
+        if cut_meta is not meta:
+            meta_text = json.dumps(dict(cut_meta), sort_keys=True, allow_nan=False)
+    blobs = {}
+    for name, arr in sorted(arrays.items()):
+        quantum = depth_quantum_m if (kind, name) == ("rgbd", "depth") else None
+        blobs[str(name)] = array_codec.encode(np.asarray(arr), quantum, float32)
     return f"{kind}:{h.hexdigest()[:24]}", kind, meta_text, blobs
 
 
@@ -149,14 +207,25 @@ class SensorStore:
 
     Safe to share between the task loop and a background updater thread (one connection
     behind a lock); another process may open the same file (WAL allows concurrent readers).
-    ``depth_quantum_m``: store ``rgbd`` depth in this step (metres; module docstring), None
-    keeps it lossless. It applies to what this instance writes; any store reads every encoding.
+    What this instance writes (any store reads every encoding; module docstring):
+    ``depth_quantum_m``: ``rgbd`` depth in this step (metres), None: lossless; ``window``:
+    keep of each ``rgbd`` frame only this square (e.g. ``features.vision_window``, the pixels
+    the vision models read), None: the whole frame; ``float32``: float64 arrays rounded to
+    float32.
     """
 
-    def __init__(self, path: Path | str, depth_quantum_m: float | None = None) -> None:
+    def __init__(
+        self,
+        path: Path | str,
+        depth_quantum_m: float | None = None,
+        *,
+        window: Window | None = None,
+        float32: bool = False,
+    ) -> None:
         if depth_quantum_m is not None and not (0 < depth_quantum_m < 1e-3):
             raise StoreError(f"depth_quantum_m must be in (0, 1 mm), got {depth_quantum_m}")
         self.depth_quantum_m = depth_quantum_m
+        self.window, self.float32 = window, bool(float32)
         self.path = Path(path)
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self._lock = threading.Lock()
@@ -177,7 +246,10 @@ class SensorStore:
     ) -> list[str]:
         """Store several inputs in one transaction (one fsync: bulk data generation); returns
         their refs once it has committed. All or nothing."""
-        rows = [_encode(k, arrays, meta, self.depth_quantum_m) for k, arrays, meta in items]
+        rows = [
+            _encode(k, arrays, meta, self.depth_quantum_m, self.window, self.float32)
+            for k, arrays, meta in items
+        ]
         with self._lock:
             self._db.execute("BEGIN IMMEDIATE")
             try:
