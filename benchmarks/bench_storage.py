@@ -8,8 +8,8 @@ stops growing once the sweeps free as many pages as the new tasks fill (SQLite r
 pages; it never shrinks the file). Each task's own records are also weighed as the task ends
 (before any sweep can reach them): the encoded bytes per task by record kind, the telemetry
 record included. The run uses the default store (``RunConfig.compact_store``: each frame's
-vision window, float32 logs); two more runs of the same workload are weighed the same way, one
-storing whole frames and float64 (``compact_store=False``, every record as sensed), one
+vision window, float32 F/T traces); two more runs of the same workload are weighed the same way, one
+storing whole frames and float64 traces (``compact_store=False``, every record as sensed), one
 compact with depth in 0.01 mm steps (``RunConfig.depth_quantum_m``).
 """
 
@@ -145,9 +145,9 @@ def format_section(
         "Encoded bytes each task stored (its own records, weighed as it ended), mean over the "
         f"{tasks} tasks, in three runs of the same workload: the default store "
         "(`RunConfig.compact_store`: of each wrist frame the 64 x 64 square the vision models "
-        "read, lossless; float64 logs as float32), every record as sensed "
-        "(`compact_store=False`: whole 128 x 128 frames, float64), and the default with depth "
-        "in 0.01 mm steps (`RunConfig.depth_quantum_m`; see `perception.store`):",
+        "read, lossless; the F/T traces as float32), every record as sensed "
+        "(`compact_store=False`: whole 128 x 128 frames, float64 traces), and the default "
+        "with depth in 0.01 mm steps (`RunConfig.depth_quantum_m`; see `perception.store`):",
         "",
         "| record kind | kB per task (default) | as sensed | default, depth in 0.01 mm |",
         "|---|---:|---:|---:|",

@@ -1,12 +1,13 @@
 """The compact sensor store (``RunConfig.compact_store``, the default): of a wrist frame it
-keeps only the square the vision models read, and float64 logs as float32.
+keeps only the square the vision models read, and the F/T traces as float32.
 
 On synthetic inputs: the cut frame keeps the input's ref and says where it was cut from, every
 vision feature is the one of the whole frame bit for bit, a crop outside the kept square is
-named, a cut frame's principal point moves with the cut, and float64 arrays come back within
-float32 rounding (an array float32 cannot hold stays lossless). On the records of real loop
-tasks (scenario ``all``, before and after its camera knock, stored losslessly by the run):
-every model decides on the compact copy what it decided on the record as sensed."""
+named, a cut frame's principal point moves with the cut, and the named float64 arrays come
+back within float32 rounding (an array float32 cannot hold stays lossless, the rest as
+sensed). On the records of real loop tasks (scenario ``all``, before and after its camera
+knock, stored losslessly by the run): every model decides on the compact copy what it decided
+on the record as sensed."""
 
 from __future__ import annotations
 
@@ -15,7 +16,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from nesytamp.execution.records import STORED_WINDOW, VisionCapture
+from nesytamp.execution.records import FT_ARRAYS, STORED_WINDOW, VisionCapture
 from nesytamp.perception import array_codec
 from nesytamp.perception.features import (
     FeatureError,
@@ -67,7 +68,9 @@ def test_a_crop_outside_the_kept_square_is_named() -> None:
     top, left, side = crop_box(128, 128, VisionFeatureConfig())
     cut = {k: v[top : top + side, left + 4 : left + 4 + side] for k, v in arrays.items()}
     with pytest.raises(FeatureError, match="not inside the stored window"):
-        rgbd_features(cut, {**meta, STORED_WINDOW: [top, left + 4, 128, 128]}, VisionFeatureConfig())
+        rgbd_features(
+            cut, {**meta, STORED_WINDOW: [top, left + 4, 128, 128]}, VisionFeatureConfig()
+        )
     with pytest.raises(FeatureError, match="does not hold pixels"):
         rgbd_features(cut, {**meta, STORED_WINDOW: [top, 100, 128, 128]}, VisionFeatureConfig())
 
@@ -89,20 +92,24 @@ def test_a_window_outside_the_frame_is_refused(tmp_path: Path) -> None:
         assert len(store) == 0  # nothing half-written
 
 
-def test_float64_arrays_come_back_within_float32_rounding(tmp_path: Path) -> None:
+def test_the_named_float64_arrays_come_back_within_float32_rounding(tmp_path: Path) -> None:
     log = RNG.normal(0.0, 20.0, (500, 6))
+    tcp = RNG.normal(0.3, 0.1, (500, 4))
     huge = np.array([1.0, 1e300])
     small = np.arange(6, dtype=np.int64)
-    with SensorStore(tmp_path / "s.sqlite", float32=True) as store:
-        ref = store.put("insert", {"wrench_log": log, "huge": huge, "steps": small}, {})
-        got = store.get(ref).arrays
+    arrays = {"wrench_log": log, "tcp_log": tcp, "huge": huge, "steps": small}
+    with SensorStore(tmp_path / "s.sqlite", float32={"wrench_log", "huge", "steps"}) as store:
+        got = store.get(store.put("insert", arrays, {})).arrays
     assert got["wrench_log"].dtype == np.float64
     assert np.array_equal(got["wrench_log"], log.astype(np.float32).astype(np.float64))
     assert np.abs(got["wrench_log"] - log).max() <= np.abs(log).max() * 2.0**-24
+    assert np.array_equal(got["tcp_log"], tcp)  # not named: as sensed
     assert np.array_equal(got["huge"], huge)  # beyond float32's range: lossless
-    assert np.array_equal(got["steps"], small)
+    assert np.array_equal(got["steps"], small)  # not float64: as sensed
     blob = array_codec.encode(log, float32=True)
     assert len(blob) < 0.6 * len(array_codec.encode(log))
+    with pytest.raises(StoreError, match="array names"):
+        SensorStore(tmp_path / "t.sqlite", float32="wrench_log")
 
 
 TASKS = (0, 1, 2, 50, 51, 52)
@@ -133,7 +140,9 @@ def test_every_model_decides_on_the_compact_copy_what_it_decided(sensed, tmp_pat
     worst = 0.0
     with (
         SensorStore(path) as source,
-        SensorStore(tmp_path / "compact.sqlite", window=vision_window, float32=True) as compact,
+        SensorStore(
+            tmp_path / "compact.sqlite", window=vision_window, float32=FT_ARRAYS
+        ) as compact,
     ):
         for ref in source.refs():
             whole = source.get(ref)

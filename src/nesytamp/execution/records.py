@@ -86,6 +86,10 @@ def sensor_to_world(wrench: np.ndarray, yaw: np.ndarray | float) -> np.ndarray:
     return out
 
 
+# The arrays of this module's sensing records that hold F/T readings (N, N·m): what a compact
+# sensor store rounds to float32 (``perception.store``); every other array is kept as sensed.
+FT_ARRAYS = frozenset({"contact_wrench", "wrench_window", "wrench_log", "push_wrench"})
+
 # ---------------------------------------------------------------------------------------------
 # vision
 

@@ -43,6 +43,7 @@ from nesytamp.execution.backend import RGBDFrame
 from nesytamp.execution.context import Perception, PerceptionWrapper, TaskContext
 from nesytamp.execution.exploration import ExplorationTrust
 from nesytamp.execution.primitives import PrimitiveConfig, make_primitives
+from nesytamp.execution.records import FT_ARRAYS
 from nesytamp.execution.telemetry import StepClock, TelemetryBackend
 from nesytamp.experiments.grading import GradingHook
 from nesytamp.experiments.metrics import TaskOutcome, per_iteration
@@ -108,9 +109,9 @@ class RunConfig:
     tasks (``nesytamp.learning.retention``; 0 keeps every record), except the training samples
     of each served version and its ``retention_ancestors`` nearest ancestors (and every record
     the updates may still read). ``compact_store``: the sensor store keeps of each wrist frame
-    only the square the vision models read and rounds float64 logs (F/T, TCP) to float32
-    (``perception.store``; every feature as sensed, within float32 rounding for the force
-    models); False keeps whole frames and float64. ``depth_quantum_m``: store
+    only the square the vision models read and rounds the F/T traces to float32
+    (``perception.store``; every vision feature as sensed, the force models' within float32
+    rounding); False keeps every record as sensed. ``depth_quantum_m``: store
     the wrist depth in this step (metres; e.g. ``perception.store.DEPTH_QUANTUM_M``, 0.01 mm:
     0.43 of the lossless bytes) instead of losslessly (None); the loop's own decisions are
     unchanged, but the backward flow and the updates read the stored frames (see
@@ -134,7 +135,7 @@ class RunConfig:
     domain: str | None = None  # a PDDL file, its metadata beside it; None: the packaged one
     retention_tasks: int = RetentionPolicy().keep_tasks  # 0: the sensor store keeps everything
     retention_ancestors: int = RetentionPolicy().keep_ancestors
-    compact_store: bool = True  # False: whole frames, float64 logs
+    compact_store: bool = True  # False: every record as sensed
     depth_quantum_m: float | None = None  # None: depth stored losslessly
 
     def __post_init__(self) -> None:
@@ -236,7 +237,7 @@ class ClosedLoopRun:
             self.out / "sensors.sqlite",
             config.depth_quantum_m,
             window=vision_window if config.compact_store else None,
-            float32=config.compact_store,
+            float32=FT_ARRAYS if config.compact_store else (),
         )
         self.buffer = SampleBuffer(self.out / "buffer.sqlite", model_kinds(self.domain.neural()))
         self.mode = learning_mode(config.mode)

@@ -24,7 +24,7 @@ Format (documented because other tools may read it):
 A ref is ``"<kind>:<sha256 of kind, arrays and meta, 24 hex>"``: content-addressed, so the
 same input gives the same ref in a re-run with the same seed, and storing it twice is a no-op.
 It hashes the arrays and meta as they were given (sensed), not as stored: a cut frame, a
-float32 log or a quantized depth keeps the ref its input had, whatever the store's encoding.
+float32 trace or a quantized depth keeps the ref its input had, whatever the store's encoding.
 (A record read back from a cut store and stored again is hashed as it now is: copies keep
 their refs when they come from a store that keeps records as sensed, as the pretraining data
 does.)
@@ -38,11 +38,15 @@ What a store may write instead of the input as sensed (its constructor's options
   window), so nothing that learns from it changes. What is lost is the frame outside the
   window, which no model reads: a model that would read more needs whole frames
   (``compact_store=False``). 15 kB per frame instead of 59 kB.
-- ``float32`` (the same default): float64 arrays (the F/T and TCP logs of Insert, Unscrew,
-  the probe and the task telemetry) rounded to float32, a relative error of at most 6e-8, far
-  below any F/T sensor's resolution; half the bytes. Every model decides on the stored record
-  what it decided on the sensed one (``tests/perception/test_compact_store.py``, on real loop
-  records), and the behaviour fingerprint, which runs the default, is unchanged.
+- ``float32`` (the same default: ``execution.records.FT_ARRAYS``, the F/T traces of Insert,
+  Unscrew and the probe): float64 arrays of these names rounded to float32, a relative error
+  of at most 6e-8 (3 µN at 50 N), far below any F/T sensor's resolution; half the bytes. Every
+  model decides on the stored record what it decided on the sensed one
+  (``tests/perception/test_compact_store.py``, on real loop records). The TCP logs stay
+  float64: the backward flow labels vision_pose from the Unscrew's TCP log, and a label moved
+  by float32's 0.03 µm would be a different run from one stored as sensed (in the behaviour
+  fingerprint it is: one promoted update of 16 tasks flips); with the F/T traces alone
+  rounded, the fingerprint is that of a store kept as sensed.
 - ``depth_quantum_m`` (e.g. ``DEPTH_QUANTUM_M`` = 0.01 mm; off by default): depth in that
   step. The camera's noise (σ 0.05-0.2 mm) fills the float's low bits, so lossless depth is the
   largest part of a frame (38 kB of a whole frame, 16.5 kB at 0.01 mm); 0.01 mm is far below
@@ -67,7 +71,7 @@ import json
 import sqlite3
 import threading
 import time
-from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
+from collections.abc import Callable, Collection, Iterable, Iterator, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from types import MappingProxyType
@@ -173,11 +177,12 @@ def _encode(
     meta: Mapping[str, Any],
     depth_quantum_m: float | None = None,
     window: Window | None = None,
-    float32: bool = False,
+    float32: Collection[str] = (),
 ) -> tuple[str, str, str, dict[str, bytes]]:
     """(ref, kind, meta JSON, array blobs) of one input; StoreError if it cannot be stored.
     ``depth_quantum_m``: the step the ``depth`` of an ``rgbd`` input is stored in; ``window``:
-    the part of an ``rgbd`` frame kept; ``float32``: float64 arrays rounded to float32."""
+    the part of an ``rgbd`` frame kept; ``float32``: names of float64 arrays rounded to
+    float32."""
     if not kind or ":" in kind:
         raise StoreError(f"kind must be a non-empty name without ':', got {kind!r}")
     try:
@@ -198,7 +203,7 @@ def _encode(
     blobs = {}
     for name, arr in sorted(arrays.items()):
         quantum = depth_quantum_m if (kind, name) == ("rgbd", "depth") else None
-        blobs[str(name)] = array_codec.encode(np.asarray(arr), quantum, float32)
+        blobs[str(name)] = array_codec.encode(np.asarray(arr), quantum, name in float32)
     return f"{kind}:{h.hexdigest()[:24]}", kind, meta_text, blobs
 
 
@@ -210,8 +215,8 @@ class SensorStore:
     What this instance writes (any store reads every encoding; module docstring):
     ``depth_quantum_m``: ``rgbd`` depth in this step (metres), None: lossless; ``window``:
     keep of each ``rgbd`` frame only this square (e.g. ``features.vision_window``, the pixels
-    the vision models read), None: the whole frame; ``float32``: float64 arrays rounded to
-    float32.
+    the vision models read), None: the whole frame; ``float32``: the names of float64 arrays
+    rounded to float32 (e.g. ``execution.records.FT_ARRAYS``), empty: none.
     """
 
     def __init__(
@@ -220,12 +225,14 @@ class SensorStore:
         depth_quantum_m: float | None = None,
         *,
         window: Window | None = None,
-        float32: bool = False,
+        float32: Collection[str] = (),
     ) -> None:
         if depth_quantum_m is not None and not (0 < depth_quantum_m < 1e-3):
             raise StoreError(f"depth_quantum_m must be in (0, 1 mm), got {depth_quantum_m}")
         self.depth_quantum_m = depth_quantum_m
-        self.window, self.float32 = window, bool(float32)
+        if isinstance(float32, str):
+            raise StoreError(f"float32 takes array names, got the string {float32!r}")
+        self.window, self.float32 = window, frozenset(float32)
         self.path = Path(path)
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self._lock = threading.Lock()
