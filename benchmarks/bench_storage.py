@@ -162,7 +162,11 @@ def format_section(
         f"Default store: **{kb:.1f} kB per task** against the budget of {BUDGET_KB} kB "
         f"({'within' if kb <= BUDGET_KB else 'over'}), "
         f"{sum(per_w.values()) / kb:.2f}x less than as sensed; {frames:.1f} wrist frames per "
-        "task.",
+        f"task at {per.get('rgbd', 0.0) / max(frames, 1e-9):.1f} kB each (the window's lossless "
+        "depth, whose noise fills the float's low bits, and its RGB). Depth in 0.01 mm steps "
+        f"takes a task to {sum(per_q.values()):.1f} kB, but it is not the default: the backward "
+        "flow and the updates read the stored frames, so such a run is not the run a store "
+        "kept as sensed makes (`perception.store`).",
     ]
     return "\n".join(lines) + "\n"
 

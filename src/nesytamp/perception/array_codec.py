@@ -1,4 +1,5 @@
-"""How the sensor store keeps one array on disk: losslessly compressed, read back bit for bit.
+"""How the sensor store keeps one array on disk: compressed, read back bit for bit unless the
+caller asks for one of the two bounded encodings (float32, a depth quantum).
 
 - ``uint8`` images of shape (H, W, 3) (the wrist camera's RGB): WebP lossless (Pillow, method
   2: smaller than its fastest method 0 and no slower on the wrist frames, 20.3 against 23.1 kB
@@ -10,8 +11,9 @@
 - a float64 array when the caller asks for ``float32``: its values rounded to float32 (relative
   error at most 2^-24, 6e-8: 3 µN at 50 N, 0.03 µm at 0.5 m), byte-shuffled, zlib; it reads
   back as float64. An array that float32 cannot hold (beyond its range) is kept lossless. The
-  F/T and TCP logs of Insert and Unscrew are noise-filled float64 that shuffling barely
-  shrinks (0.9 of their bytes); as float32 they take half.
+  F/T traces of Insert, Unscrew and the probe are noise-filled float64 that shuffling barely
+  shrinks (0.9 of their bytes); as float32 they take half (``perception.store`` asks for it
+  for those traces only).
 - a depth image (2-D float, metres, 0 = no return) when the caller gives a ``quantum_m``: as
   uint16 multiples of the quantum (``DEPTH_QUANTUM``), each the difference to its left
   neighbour, zigzagged, byte-shuffled, zlib. Every value comes back within half a

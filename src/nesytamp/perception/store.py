@@ -37,7 +37,7 @@ What a store may write instead of the input as sensed (its constructor's options
   record is the one of the sensed frame bit for bit (``features.rgbd_features`` reads the
   window), so nothing that learns from it changes. What is lost is the frame outside the
   window, which no model reads: a model that would read more needs whole frames
-  (``compact_store=False``). 15 kB per frame instead of 59 kB.
+  (``compact_store=False``). 15.3 kB per frame instead of 59.6 kB (docs/benchmarks.md).
 - ``float32`` (the same default: ``execution.records.FT_ARRAYS``, the F/T traces of Insert,
   Unscrew and the probe): float64 arrays of these names rounded to float32, a relative error
   of at most 6e-8 (3 µN at 50 N), far below any F/T sensor's resolution; half the bytes. Every
