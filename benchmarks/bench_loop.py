@@ -22,8 +22,9 @@ proxies that call the real object and add ``time.perf_counter`` deltas to a ``Pa
 - *grading*: the ``GradingHook`` (oracle truth for the report; harness instrumentation, not
   part of the framework);
 - *rest*: the flow's own logic (``ForwardFlow.run`` minus the above), the primitives' motion
-  programs between backend calls, and the harness around the flow (``run_task``: trace and
-  record writing, the oracle's removal check).
+  programs between backend calls, the task telemetry (``execution.telemetry``: the wrapper's
+  own work around each backend call and its step marks), and the harness around the flow
+  (``run_task``: trace and record writing, the oracle's removal check).
 
 Time is *exclusive*: a region's time excludes the regions it calls, so the parts add up to the
 task's wall time (``run_task``, measured around it). Only the task thread is metered; calls
@@ -66,6 +67,7 @@ from typing import Any
 import torch
 
 import nesytamp
+from nesytamp.execution.telemetry import StepClock
 from nesytamp.experiments.closed_loop import ClosedLoopRun, RunConfig, TaskRecord
 from nesytamp.learning.buffer import SampleBuffer
 from nesytamp.learning.samples import Sample
@@ -97,7 +99,16 @@ PARTS: tuple[tuple[str, tuple[str, ...]], ...] = (
     ),
     ("learning", ("backward flow", "buffer appends", "update trigger", "hook")),
     ("grading", ("oracle truth",)),
-    ("rest", ("flow logic", "primitive programs", "harness")),
+    (
+        "rest",
+        (
+            "flow logic",
+            "primitive programs",
+            "telemetry step marks",
+            "harness",
+            "sensor store writes",
+        ),
+    ),
 )
 
 
@@ -239,18 +250,33 @@ def instrument(run: ClosedLoopRun) -> Instrumented:
     )
     run.store.put = meter.timed(run.store.put, None, "sensor store writes")
     # Simulation: the backend view of every task, and inside it physics and rendering.
-    twin.task_backend = _Timed(
+    # The flow calls the twin through the run's telemetry wrapper, which holds the backend view
+    # it was built on: the timed proxy replaces that view in both places.
+    backend = _Timed(
         twin.task_backend, meter, "simulation", "controller, IK, F/T, noise", BACKEND_METHODS
     )
-    step = twin.scene.step
+    twin.task_backend = run.telemetry.backend = backend
+    # Physics: the controller steps through Scene.step_checked (its per-physics-step safety
+    # check runs inside, so it is counted as physics) and, without it, Scene.step. Steps are
+    # the scene's own count, taken by the outermost call only (step_checked may call step).
+    scene, depth = twin.scene, [0]
 
-    def counted_step(n: int = 1) -> None:
-        step(n)
-        if threading.get_ident() == meter.thread:
-            meter.steps += n
-            meter.steps_by_state[meter.busy > 0] += n
+    def counted(fn: Callable[..., Any]) -> Callable[..., Any]:
+        def stepping(*args: Any) -> Any:
+            s0 = scene._steps
+            depth[0] += 1
+            try:
+                return fn(*args)
+            finally:
+                depth[0] -= 1
+                if depth[0] == 0 and threading.get_ident() == meter.thread:
+                    meter.steps += scene._steps - s0
+                    meter.steps_by_state[meter.busy > 0] += scene._steps - s0
 
-    twin.scene.step = meter.timed(counted_step, None, "physics (Scene.step)")
+        return stepping
+
+    scene.step = meter.timed(counted(scene.step), None, "physics (Scene.step)")
+    scene.step_checked = meter.timed(counted(scene.step_checked), None, "physics (Scene.step)")
     camera = twin.backend.camera
     camera.rgbd = meter.timed(camera.rgbd, None, "wrist rendering")
     twin.new_task = meter.timed(twin.new_task, "simulation", "task set-up")
@@ -262,6 +288,8 @@ def instrument(run: ClosedLoopRun) -> Instrumented:
             hooks.append(_Timed(hook, meter, "learning", "hook", names))
         elif hook is run.grading:
             hooks.append(_Timed(hook, meter, "grading", "oracle truth", names))
+        elif isinstance(hook, StepClock):
+            hooks.append(_Timed(hook, meter, "rest", "telemetry step marks", names))
         else:
             raise RuntimeError(f"bench_loop: unexpected flow hook {hook!r}; meter it too")
     flow.hooks = tuple(hooks)
