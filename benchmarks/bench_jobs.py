@@ -24,6 +24,9 @@ import tempfile
 import time
 from pathlib import Path
 
+import nesytamp
+from nesytamp.perception.checkpoint import git_commit
+
 ROOT = Path(__file__).resolve().parent.parent
 BUDGETS_S = {"make run": 15 * 60, "make test": 10 * 60}
 RSS_BUDGET_MB = 2048
@@ -69,9 +72,8 @@ def _timed(cmd: list[str], cwd: Path) -> dict[str, float]:
 
 
 def run() -> str:
-    commit = subprocess.run(
-        ["git", "rev-parse", "--short", "HEAD"], cwd=ROOT, capture_output=True, text=True
-    ).stdout.strip()
+    commit = git_commit(ROOT)
+    version = f"nesytamp {nesytamp.__version__}" + (f"+git.{commit[:12]}" if commit else "")
     keep = os.environ.get("NESYTAMP_BENCH_JOBS_KEEP")
     with tempfile.TemporaryDirectory() as tmp:
         clone = Path(keep) if keep else Path(tmp) / "clone"
@@ -80,9 +82,9 @@ def run() -> str:
     lines = [
         "## The main job and the test suite on a fresh clone",
         "",
-        f"`make run` then `make test` in a fresh clone of HEAD ({commit}); `make run` includes "
-        "creating the venv and installing everything, installing the shipped pretrained models "
-        f"({_shipped_version()}) and the bounded experiment; "
+        f"`make run` then `make test` in a fresh clone of HEAD (code {version}); `make run` "
+        "includes creating the venv and installing everything, installing the shipped "
+        f"pretrained models ({_shipped_version()}) and the bounded experiment; "
         "`make test` then finds the venv in place. Peak RSS: the largest single process. "
         "`python -m benchmarks.run jobs`.",
         "",
