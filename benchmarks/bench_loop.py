@@ -263,15 +263,15 @@ def instrument(run: ClosedLoopRun) -> Instrumented:
 
     def counted(fn: Callable[..., Any]) -> Callable[..., Any]:
         def stepping(*args: Any) -> Any:
-            s0 = scene._steps
+            s0 = scene.steps_taken
             depth[0] += 1
             try:
                 return fn(*args)
             finally:
                 depth[0] -= 1
                 if depth[0] == 0 and threading.get_ident() == meter.thread:
-                    meter.steps += scene._steps - s0
-                    meter.steps_by_state[meter.busy > 0] += scene._steps - s0
+                    meter.steps += scene.steps_taken - s0
+                    meter.steps_by_state[meter.busy > 0] += scene.steps_taken - s0
 
         return stepping
 

@@ -271,6 +271,11 @@ class Scene:
     def time(self) -> float:
         return float(self.data.time)
 
+    @property
+    def steps_taken(self) -> int:
+        """Physics steps taken since the scene was built (``step`` and ``step_checked``)."""
+        return self._steps
+
     def step(self, n: int = 1) -> None:
         """Advance the physics by ``n`` steps, running the pack's mechanics after each (and
         the observers, if any, every their period), with sleeping on (module docstring).
