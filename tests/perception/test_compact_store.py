@@ -98,7 +98,9 @@ def test_the_named_float64_arrays_come_back_within_float32_rounding(tmp_path: Pa
     huge = np.array([1.0, 1e300])
     small = np.arange(6, dtype=np.int64)
     arrays = {"wrench_log": log, "tcp_log": tcp, "huge": huge, "steps": small}
-    with SensorStore(tmp_path / "s.sqlite", float32={"wrench_log", "huge", "steps"}) as store:
+    with SensorStore(
+        tmp_path / "s.sqlite", float32_arrays={"wrench_log", "huge", "steps"}
+    ) as store:
         got = store.get(store.put("insert", arrays, {})).arrays
     assert got["wrench_log"].dtype == np.float64
     assert np.array_equal(got["wrench_log"], log.astype(np.float32).astype(np.float64))
@@ -109,7 +111,7 @@ def test_the_named_float64_arrays_come_back_within_float32_rounding(tmp_path: Pa
     blob = array_codec.encode(log, float32=True)
     assert len(blob) < 0.6 * len(array_codec.encode(log))
     with pytest.raises(StoreError, match="array names"):
-        SensorStore(tmp_path / "t.sqlite", float32="wrench_log")
+        SensorStore(tmp_path / "t.sqlite", float32_arrays="wrench_log")
 
 
 TASKS = (0, 1, 2, 50, 51, 52)
@@ -141,7 +143,7 @@ def test_every_model_decides_on_the_compact_copy_what_it_decided(sensed, tmp_pat
     with (
         SensorStore(path) as source,
         SensorStore(
-            tmp_path / "compact.sqlite", window=vision_window, float32=FT_ARRAYS
+            tmp_path / "compact.sqlite", window=vision_window, float32_arrays=FT_ARRAYS
         ) as compact,
     ):
         for ref in source.refs():

@@ -237,7 +237,7 @@ class ClosedLoopRun:
             self.out / "sensors.sqlite",
             config.depth_quantum_m,
             window=vision_window if config.compact_store else None,
-            float32=FT_ARRAYS if config.compact_store else (),
+            float32_arrays=FT_ARRAYS if config.compact_store else (),
         )
         self.buffer = SampleBuffer(self.out / "buffer.sqlite", model_kinds(self.domain.neural()))
         self.mode = learning_mode(config.mode)

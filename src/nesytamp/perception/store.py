@@ -38,7 +38,7 @@ What a store may write instead of the input as sensed (its constructor's options
   window), so nothing that learns from it changes. What is lost is the frame outside the
   window, which no model reads: a model that would read more needs whole frames
   (``compact_store=False``). 15.3 kB per frame instead of 59.6 kB (docs/benchmarks.md).
-- ``float32`` (the same default: ``execution.records.FT_ARRAYS``, the F/T traces of Insert,
+- ``float32_arrays`` (the same default: ``execution.records.FT_ARRAYS``, the F/T traces of Insert,
   Unscrew and the probe): float64 arrays of these names rounded to float32, a relative error
   of at most 6e-8 (3 µN at 50 N), far below any F/T sensor's resolution; half the bytes. Every
   model decides on the stored record what it decided on the sensed one
@@ -177,12 +177,12 @@ def _encode(
     meta: Mapping[str, Any],
     depth_quantum_m: float | None = None,
     window: Window | None = None,
-    float32: Collection[str] = (),
+    float32_arrays: Collection[str] = (),
 ) -> tuple[str, str, str, dict[str, bytes]]:
     """(ref, kind, meta JSON, array blobs) of one input; StoreError if it cannot be stored.
     ``depth_quantum_m``: the step the ``depth`` of an ``rgbd`` input is stored in; ``window``:
-    the part of an ``rgbd`` frame kept; ``float32``: names of float64 arrays rounded to
-    float32."""
+    the part of an ``rgbd`` frame kept; ``float32_arrays``: names of float64 arrays
+    rounded to float32."""
     if not kind or ":" in kind:
         raise StoreError(f"kind must be a non-empty name without ':', got {kind!r}")
     try:
@@ -203,7 +203,7 @@ def _encode(
     blobs = {}
     for name, arr in sorted(arrays.items()):
         quantum = depth_quantum_m if (kind, name) == ("rgbd", "depth") else None
-        blobs[str(name)] = array_codec.encode(np.asarray(arr), quantum, name in float32)
+        blobs[str(name)] = array_codec.encode(np.asarray(arr), quantum, name in float32_arrays)
     return f"{kind}:{h.hexdigest()[:24]}", kind, meta_text, blobs
 
 
@@ -215,7 +215,7 @@ class SensorStore:
     What this instance writes (any store reads every encoding; module docstring):
     ``depth_quantum_m``: ``rgbd`` depth in this step (metres), None: lossless; ``window``:
     keep of each ``rgbd`` frame only this square (e.g. ``features.vision_window``, the pixels
-    the vision models read), None: the whole frame; ``float32``: the names of float64 arrays
+    the vision models read), None: the whole frame; ``float32_arrays``: the names of float64 arrays
     rounded to float32 (e.g. ``execution.records.FT_ARRAYS``), empty: none.
     """
 
@@ -225,14 +225,14 @@ class SensorStore:
         depth_quantum_m: float | None = None,
         *,
         window: Window | None = None,
-        float32: Collection[str] = (),
+        float32_arrays: Collection[str] = (),
     ) -> None:
         if depth_quantum_m is not None and not (0 < depth_quantum_m < 1e-3):
             raise StoreError(f"depth_quantum_m must be in (0, 1 mm), got {depth_quantum_m}")
         self.depth_quantum_m = depth_quantum_m
-        if isinstance(float32, str):
-            raise StoreError(f"float32 takes array names, got the string {float32!r}")
-        self.window, self.float32 = window, frozenset(float32)
+        if isinstance(float32_arrays, str):
+            raise StoreError(f"float32_arrays takes array names, got {float32_arrays!r}")
+        self.window, self.float32_arrays = window, frozenset(float32_arrays)
         self.path = Path(path)
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self._lock = threading.Lock()
@@ -254,7 +254,7 @@ class SensorStore:
         """Store several inputs in one transaction (one fsync: bulk data generation); returns
         their refs once it has committed. All or nothing."""
         rows = [
-            _encode(k, arrays, meta, self.depth_quantum_m, self.window, self.float32)
+            _encode(k, arrays, meta, self.depth_quantum_m, self.window, self.float32_arrays)
             for k, arrays, meta in items
         ]
         with self._lock:
