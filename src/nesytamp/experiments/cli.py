@@ -320,20 +320,40 @@ def report_command(
 
 
 def decompose_command(
-    runs: Annotated[Path, typer.Argument(help="A batch directory (e.g. runs/reproduce).")],
+    runs: Annotated[
+        Path | None, typer.Argument(help="A batch directory (e.g. runs/reproduce).")
+    ] = None,
     out: Annotated[
-        Path | None, typer.Option(help="Where decomposition.md goes (default: RUNS).")
+        Path | None,
+        typer.Option(help="Where decomposition.md and figures.json go (default: RUNS)."),
     ] = None,
     scenario: Annotated[str, typer.Option(help="The scenario whose runs to take.")] = "all",
+    previous: Annotated[
+        Path | None,
+        typer.Option(
+            help="A figures.json an earlier decompose wrote: its runs are taken too (a run "
+            "directory of the same configuration and seed replaces its entry)."
+        ),
+    ] = None,
 ) -> None:
     """Take the improved mode's gain apart: paper, improved and the decomposition ablations
     on the seeds they all finished (``nesytamp.experiments.decomposition``)."""
     from nesytamp.atomic import write_text_atomic
-    from nesytamp.experiments.decomposition import DecompositionError, decompose
+    from nesytamp.experiments.decomposition import (
+        DecompositionError,
+        decompose,
+        figures_json,
+        load_figures,
+    )
 
+    target = out if out is not None else runs
+    if target is None or (runs is None and previous is None):
+        raise fail("cannot decompose: give a batch directory, or --previous and --out")
     try:
-        text = decompose(runs, scenario)
-        write_text_atomic((out if out is not None else runs) / "decomposition.md", text)
+        earlier = load_figures(previous, scenario) if previous is not None else None
+        text, used = decompose(runs, scenario, earlier)
+        write_text_atomic(target / "figures.json", figures_json(used, scenario))
+        write_text_atomic(target / "decomposition.md", text)
     except (DecompositionError, OSError, KeyError, ValueError) as exc:
         raise fail(f"cannot decompose: {exc}") from exc
     typer.echo(text)
