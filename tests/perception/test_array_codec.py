@@ -35,6 +35,79 @@ def test_every_array_reads_back_bit_for_bit(arr: np.ndarray) -> None:
     assert out.tobytes() == np.ascontiguousarray(arr).tobytes()
 
 
+# --- arrays of 1 kB or more: byte planes, each its own zlib stream -----------------------
+
+_T = np.linspace(0.0, 1.0, 400)[:, None]
+SMOOTH = 0.5 + 0.02 * np.sin(3 * _T + np.arange(4)) + RNG.normal(0, 1e-6, (400, 4))  # a TCP log
+EDGES = RNG.random((300, 4))
+EDGES[::7] = [np.nan, np.inf, -np.inf, -0.0]
+EDGES[5] = [np.finfo(float).max, np.finfo(float).tiny, 5e-324, -np.finfo(float).max]
+LARGE = [
+    SMOOTH,  # float64 time series: second differences
+    EDGES,  # every awkward bit pattern through the wrapping differences
+    RNG.random((64, 64)).astype(np.float32),  # a depth window
+    RNG.random((6, 400)),  # float64, more columns than rows: no differences
+    RNG.integers(-(2**62), 2**62, (500, 3)),  # int64
+    RNG.integers(0, 255, (40, 40), dtype=np.uint8),  # not an RGB image
+    np.array(["abc", "de"] * 200),  # strings: 12-byte elements
+    np.arange(1000, dtype=">f8").reshape(250, 4),  # big-endian
+    RNG.random((300, 8))[:, ::2],  # not contiguous
+    RNG.random((20, 10, 6)),
+]
+
+
+@pytest.mark.parametrize("arr", LARGE, ids=lambda a: f"{a.dtype}{a.shape}")
+def test_a_large_array_is_kept_in_planes_bit_for_bit(arr: np.ndarray) -> None:
+    blob = array_codec.encode(arr)
+    assert blob[len(array_codec.MAGIC)] == array_codec.PLANES
+    out = array_codec.decode(blob)
+    assert out.dtype == arr.dtype and out.shape == arr.shape
+    assert out.tobytes() == np.ascontiguousarray(arr).tobytes()
+
+
+def test_a_small_array_stays_one_stream() -> None:
+    blob = array_codec.encode(RNG.random((10, 6)))  # 480 bytes
+    assert blob[len(array_codec.MAGIC)] == array_codec.SHUFFLE_ZLIB
+
+
+def test_a_float32_rounded_time_series_in_planes_reads_back_as_its_rounding() -> None:
+    blob = array_codec.encode(SMOOTH, float32=True)
+    assert blob[len(array_codec.MAGIC)] == array_codec.PLANES
+    out = array_codec.decode(blob)
+    assert out.dtype == np.float64
+    assert np.array_equal(out, SMOOTH.astype(np.float32).astype(np.float64))
+
+
+def test_second_differences_shrink_a_smooth_trajectory() -> None:
+    with_differences = len(array_codec._planes(SMOOTH, 2)[1])
+    assert with_differences < 0.9 * len(array_codec._planes(SMOOTH, 0)[1])
+
+
+def _old_blob(codec: int, arr: np.ndarray, itemsize: int, payload_of: np.ndarray) -> bytes:
+    import json
+    import struct
+
+    header = json.dumps({"dtype": arr.dtype.str, "shape": list(arr.shape)}).encode()
+    payload = array_codec._shuffled(payload_of.tobytes(), itemsize)
+    return array_codec.MAGIC + bytes([codec]) + struct.pack("<I", len(header)) + header + payload
+
+
+def test_large_arrays_the_store_wrote_in_one_stream_stay_readable() -> None:
+    old = _old_blob(array_codec.SHUFFLE_ZLIB, SMOOTH, 8, SMOOTH)
+    assert array_codec.decode(old).tobytes() == SMOOTH.tobytes()
+    old32 = _old_blob(array_codec.FLOAT32, SMOOTH, 4, SMOOTH.astype(np.float32))
+    assert np.array_equal(array_codec.decode(old32), SMOOTH.astype(np.float32).astype(float))
+
+
+def test_a_damaged_planes_blob_is_named() -> None:
+    blob = bytearray(array_codec.encode(SMOOTH))
+    blob[-5] ^= 0xFF  # inside the last plane's zlib stream
+    with pytest.raises(array_codec.ArrayCodecError, match="damaged zlib plane"):
+        array_codec.decode(bytes(blob))
+    with pytest.raises(array_codec.ArrayCodecError, match="does not fit"):
+        array_codec.decode(array_codec.encode(SMOOTH)[:-3])
+
+
 def test_a_store_of_npy_blobs_stays_readable_and_a_damaged_blob_is_named(tmp_path) -> None:
     path = tmp_path / "s.sqlite"
     with SensorStore(path) as store:

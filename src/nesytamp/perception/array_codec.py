@@ -4,16 +4,24 @@ caller asks for one of the two bounded encodings (float32, a depth quantum).
 - ``uint8`` images of shape (H, W, 3) (the wrist camera's RGB): WebP lossless (Pillow, method
   2: smaller than its fastest method 0 and no slower on the wrist frames, 20.3 against 23.1 kB
   for a 128 x 128 frame, 6.2 against 7.8 ms);
-- every other numeric array (depth in metres, F/T and TCP logs, flags): its bytes shuffled by
-  significance (all first bytes of the elements, then all second bytes, ...), then zlib at its
-  fastest level. Shuffling puts the slowly varying high bytes of floats side by side, which
-  zlib then finds; depth keeps about 0.58 of its bytes, noisy F/T logs about 0.9.
+- every other numeric array (depth in metres, F/T and TCP logs, flags) of 1 kB or more
+  (``PLANES``): its bytes split into planes by significance (all first bytes of the elements,
+  then all second bytes, ...), each plane compressed on its own by zlib (level 6). The high
+  bytes of floats vary slowly and compress well; the low bytes of a noisy signal are noise
+  that nothing removes, and in a plane of their own they do not spoil the others' codes (a
+  wrist depth window takes 5 % less than all planes in one zlib stream at its fastest level).
+  A float64 time series (rows = samples, more rows than columns: the TCP logs) is first
+  replaced by the second differences of its bit patterns down the rows (wrapping integer
+  arithmetic, zigzagged so that small steps of either sign have zero high bytes): a smooth
+  trajectory's second differences are small (the TCP logs take 8-11 % less). Arrays under
+  1 kB, where each plane's own zlib header would cost more than it saves, are shuffled the
+  same way into one zlib stream at its fastest level (``SHUFFLE_ZLIB``).
 - a float64 array when the caller asks for ``float32``: its values rounded to float32 (relative
-  error at most 2^-24, 6e-8: 3 µN at 50 N, 0.03 µm at 0.5 m), byte-shuffled, zlib; it reads
-  back as float64. An array that float32 cannot hold (beyond its range) is kept lossless. The
-  F/T traces of Insert, Unscrew and the probe are noise-filled float64 that shuffling barely
-  shrinks (0.9 of their bytes); as float32 they take half (``perception.store`` asks for it
-  for those traces only).
+  error at most 2^-24, 6e-8: 3 µN at 50 N, 0.03 µm at 0.5 m), then kept as above (in planes;
+  under 1 kB ``FLOAT32``: shuffled, one zlib stream); it reads back as float64. An array that
+  float32 cannot hold (beyond its range) is kept lossless. The F/T traces of Insert, Unscrew
+  and the probe are noise-filled float64 that shuffling barely shrinks (0.9 of their bytes);
+  as float32 they take half (``perception.store`` asks for it for those traces only).
 - a depth image (2-D float, metres, 0 = no return) when the caller gives a ``quantum_m``: as
   uint16 multiples of the quantum (``DEPTH_QUANTUM``), each the difference to its left
   neighbour, zigzagged, byte-shuffled, zlib. Every value comes back within half a
@@ -24,8 +32,11 @@ caller asks for one of the two bounded encodings (float32, a depth quantum).
   removes.
 
 A blob is ``MAGIC`` + one codec byte + a 4-byte little-endian header length + a JSON header
-(``dtype``, ``shape``) + the payload. A blob that starts with NumPy's ``.npy`` magic instead is
-a store written before this encoding (every array as ``np.save`` bytes) and is read as such:
+(``dtype``, ``shape``; for ``PLANES`` also ``stored``, the dtype of the bytes kept,
+``order``, the differences taken, and ``planes``, each plane's compressed length) + the
+payload. Blobs of the codecs that the store wrote before (``SHUFFLE_ZLIB`` and ``FLOAT32`` of
+any size) read as they always did. A blob that starts with NumPy's ``.npy`` magic instead is a
+store written before this encoding (every array as ``np.save`` bytes) and is read as such:
 old stores stay readable. Nothing is ever unpickled.
 """
 
@@ -42,8 +53,12 @@ from nesytamp.errors import NesytampError
 
 MAGIC = b"NZA1"
 NPY_MAGIC = b"\x93NUMPY"
-WEBP, SHUFFLE_ZLIB, DEPTH_QUANTUM, FLOAT32 = 1, 2, 3, 4
+WEBP, SHUFFLE_ZLIB, DEPTH_QUANTUM, FLOAT32, PLANES = 1, 2, 3, 4, 5
 _U16_MAX = 65535
+PLANES_MIN_BYTES = 1024  # below it, one zlib stream (module docstring)
+_PLANE_LEVEL = 6
+_UINT = {1: np.uint8, 2: np.uint16, 4: np.uint32, 8: np.uint64}
+_INT = {1: np.int8, 2: np.int16, 4: np.int32, 8: np.int64}
 
 
 class ArrayCodecError(NesytampError, ValueError):
@@ -98,6 +113,73 @@ def _unshuffled(payload: bytes, count: int, itemsize: int) -> np.ndarray:
     return np.ascontiguousarray(np.frombuffer(raw, np.uint8).reshape(itemsize, count).T)
 
 
+def _order(arr: np.ndarray) -> int:
+    """The differences ``PLANES`` takes down the rows of ``arr``: 2 for a float64 time series
+    (module docstring), else 0."""
+    return 2 if arr.dtype == np.float64 and arr.ndim == 2 and arr.shape[0] > arr.shape[1] else 0
+
+
+def _differenced(arr: np.ndarray, order: int) -> np.ndarray:
+    """The bit patterns of ``arr`` (as unsigned ints) differenced ``order`` times down axis 0,
+    modulo 2^bits, zigzagged; ``arr`` itself when ``order`` is 0."""
+    if order == 0:
+        return arr
+    u = arr.view(_UINT[arr.itemsize])
+    for _ in range(order):
+        d = u.copy()
+        d[1:] -= u[:-1]  # unsigned arithmetic wraps
+        u = d
+    s = u.view(_INT[u.itemsize])
+    return ((s << 1) ^ (s >> (8 * u.itemsize - 1))).view(u.dtype)
+
+
+def _undifferenced(z: np.ndarray, order: int, dtype: np.dtype) -> np.ndarray:
+    """``_differenced`` undone: the array of ``dtype`` whose differences ``z`` holds."""
+    if order == 0:
+        return z.view(dtype)
+    u = z.view(_UINT[z.itemsize])
+    signed = (u >> 1).view(_INT[u.itemsize]) ^ -(u & 1).view(_INT[u.itemsize])
+    u = signed.view(u.dtype)
+    for _ in range(order):
+        u = np.cumsum(u, axis=0, dtype=u.dtype)  # wraps back modulo 2^bits
+    return u.view(dtype)
+
+
+def _planes(arr: np.ndarray, order: int) -> tuple[list[int], bytes]:
+    """``arr`` (C-contiguous) as ``PLANES`` keeps it: the compressed length of each byte plane
+    and the planes one after the other."""
+    z = np.ascontiguousarray(_differenced(arr, order))
+    planes = np.frombuffer(z.tobytes(), np.uint8).reshape(-1, z.itemsize).T
+    parts = [zlib.compress(planes[i].tobytes(), _PLANE_LEVEL) for i in range(z.itemsize)]
+    return [len(p) for p in parts], b"".join(parts)
+
+
+def _from_planes(payload: bytes, header: dict, dtype: np.dtype, shape: tuple) -> np.ndarray:
+    try:
+        stored = np.dtype(header["stored"])
+        order, lengths = int(header["order"]), [int(n) for n in header["planes"]]
+    except (KeyError, TypeError, ValueError) as exc:
+        raise ArrayCodecError(f"bad planes header {header}: {exc}") from None
+    count = int(np.prod(shape))
+    if len(lengths) != stored.itemsize or sum(lengths) != len(payload) or order not in (0, 2):
+        raise ArrayCodecError(f"planes header {header} does not fit a {len(payload)}-byte payload")
+    if order and stored.itemsize not in _UINT:
+        raise ArrayCodecError(f"differences of a {stored} array")
+    planes, at = [], 0
+    for n in lengths:
+        try:
+            plane = zlib.decompress(payload[at : at + n])
+        except zlib.error as exc:
+            raise ArrayCodecError(f"damaged zlib plane: {exc}") from None
+        if len(plane) != count:
+            raise ArrayCodecError(f"a plane of {len(plane)} bytes for {count} elements")
+        planes.append(np.frombuffer(plane, np.uint8))
+        at += n
+    raw = np.ascontiguousarray(np.stack(planes, axis=1)) if planes else np.zeros((0,), np.uint8)
+    z = raw.view(stored).reshape(shape) if count else np.zeros(shape, stored)
+    return _undifferenced(z, order, stored).astype(dtype)
+
+
 def _as_float32(arr: np.ndarray) -> np.ndarray | None:
     """``arr`` rounded to float32, or None when it is not float64 or float32 cannot hold it."""
     if arr.dtype != np.float64 or arr.size == 0:
@@ -118,26 +200,28 @@ def encode(arr: np.ndarray, quantum_m: float | None = None, float32: bool = Fals
         arr = arr.copy(order="C")
     meta: dict = {"dtype": arr.dtype.str, "shape": list(arr.shape)}
     a32 = _as_float32(arr) if float32 else None
-    if a32 is not None:
-        header = json.dumps(meta).encode()
-        payload = _shuffled(a32.tobytes(), 4)
-        return MAGIC + bytes([FLOAT32]) + struct.pack("<I", len(header)) + header + payload
-    q = _quantized(arr, quantum_m)
+    q = _quantized(arr, quantum_m) if a32 is None else None
     if q is not None:
         meta["quantum_m"] = float(quantum_m)  # type: ignore[arg-type]
         payload = _shuffled(_zigzag_rows(q).tobytes(), 2)
         header = json.dumps(meta).encode()
         return MAGIC + bytes([DEPTH_QUANTUM]) + struct.pack("<I", len(header)) + header + payload
-    header = json.dumps(meta).encode()
+    kept = a32 if a32 is not None else arr
     if _is_rgb(arr):
         from PIL import Image
 
         out = io.BytesIO()
         Image.fromarray(arr, "RGB").save(out, format="WEBP", lossless=True, method=2, quality=100)
         codec, payload = WEBP, out.getvalue()
+    elif kept.nbytes >= PLANES_MIN_BYTES:
+        order = _order(kept)
+        lengths, payload = _planes(kept, order)
+        meta.update(stored=kept.dtype.str, order=order, planes=lengths)
+        codec = PLANES
     else:
-        raw = np.frombuffer(arr.tobytes(), np.uint8).reshape(-1, arr.itemsize)
-        codec, payload = SHUFFLE_ZLIB, zlib.compress(np.ascontiguousarray(raw.T).tobytes(), 1)
+        codec = FLOAT32 if a32 is not None else SHUFFLE_ZLIB
+        payload = _shuffled(kept.tobytes(), kept.itemsize)
+    header = json.dumps(meta).encode()
     return MAGIC + bytes([codec]) + struct.pack("<I", len(header)) + header + payload
 
 
@@ -173,6 +257,8 @@ def decode(blob: bytes) -> np.ndarray:
             raise ArrayCodecError(f"float32-rounded payload for dtype {dtype}")
         count = int(np.prod(shape))
         arr = _unshuffled(payload, count, 4).view(np.float32).reshape(shape).astype(dtype)
+    elif codec == PLANES:
+        arr = _from_planes(payload, header, dtype, shape)
     elif codec == DEPTH_QUANTUM:
         quantum = header.get("quantum_m")
         if len(shape) != 2 or dtype.kind != "f" or not isinstance(quantum, float) or quantum <= 0:
