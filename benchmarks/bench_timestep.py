@@ -15,6 +15,9 @@ the default pack, ``ROUNDS`` times, at both steps, in one process, and compares:
 - *why*: MuJoCo clamps every constraint's time constant to at least two steps (its
   ``refsafe``), and the pack's steel contacts, thread, limits and friction are tuned at 2 ms
   (``sim.geometry.STEEL_SOLREF``, ``sim.pack``): at a 2 ms step each is softened to 4 ms.
+  Turning that clamp off (``mjDSBL_REFSAFE``) keeps the 2 ms constants at a 2 ms step, but the
+  simulation then diverges (MuJoCo reports NaN accelerations 0.13 s into the first removal):
+  a 2 ms time constant needs a step well below it.
 
 It decides nothing at run time: the twin stays at 1 ms (``sim.scene``), and the section says
 whether a 2 ms step keeps the physics that matters.
