@@ -145,7 +145,8 @@ def format_section(
         "Encoded bytes each task stored (its own records, weighed as it ended), mean over the "
         f"{tasks} tasks, in three runs of the same workload: the default store "
         "(`RunConfig.compact_store`: of each wrist frame the 64 x 64 square the vision models "
-        "read, lossless; the F/T traces as float32), every record as sensed "
+        "read, lossless; the F/T traces as float32; every array of 1 kB or more in byte planes, "
+        "`perception.array_codec`), every record as sensed "
         "(`compact_store=False`: whole 128 x 128 frames, float64 traces), and the default "
         "with depth in 0.01 mm steps (`RunConfig.depth_quantum_m`; see `perception.store`):",
         "",
