@@ -120,6 +120,61 @@ def _physics(twin: Twin, n: int = 3000) -> tuple[float, float, int]:
     return raw * 1e6, full * 1e6, awake
 
 
+# MuJoCo's stage timers, as shares of mjTIMER_STEP: (label, timers added, timers taken away).
+# A timer covers the stages nested in it, so the rest of a stage is the stage less its parts.
+_P = "mjTIMER_POS_"
+_STAGES = (
+    ("kinematics, inertia (CRB, factorisation)", (_P + "KINEMATICS", _P + "INERTIA"), ()),
+    ("collision: broad phase", ("mjTIMER_COL_BROAD",), ()),
+    ("collision: narrow phase", ("mjTIMER_COL_NARROW",), ()),
+    ("constraints: making them", (_P + "MAKE", _P + "PROJECT"), ()),
+    ("constraints: solver", ("mjTIMER_CONSTRAINT",), ()),
+    ("velocity, actuation", ("mjTIMER_VELOCITY", "mjTIMER_ACTUATION"), ()),
+    (
+        "rest of forward (position sensors, acceleration, sleeping)",
+        ("mjTIMER_FORWARD",),
+        (_P + "KINEMATICS", _P + "INERTIA", "mjTIMER_COL_BROAD", "mjTIMER_COL_NARROW",
+         _P + "MAKE", _P + "PROJECT", "mjTIMER_CONSTRAINT", "mjTIMER_VELOCITY",
+         "mjTIMER_ACTUATION"),
+    ),
+    ("integration", ("mjTIMER_ADVANCE",), ()),
+    ("rest of the step (checks)", ("mjTIMER_STEP",), ("mjTIMER_FORWARD", "mjTIMER_ADVANCE")),
+)  # fmt: skip
+
+
+def _stages(twin: Twin, n: int = 2000) -> dict[str, float]:
+    """Share of ``mj_step``'s time in each of ``_STAGES`` over ``n`` steps from
+    the current state (restored afterwards), by MuJoCo's own stage timers (read through a
+    timer callback, whose calls add to every stage: shares, not absolute times)."""
+    m, d = twin.scene.model, twin.scene.data
+    saved = mujoco.MjData(m)
+    mujoco.mj_copyData(saved, m, d)
+    flags = m.opt.enableflags
+    m.opt.enableflags = flags | _SLEEP
+
+    names = {t for _, plus, minus in _STAGES for t in plus + minus}
+
+    def reading() -> dict[str, float]:
+        return {t: float(d.timer[int(getattr(mujoco.mjtTimer, t))].duration) for t in names}
+
+    mujoco.set_mjcb_time(time.perf_counter)
+    try:
+        before = reading()
+        for _ in range(n):
+            mujoco.mj_step(m, d)
+        after = reading()
+    finally:
+        mujoco.set_mjcb_time(None)
+        m.opt.enableflags = flags
+    mujoco.mj_copyData(d, m, saved)
+    spent = {k: after[k] - before[k] for k in after}
+    total = spent["mjTIMER_STEP"]
+    return {
+        label: (sum(spent[t] for t in plus) - sum(spent[t] for t in minus)) / total
+        for label, plus, minus in _STAGES
+    }
+
+
 def run() -> str:
     torch.set_num_threads(1)
     load = os.getloadavg()[0]
@@ -143,6 +198,7 @@ def run() -> str:
     b.rotate_spindle(2 * math.pi * 2, 4 * math.pi, 10.0)
     ncon = int(twin.scene.data.ncon)
     turn_raw, turn_full, turn_awake = _physics(twin, 2000)
+    turn_stages = _stages(twin)
 
     # --- RGB-D frames --------------------------------------------------------------------------
     twin.new_task(1, "s1")
@@ -239,6 +295,13 @@ def run() -> str:
         f"{rest_full:.1f} | {1e6 / rest_full:,.0f} |",
         f"| socket engaged, screw turning ({ncon} contacts, {turn_awake} of {model.ntree} trees "
         f"awake) | {turn_raw:.1f} | {turn_full:.1f} | {1e6 / turn_full:,.0f} |",
+        "",
+        "Where `mj_step`'s time goes with the socket engaged (MuJoCo's own stage timers over "
+        "2,000 steps; the timer callback adds to every stage, so shares only):",
+        "",
+        "| stage | share of mj_step |",
+        "|---|---:|",
+        *(f"| {k} | {100 * v:.0f} % |" for k, v in turn_stages.items()),
         "",
         f"Wrist RGB-D frame ({cam.width}x{cam.height}, RGB + metric depth + noise, EGL/Mesa "
         f"software, no shadows): median {statistics.median(frame_ms):.2f} ms, "
