@@ -146,7 +146,8 @@ def format_section(result: dict, baseline: str = BASELINE) -> str:
         f"shipped models, in its own process, in the order baseline, current, repeated "
         f"{len(result['baseline'])} times; wall time of the loop (mean over the repeats). "
         f"1-min load average {result['load'][0]:.2f} before, {result['load'][1]:.2f} after "
-        "(above 1 on two cores: something else ran beside, and both versions shared it).",
+        "(the benchmark keeps one core busy; above 1, something else ran beside, and both "
+        "versions shared it).",
         "",
         "| code | tasks | wall s (each repeat) | robot s per task | tasks per wall-minute "
         "| real-time factor | SUS | n̄ (replans per task) |",
