@@ -159,5 +159,23 @@ def test_the_command_writes_the_table_and_its_figures(tmp_path: Path) -> None:
     assert second.exit_code == 0, second.output
     assert "seeds 1, 2 (every configuration finished" in (out / "decomposition.md").read_text()
     assert {s for _, s in load_figures(out / "figures.json", "all")} == {1, 2}
+    # another scenario's entries survive a rewrite of the file
+    kept = json.loads((out / "figures.json").read_text())
+    kept["runs"].append(
+        {
+            "scenario": "coarse",
+            "configuration": "paper",
+            "seed": 9,
+            "figures": {"nbar": 1.0},
+            "veto": None,
+            "code_version": None,
+        }
+    )
+    (out / "figures.json").write_text(json.dumps(kept))
+    third = runner.invoke(
+        app, ["decompose", "--previous", str(out / "figures.json"), "--out", str(out)]
+    )
+    assert third.exit_code == 0, third.output
+    assert set(load_figures(out / "figures.json", "coarse")) == {("paper", 9)}
     neither = runner.invoke(app, ["decompose"])
     assert neither.exit_code == 2 and "give a batch directory" in neither.output

@@ -344,6 +344,7 @@ def decompose_command(
         decompose,
         figures_json,
         load_figures,
+        other_scenarios,
     )
 
     target = out if out is not None else runs
@@ -351,8 +352,9 @@ def decompose_command(
         raise fail("cannot decompose: give a batch directory, or --previous and --out")
     try:
         earlier = load_figures(previous, scenario) if previous is not None else None
+        others = other_scenarios(previous, scenario) if previous is not None else []
         text, used = decompose(runs, scenario, earlier)
-        write_text_atomic(target / "figures.json", figures_json(used, scenario))
+        write_text_atomic(target / "figures.json", figures_json(used, scenario, others))
         write_text_atomic(target / "decomposition.md", text)
     except (DecompositionError, OSError, KeyError, ValueError) as exc:
         raise fail(f"cannot decompose: {exc}") from exc

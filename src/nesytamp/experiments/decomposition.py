@@ -207,15 +207,25 @@ def load_figures(path: Path, scenario: str) -> dict[tuple[str, int], RunFigures]
     return runs
 
 
-def figures_json(runs: dict[tuple[str, int], RunFigures], scenario: str) -> str:
+def figures_json(
+    runs: dict[tuple[str, int], RunFigures], scenario: str, others: list[dict] | None = None
+) -> str:
     """``runs`` as the ``figures.json`` that ``load_figures`` reads back: the decomposition's
     inputs kept beside its table, so that later seeds can be added without the run
-    directories."""
+    directories. ``others``: entries of other scenarios (``other_scenarios``), kept as they
+    are."""
     entries = [
         {"scenario": scenario, "configuration": name, "seed": seed, **asdict(r)}
         for (name, seed), r in sorted(runs.items(), key=lambda kv: (kv[0][1], kv[0][0]))
     ]
-    return json.dumps({"runs": entries}, indent=1) + "\n"
+    return json.dumps({"runs": [*(others or []), *entries]}, indent=1) + "\n"
+
+
+def other_scenarios(path: Path, scenario: str) -> list[dict]:
+    """The entries of a ``figures.json`` (``load_figures`` has checked it) that belong to
+    another scenario than ``scenario``: rewriting the file keeps them."""
+    doc = json.loads(path.read_text())
+    return [e for e in doc["runs"] if e.get("scenario", scenario) != scenario]
 
 
 def _common_seeds(
@@ -362,6 +372,7 @@ __all__ = [
     "decompose",
     "figures_json",
     "load_figures",
+    "other_scenarios",
     "seed_figures",
     "veto_figures",
 ]
