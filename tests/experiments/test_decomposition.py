@@ -133,6 +133,10 @@ def test_a_malformed_figures_file_is_named(tmp_path: Path) -> None:
     bad.write_text(json.dumps({"runs": [entry]}))
     with pytest.raises(DecompositionError, match="speed"):
         load_figures(bad, "all")
+    entry = {"configuration": "paper", "seed": 1, "figures": {"nbar": "1.0"}}
+    bad.write_text(json.dumps({"runs": [entry]}))
+    with pytest.raises(DecompositionError, match="not a number"):
+        load_figures(bad, "all")
     bad.write_text("{")
     with pytest.raises(DecompositionError, match="not JSON"):
         load_figures(bad, "all")

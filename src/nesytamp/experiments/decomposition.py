@@ -200,8 +200,11 @@ def load_figures(path: Path, scenario: str) -> dict[tuple[str, int], RunFigures]
         if unknown:
             raise DecompositionError(f"{where}: unknown figures {sorted(unknown)}")
         veto = e.get("veto")
-        if veto is not None and set(veto) != set(_VETO):
+        if veto is not None and (not isinstance(veto, dict) or set(veto) != set(_VETO)):
             raise DecompositionError(f"{where}: veto needs exactly {list(_VETO)}")
+        values = [*figures.values(), *(veto or {}).values()]
+        if not all(isinstance(v, int | float) and not isinstance(v, bool) for v in values):
+            raise DecompositionError(f"{where}: a figure that is not a number")
         if e.get("scenario", scenario) == scenario:
             runs[(name, seed)] = RunFigures(figures, veto, e.get("code_version"))
     return runs
