@@ -153,11 +153,9 @@ def format_section(result: dict, baseline: str = BASELINE) -> str:
         "| real-time factor | SUS | n̄ (replans per task) |",
         "|---|---:|---:|---:|---:|---:|---:|---:|",
     ]
-    import nesytamp
-    from nesytamp.perception.checkpoint import git_commit
+    from nesytamp.perception.checkpoint import code_version
 
-    commit = git_commit(ROOT)
-    current = f"nesytamp {nesytamp.__version__}" + (f"+git.{commit[:12]}" if commit else "")
+    current = code_version()  # this process runs the current checkout's package
     rows = ((f"baseline `{_code_name(baseline)}`", b), (f"current `{current}`", c))
     for label, f in rows:
         walls = ", ".join(f"{w:.1f}" for w in f["walls"])
