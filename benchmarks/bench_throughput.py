@@ -1,35 +1,49 @@
 """Tasks per wall-minute on one fixed workload, this code against a baseline commit, in one run
-on one machine (machines differ in speed from day to day, so only a ratio measured side by side
-means anything).
+on one machine, and where each version's time goes.
 
 The workload: a ``ClosedLoopRun`` of seed 0, scenario ``all``, paper mode, threshold 75, updates
 waited for (``sync_updates``), its first ``TASKS`` tasks (past the camera knock at task 50),
 each version with its own shipped pretrained models. Each version runs in a process of its own
 whose import path is that version's ``src`` (the baseline is checked out with ``git worktree
-add --detach`` into a temporary directory and removed after), in the order A B A B, so that a
-drift of the machine's speed falls on both. Per version: the tasks, the wall time of
-``ClosedLoopRun.run`` (the loop, updates included; not the process start or the model
-install), the robot time (``sim_s``, the twin's clock) per task, tasks per wall-minute and the
-real-time factor (robot seconds per wall second). The ratio of tasks per wall-minute is the
-throughput figure; robot time per task says whether the two did the same work (a version whose
-tasks are shorter in robot time is not faster for it).
+add --detach`` into a temporary directory and removed after).
+
+The two versions run **side by side**: each round starts both processes at once, one per core
+of the 2-core machine, so both see the same machine at the same time. Runs one after the other
+do not: on a shared virtual machine the speed of a core drifts by 10-20 % over minutes, more
+than the difference to be measured. ``ROUNDS`` rounds; per version the wall time of
+``ClosedLoopRun.run`` (the loop, updates included; not the process start or the model install),
+its process CPU time, the robot time (``sim_s``, the twin's clock) per task, tasks per
+wall-minute and the real-time factor (robot seconds per wall second). The ratio of tasks per
+wall-minute is the throughput figure; robot time per task says whether the two did the same
+work (a version whose tasks are shorter in robot time is not faster for it).
+
+Where the time goes: one more round, each process under ``py-spy record`` (a sampling profiler
+in its own process: it reads the stacks from outside at ``PROFILE_HZ`` and adds no code to the
+loop). Each sample of the loop (under ``ClosedLoopRun.run``) is filed under the innermost frame
+of the package and that frame's file under an area (``AREAS``); an area's time is its samples
+over the rate, per robot second, so that two versions whose tasks differ in robot time compare
+like with like. The profiled round is not timed.
 """
 
 from __future__ import annotations
 
 import json
 import os
+import re
 import shutil
 import statistics
 import subprocess
 import sys
 import tempfile
+from collections import Counter
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
 BASELINE = "b559ae0"  # the commit the throughput goal is measured against
 TASKS = 80
 ROUNDS = 2
+PROFILE_HZ = 100
+VERSIONS = ("baseline", "current")
 
 _CHILD = r"""
 import json, sys, time
@@ -41,38 +55,132 @@ install_shipped(root / "pretrain")
 config = RunConfig(seed=0, scenario="all", max_tasks=n, threshold=75,
                    pretrained=str(root / "pretrain"), sync_updates=True)
 run = ClosedLoopRun(config, root / "run")
-t0 = time.perf_counter()
+t0, c0 = time.perf_counter(), time.process_time()
 run.run()
-wall = time.perf_counter() - t0
+wall, cpu = time.perf_counter() - t0, time.process_time() - c0
 rows = [json.loads(x) for x in (root / "run" / "tasks.jsonl").read_text().splitlines() if x]
-print(json.dumps({"tasks": len(rows), "wall_s": wall, "sim_s": sum(r["sim_s"] for r in rows),
+print(json.dumps({"tasks": len(rows), "wall_s": wall, "cpu_s": cpu,
+                  "sim_s": sum(r["sim_s"] for r in rows),
                   "replans": sum(r["replans"] for r in rows),
                   "success": sum(r["status"] == "success" for r in rows)}))
 """
 
+# Areas of the package, by the file of a sample's innermost package frame (path under
+# ``nesytamp/``); the first prefix that matches decides, so the narrower come first.
+AREAS: tuple[tuple[str, tuple[str, ...]], ...] = (
+    ("physics (Scene.step, pack mechanics)", ("sim/scene.py", "sim/mechanics.py")),
+    (
+        "controller, IK, F/T model",
+        (
+            "sim/controller.py",
+            "sim/kinematics.py",
+            "sim/sensors.py",
+            "sim/joint_checks.py",
+            "sim/motion_path.py",
+        ),
+    ),
+    ("wrist rendering", ("sim/rendering.py",)),
+    ("rest of the twin (backend, disturbances, oracles)", ("sim/",)),
+    (
+        "perception: features, inference",
+        ("perception/models.py", "perception/features.py", "perception/neural.py"),
+    ),
+    ("sensor store, encoding", ("perception/store.py", "perception/array_codec.py")),
+    ("learning, updates", ("learning/", "perception/")),
+    ("planning", ("planning/",)),
+    ("task telemetry", ("execution/telemetry.py",)),
+    ("flow, primitives, checks", ("execution/", "forward_flow.py", "verification/", "domain/")),
+    ("harness, grading", ("experiments/",)),
+)
+OTHER = "elsewhere in the package"
+_LOOP_FRAME = "ClosedLoopRun.run ("  # py-spy names a method's frame "Class.method (file:line)"
+_FRAME = re.compile(r"^(?P<fn>.*) \((?P<file>.*):\d+\)$")
+
 
 class ThroughputError(RuntimeError):
-    """The baseline cannot be checked out, or a version's run failed (the message says why)."""
+    """The baseline cannot be checked out, the profiler is missing, or a version's run failed
+    (the message says why)."""
 
 
-def measure_version(src: Path, tasks: int = TASKS) -> dict[str, float]:
-    """One run of the workload with the package under ``src`` (a checkout's ``src``)."""
-    with tempfile.TemporaryDirectory(prefix="nesytamp-throughput-") as tmp:
-        env = {
-            **os.environ,
-            "PYTHONPATH": str(src),
-            "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl"),
-        }
-        proc = subprocess.run(
-            [sys.executable, "-c", _CHILD, tmp, str(tasks)],
-            env=env,
-            capture_output=True,
-            text=True,
-            check=False,
+def _env(src: Path) -> dict[str, str]:
+    return {**os.environ, "PYTHONPATH": str(src), "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl")}
+
+
+def _py_spy() -> str:
+    exe = shutil.which("py-spy") or str(Path(sys.executable).with_name("py-spy"))
+    if not Path(exe).exists():
+        raise ThroughputError(
+            "py-spy (the sampling profiler of the dev extra) is not installed: make venv"
         )
-        if proc.returncode != 0:
-            raise ThroughputError(f"the run of {src} failed:\n{proc.stderr[-2000:]}")
-        return json.loads(proc.stdout.strip().splitlines()[-1])
+    return exe
+
+
+def run_side_by_side(
+    srcs: dict[str, Path], tasks: int, profiles: dict[str, Path] | None = None
+) -> dict[str, dict[str, float]]:
+    """Run the workload once per version, all versions at the same time, each in its own
+    process with the package under ``srcs[name]``; with ``profiles``, each under py-spy writing
+    its raw stacks to ``profiles[name]``. Per version the child's figures."""
+    with tempfile.TemporaryDirectory(prefix="nesytamp-throughput-") as tmp:
+        procs = {}
+        for name, src in srcs.items():
+            cmd = [sys.executable, "-c", _CHILD, str(Path(tmp) / name), str(tasks)]
+            if profiles is not None:
+                cmd = [
+                    _py_spy(),
+                    "record",
+                    "--rate",
+                    str(PROFILE_HZ),
+                    "--format",
+                    "raw",
+                    "--output",
+                    str(profiles[name]),
+                    "--",
+                    *cmd,
+                ]
+            procs[name] = subprocess.Popen(
+                cmd, env=_env(src), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True
+            )
+        out = {}
+        for name, proc in procs.items():
+            stdout, stderr = proc.communicate()
+            if proc.returncode != 0:
+                raise ThroughputError(f"the run of {srcs[name]} failed:\n{stderr[-2000:]}")
+            lines = [x for x in stdout.splitlines() if x.startswith("{")]
+            if not lines:
+                raise ThroughputError(f"the run of {srcs[name]} printed no figures:\n{stdout}")
+            out[name] = json.loads(lines[-1])
+        return out
+
+
+def area_of(path: str) -> str:
+    """The area (``AREAS``) of a file given by its path under ``nesytamp/``."""
+    for area, prefixes in AREAS:
+        if path.startswith(prefixes):
+            return area
+    return OTHER
+
+
+def profile_areas(raw: str) -> tuple[Counter, int]:
+    """Samples per area of py-spy's raw output (one line per distinct stack, root first,
+    frames joined by ``;``, then the count), counting only stacks under the loop; and the
+    samples of the loop in all."""
+    areas: Counter = Counter()
+    total = 0
+    for line in raw.splitlines():
+        stack, _, count = line.rpartition(" ")
+        if not stack or _LOOP_FRAME not in stack:
+            continue
+        n = int(count)
+        total += n
+        area = OTHER
+        for frame in reversed(stack.split(";")):
+            m = _FRAME.match(frame)
+            if m and "nesytamp/" in m["file"]:
+                area = area_of(m["file"].rsplit("nesytamp/", 1)[1])
+                break
+        areas[area] += n
+    return areas, total
 
 
 def _checkout(rev: str, where: Path) -> Path:
@@ -96,16 +204,25 @@ def _code_name(rev: str) -> str:
 
 
 def compare(baseline: str = BASELINE, tasks: int = TASKS, rounds: int = ROUNDS) -> dict:
-    """Per version (``baseline``, ``current``), the list of its rounds' figures; ``load``, the
-    1-min load average before and after."""
-    out: dict = {"baseline": [], "current": [], "load": [os.getloadavg()[0]]}
+    """Per version, the list of its timed rounds' figures and (``profile``) its samples per
+    area with the profiled round's figures; ``load``, the 1-min load average before and
+    after."""
+    out: dict = {name: [] for name in VERSIONS}
+    out["load"] = [os.getloadavg()[0]]
+    _py_spy()  # fail before the long runs, not after
     tmp = Path(tempfile.mkdtemp(prefix="nesytamp-baseline-"))
     tree = tmp / "tree"
     try:
-        src = {"baseline": _checkout(baseline, tree), "current": ROOT / "src"}
+        srcs = {"baseline": _checkout(baseline, tree), "current": ROOT / "src"}
         for _ in range(rounds):
-            for name in ("baseline", "current"):
-                out[name].append(measure_version(src[name], tasks))
+            for name, figures in run_side_by_side(srcs, tasks).items():
+                out[name].append(figures)
+        files = {name: tmp / f"{name}.txt" for name in VERSIONS}
+        profiled = run_side_by_side(srcs, tasks, files)
+        out["profile"] = {}
+        for name in VERSIONS:
+            areas, total = profile_areas(files[name].read_text())
+            out["profile"][name] = {"areas": dict(areas), "samples": total, **profiled[name]}
     finally:
         subprocess.run(
             ["git", "-C", str(ROOT), "worktree", "remove", "--force", str(tree)],
@@ -119,12 +236,14 @@ def compare(baseline: str = BASELINE, tasks: int = TASKS, rounds: int = ROUNDS) 
 
 def _figures(runs: list[dict[str, float]]) -> dict[str, float]:
     wall = statistics.mean(r["wall_s"] for r in runs)
+    cpu = statistics.mean(r["cpu_s"] for r in runs)
     tasks = runs[0]["tasks"]
     sim = runs[0]["sim_s"]
     return {
         "tasks": tasks,
         "wall_s": wall,
         "walls": [r["wall_s"] for r in runs],
+        "cpu_per_task": cpu / tasks,
         "sim_per_task": sim / tasks,
         "per_min": 60 * tasks / wall,
         "rtf": sim / wall,
@@ -134,24 +253,48 @@ def _figures(runs: list[dict[str, float]]) -> dict[str, float]:
     }
 
 
+def _area_rows(profile: dict) -> list[str]:
+    """The table of where the time goes: per area, ms per robot second of each version."""
+    per_rs = {}
+    for name in VERSIONS:
+        p = profile[name]
+        per_rs[name] = {a: 1000 * n / PROFILE_HZ / p["sim_s"] for a, n in p["areas"].items()}
+    names = [a for a, _ in AREAS] + [OTHER]
+    lines = [
+        "| area | baseline, ms per robot s | current, ms per robot s | current − baseline |",
+        "|---|---:|---:|---:|",
+    ]
+    for area in names:
+        b, c = per_rs["baseline"].get(area, 0.0), per_rs["current"].get(area, 0.0)
+        if b or c:
+            lines.append(f"| {area} | {b:.2f} | {c:.2f} | {c - b:+.2f} |")
+    tb, tc = (sum(per_rs[n].values()) for n in VERSIONS)
+    lines.append(f"| **the loop** | **{tb:.2f}** | **{tc:.2f}** | **{tc - tb:+.2f}** |")
+    return lines
+
+
 def format_section(result: dict, baseline: str = BASELINE) -> str:
     b, c = _figures(result["baseline"]), _figures(result["current"])
     ratio = c["per_min"] / b["per_min"]
+    rounds = [
+        (60 * cr["tasks"] / cr["wall_s"]) / (60 * br["tasks"] / br["wall_s"])
+        for br, cr in zip(result["baseline"], result["current"], strict=True)
+    ]
     robot = c["sim_per_task"] / b["sim_per_task"] - 1
     lines = [
         "## Throughput against the baseline",
         "",
         f"`benchmarks/bench_throughput.py`: the first {int(b['tasks'])} tasks of seed 0, "
         "scenario `all`, paper mode, threshold 75, `sync_updates`, each version with its own "
-        f"shipped models, in its own process, in the order baseline, current, repeated "
-        f"{len(result['baseline'])} times; wall time of the loop (mean over the repeats). "
-        f"1-min load average {result['load'][0]:.2f} before, {result['load'][1]:.2f} after "
-        "(the benchmark keeps one core busy; above 1, something else ran beside, and both "
-        "versions shared it).",
+        "shipped models, in its own process; the two versions side by side (both processes "
+        f"started at once, one per core), {len(rounds)} round{'s' * (len(rounds) != 1)}; wall "
+        "time of the loop (mean over the rounds). 1-min load average "
+        f"{result['load'][0]:.2f} before, {result['load'][1]:.2f} after (the benchmark keeps "
+        "both cores busy; above 2, something else ran beside, and both versions shared it).",
         "",
-        "| code | tasks | wall s (each repeat) | robot s per task | tasks per wall-minute "
-        "| real-time factor | SUS | n̄ (replans per task) |",
-        "|---|---:|---:|---:|---:|---:|---:|---:|",
+        "| code | tasks | wall s (each round) | CPU s per task | robot s per task "
+        "| tasks per wall-minute | real-time factor | SUS | n̄ (replans per task) |",
+        "|---|---:|---:|---:|---:|---:|---:|---:|---:|",
     ]
     from nesytamp.perception.checkpoint import code_version
 
@@ -161,21 +304,36 @@ def format_section(result: dict, baseline: str = BASELINE) -> str:
         walls = ", ".join(f"{w:.1f}" for w in f["walls"])
         lines.append(
             f"| {label} | {int(f['tasks'])} | {f['wall_s']:.1f} ({walls}) | "
-            f"{f['sim_per_task']:.2f} | {f['per_min']:.1f} | {f['rtf']:.1f}x | "
-            f"{100 * f['sus']:.1f} % | {f['nbar']:.2f} |"
+            f"{f['cpu_per_task']:.2f} | {f['sim_per_task']:.2f} | {f['per_min']:.1f} | "
+            f"{f['rtf']:.1f}x | {100 * f['sus']:.1f} % | {f['nbar']:.2f} |"
         )
+    each = ", ".join(f"{r:.2f}x" for r in rounds)
     lines += [
         "",
-        f"Tasks per wall-minute, current / baseline: **{ratio:.2f}x** (goal 1.4x); robot time "
-        f"per task {100 * robot:+.1f} % (bound ±5 %); real-time factor "
-        f"{c['rtf'] / b['rtf']:.2f}x. "
+        f"Tasks per wall-minute, current / baseline: **{ratio:.2f}x** (rounds: {each}; goal "
+        f"1.4x); robot time per task {100 * robot:+.1f} % (bound ±5 %); real-time factor "
+        f"{c['rtf'] / b['rtf']:.2f}x; CPU per task {c['cpu_per_task'] / b['cpu_per_task']:.2f}x. "
         + (
-            "Every repeat of a version ran the same tasks to the same robot time."
+            "Every round of a version ran the same tasks to the same robot time."
             if b["same"] and c["same"]
-            else "The repeats of a version did not all reach the same robot time (not "
+            else "The rounds of a version did not all reach the same robot time (not "
             "deterministic?)."
         ),
     ]
+    profile = result.get("profile")
+    if profile:
+        pb, pc = profile["baseline"], profile["current"]
+        lines += [
+            "",
+            f"Where the time goes (one more round side by side, each process under `py-spy "
+            f"record --rate {PROFILE_HZ}`; a sample is filed under the area of its innermost "
+            "frame in the package, so a MuJoCo or torch call counts where the package called "
+            "it; loop samples only; milliseconds of the loop per second of robot time; "
+            f"profiled round: baseline {pb['wall_s']:.1f} s, current {pc['wall_s']:.1f} s of "
+            f"wall, {pb['samples']:,} and {pc['samples']:,} samples):",
+            "",
+            *_area_rows(profile),
+        ]
     return "\n".join(lines) + "\n"
 
 

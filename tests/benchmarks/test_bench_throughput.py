@@ -1,0 +1,69 @@
+"""bench_throughput's profile reading: samples filed under the area of their innermost package
+frame, loop samples only."""
+
+from benchmarks.bench_throughput import OTHER, area_of, format_section, profile_areas
+
+LOOP = "<module> (<string>:11);ClosedLoopRun.run (/x/src/nesytamp/experiments/closed_loop.py:400)"
+
+
+def test_area_of_takes_the_first_matching_prefix() -> None:
+    assert area_of("sim/scene.py") == "physics (Scene.step, pack mechanics)"
+    assert area_of("sim/twin.py") == "rest of the twin (backend, disturbances, oracles)"
+    assert area_of("perception/array_codec.py") == "sensor store, encoding"
+    assert area_of("perception/training.py") == "learning, updates"
+    assert area_of("console.py") == OTHER
+
+
+def test_profile_areas_files_a_sample_under_its_innermost_package_frame() -> None:
+    raw = "\n".join(
+        [
+            # mj_step is C: the innermost package frame is Scene.step's.
+            f"{LOOP};Scene.step (/x/src/nesytamp/sim/scene.py:300);mj_step (mujoco.py:1) 7",
+            # torch below the perception model: perception's.
+            f"{LOOP};RGBDNet.forward (/x/src/nesytamp/perception/models.py:50);"
+            "forward (torch/nn/modules/conv.py:2) 3",
+            f"{LOOP};CellController._tick (/x/src/nesytamp/sim/controller.py:240) 2",
+            # Outside the loop (imports, the model install): not counted.
+            "<module> (<string>:3);install_shipped (/x/src/nesytamp/perception/shipped.py:9) 50",
+            "",
+        ]
+    )
+    areas, total = profile_areas(raw)
+    assert total == 12
+    assert areas == {
+        "physics (Scene.step, pack mechanics)": 7,
+        "perception: features, inference": 3,
+        "controller, IK, F/T model": 2,
+    }
+
+
+def _run(wall: float, sim: float) -> dict:
+    return {
+        "tasks": 80,
+        "wall_s": wall,
+        "cpu_s": wall * 0.9,
+        "sim_s": sim,
+        "replans": 200,
+        "success": 64,
+    }
+
+
+def test_format_section_gives_the_ratio_per_round_and_the_areas() -> None:
+    result = {
+        "baseline": [_run(160.0, 4000.0), _run(170.0, 4000.0)],
+        "current": [_run(80.0, 4000.0), _run(85.0, 4000.0)],
+        "load": [2.0, 2.1],
+        "profile": {
+            "baseline": {
+                "areas": {"planning": 100},
+                "samples": 100,
+                "wall_s": 1.0,
+                "sim_s": 10.0,
+            },
+            "current": {"areas": {"planning": 50}, "samples": 50, "wall_s": 1.0, "sim_s": 10.0},
+        },
+    }
+    text = format_section(result, baseline="HEAD")
+    assert "**2.00x** (rounds: 2.00x, 2.00x" in text
+    assert "robot time per task +0.0 %" in text
+    assert "| planning | 100.00 | 50.00 | -50.00 |" in text
