@@ -289,8 +289,9 @@ def format_section(result: dict, baseline: str = BASELINE) -> str:
         "shipped models, in its own process; the two versions side by side (both processes "
         f"started at once, one per core), {len(rounds)} round{'s' * (len(rounds) != 1)}; wall "
         "time of the loop (mean over the rounds). 1-min load average "
-        f"{result['load'][0]:.2f} before, {result['load'][1]:.2f} after (the benchmark keeps "
-        "both cores busy; above 2, something else ran beside, and both versions shared it).",
+        f"{result['load'][0]:.2f} before, {result['load'][1]:.2f} after (the two runs keep both "
+        "cores busy, and their torch and render threads count too: the load says little here; "
+        "what ran beside, both versions shared).",
         "",
         "| code | tasks | wall s (each round) | CPU s per task | robot s per task "
         "| tasks per wall-minute | real-time factor | SUS | n̄ (replans per task) |",
