@@ -19,10 +19,12 @@ work (a version whose tasks are shorter in robot time is not faster for it).
 
 Where the time goes: one more round, each process under ``py-spy record`` (a sampling profiler
 in its own process: it reads the stacks from outside at ``PROFILE_HZ`` and adds no code to the
-loop). Each sample of the loop (under ``ClosedLoopRun.run``) is filed under the innermost frame
-of the package and that frame's file under an area (``AREAS``); an area's time is its samples
-over the rate, per robot second, so that two versions whose tasks differ in robot time compare
-like with like. The profiled round is not timed.
+loop; its raw stacks are kept in ``runs/bench_throughput/``). Each sample of the loop (under
+``ClosedLoopRun.run``) is filed under an area: the update's when the update path is on its
+stack (``UPDATES``), else that of its innermost frame in the package, by the frame's file
+(``AREAS``). An area's time is its samples over the rate, per robot second, so that two
+versions whose tasks differ in robot time compare like with like. The profiled round is not
+timed.
 """
 
 from __future__ import annotations
@@ -43,6 +45,7 @@ BASELINE = "b559ae0"  # the commit the throughput goal is measured against
 TASKS = 80
 ROUNDS = 2
 PROFILE_HZ = 100
+PROFILES = ROOT / "runs" / "bench_throughput"  # py-spy's raw stacks of the profiled round, kept
 VERSIONS = ("baseline", "current")
 
 _CHILD = r"""
@@ -86,11 +89,18 @@ AREAS: tuple[tuple[str, tuple[str, ...]], ...] = (
         ("perception/models.py", "perception/features.py", "perception/neural.py"),
     ),
     ("sensor store, encoding", ("perception/store.py", "perception/array_codec.py")),
-    ("learning, updates", ("learning/", "perception/")),
+    ("learning: backward flow, buffer, registry", ("learning/", "perception/")),
     ("planning", ("planning/",)),
     ("task telemetry", ("execution/telemetry.py",)),
     ("flow, primitives, checks", ("execution/", "forward_flow.py", "verification/", "domain/")),
     ("harness, grading", ("experiments/",)),
+)
+# The background update path, which calls the models' forward passes and the store like the
+# loop does: a sample with one of its frames anywhere on the stack is the update's, whatever its
+# innermost frame (with sync_updates the loop waits for it, so it is the loop's time).
+UPDATES = (
+    "model updates (fine-tune, register)",
+    ("learning/updater.py", "learning/training/", "perception/training.py"),
 )
 OTHER = "elsewhere in the package"
 _LOOP_FRAME = "ClosedLoopRun.run ("  # py-spy names a method's frame "Class.method (file:line)"
@@ -163,23 +173,27 @@ def area_of(path: str) -> str:
 
 def profile_areas(raw: str) -> tuple[Counter, int]:
     """Samples per area of py-spy's raw output (one line per distinct stack, root first,
-    frames joined by ``;``, then the count), counting only stacks under the loop; and the
-    samples of the loop in all."""
+    frames joined by ``;``, then the count), counting the loop's stacks (under
+    ``ClosedLoopRun.run``) and the update thread's (under the update path, ``UPDATES``: the
+    loop waits for it); and those samples in all. A sample under the update path is the
+    update's; any other, its innermost package frame's (``area_of``)."""
     areas: Counter = Counter()
     total = 0
     for line in raw.splitlines():
         stack, _, count = line.rpartition(" ")
-        if not stack or _LOOP_FRAME not in stack:
+        if not stack:
             continue
-        n = int(count)
-        total += n
-        area = OTHER
-        for frame in reversed(stack.split(";")):
+        files = []  # the package's frames, root first, as paths under nesytamp/
+        for frame in stack.split(";"):
             m = _FRAME.match(frame)
             if m and "nesytamp/" in m["file"]:
-                area = area_of(m["file"].rsplit("nesytamp/", 1)[1])
-                break
-        areas[area] += n
+                files.append(m["file"].rsplit("nesytamp/", 1)[1])
+        update = any(f.startswith(UPDATES[1]) for f in files)
+        if not update and _LOOP_FRAME not in stack:
+            continue  # the process's set-up: imports, the model install
+        n = int(count)
+        total += n
+        areas[UPDATES[0] if update else area_of(files[-1]) if files else OTHER] += n
     return areas, total
 
 
@@ -217,7 +231,8 @@ def compare(baseline: str = BASELINE, tasks: int = TASKS, rounds: int = ROUNDS) 
         for _ in range(rounds):
             for name, figures in run_side_by_side(srcs, tasks).items():
                 out[name].append(figures)
-        files = {name: tmp / f"{name}.txt" for name in VERSIONS}
+        PROFILES.mkdir(parents=True, exist_ok=True)
+        files = {name: PROFILES / f"{name}.txt" for name in VERSIONS}
         profiled = run_side_by_side(srcs, tasks, files)
         out["profile"] = {}
         for name in VERSIONS:
@@ -259,7 +274,7 @@ def _area_rows(profile: dict) -> list[str]:
     for name in VERSIONS:
         p = profile[name]
         per_rs[name] = {a: 1000 * n / PROFILE_HZ / p["sim_s"] for a, n in p["areas"].items()}
-    names = [a for a, _ in AREAS] + [OTHER]
+    names = [a for a, _ in AREAS] + [UPDATES[0], OTHER]
     lines = [
         "| area | baseline, ms per robot s | current, ms per robot s | current − baseline |",
         "|---|---:|---:|---:|",
@@ -327,9 +342,11 @@ def format_section(result: dict, baseline: str = BASELINE) -> str:
         lines += [
             "",
             f"Where the time goes (one more round side by side, each process under `py-spy "
-            f"record --rate {PROFILE_HZ}`; a sample is filed under the area of its innermost "
-            "frame in the package, so a MuJoCo or torch call counts where the package called "
-            "it; loop samples only; milliseconds of the loop per second of robot time; "
+            f"record --rate {PROFILE_HZ}`; a sample is the model update's when the update's code "
+            "is on its stack, else it is filed under the area of its innermost frame in the "
+            "package, so a MuJoCo or torch call counts where the package called it; the loop's "
+            "samples and its update thread's (Python threads: torch's own worker "
+            "threads are not sampled); milliseconds of the loop per second of robot time; "
             f"profiled round: baseline {pb['wall_s']:.1f} s, current {pc['wall_s']:.1f} s of "
             f"wall, {pb['samples']:,} and {pc['samples']:,} samples):",
             "",

@@ -10,7 +10,7 @@ def test_area_of_takes_the_first_matching_prefix() -> None:
     assert area_of("sim/scene.py") == "physics (Scene.step, pack mechanics)"
     assert area_of("sim/twin.py") == "rest of the twin (backend, disturbances, oracles)"
     assert area_of("perception/array_codec.py") == "sensor store, encoding"
-    assert area_of("perception/training.py") == "learning, updates"
+    assert area_of("perception/registry.py") == "learning: backward flow, buffer, registry"
     assert area_of("console.py") == OTHER
 
 
@@ -23,17 +23,24 @@ def test_profile_areas_files_a_sample_under_its_innermost_package_frame() -> Non
             f"{LOOP};RGBDNet.forward (/x/src/nesytamp/perception/models.py:50);"
             "forward (torch/nn/modules/conv.py:2) 3",
             f"{LOOP};CellController._tick (/x/src/nesytamp/sim/controller.py:240) 2",
+            # A model's forward pass inside a fine-tune, in the update's own thread: the
+            # update's, not inference.
+            "_bootstrap (threading.py:995);"
+            "ContinualUpdater._run (/x/src/nesytamp/learning/training/updater.py:80);"
+            "finetune (/x/src/nesytamp/perception/training.py:120);"
+            "RGBDNet.forward (/x/src/nesytamp/perception/models.py:50) 4",
             # Outside the loop (imports, the model install): not counted.
             "<module> (<string>:3);install_shipped (/x/src/nesytamp/perception/shipped.py:9) 50",
             "",
         ]
     )
     areas, total = profile_areas(raw)
-    assert total == 12
+    assert total == 16
     assert areas == {
         "physics (Scene.step, pack mechanics)": 7,
         "perception: features, inference": 3,
         "controller, IK, F/T model": 2,
+        "model updates (fine-tune, register)": 4,
     }
 
 
