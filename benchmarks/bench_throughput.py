@@ -51,6 +51,7 @@ VERSIONS = ("baseline", "current")
 _CHILD = r"""
 import json, sys, time
 from pathlib import Path
+import nesytamp
 from nesytamp.experiments.closed_loop import ClosedLoopRun, RunConfig
 from nesytamp.perception.shipped import install_shipped
 root, n = Path(sys.argv[1]), int(sys.argv[2])
@@ -62,7 +63,8 @@ t0, c0 = time.perf_counter(), time.process_time()
 run.run()
 wall, cpu = time.perf_counter() - t0, time.process_time() - c0
 rows = [json.loads(x) for x in (root / "run" / "tasks.jsonl").read_text().splitlines() if x]
-print(json.dumps({"tasks": len(rows), "wall_s": wall, "cpu_s": cpu,
+print(json.dumps({"package": nesytamp.__file__, "tasks": len(rows), "wall_s": wall,
+                  "cpu_s": cpu,
                   "sim_s": sum(r["sim_s"] for r in rows),
                   "replans": sum(r["replans"] for r in rows),
                   "success": sum(r["status"] == "success" for r in rows)}))
@@ -131,6 +133,10 @@ def run_side_by_side(
     """Run the workload once per version, all versions at the same time, each in its own
     process with the package under ``srcs[name]``; with ``profiles``, each under py-spy writing
     its raw stacks to ``profiles[name]``. Per version the child's figures."""
+    for name, src in srcs.items():
+        # A path without the package would not fail: the venv's own install would be imported.
+        if not (src / "nesytamp" / "__init__.py").is_file():
+            raise ThroughputError(f"{name}: no package nesytamp under {src}")
     with tempfile.TemporaryDirectory(prefix="nesytamp-throughput-") as tmp:
         procs = {}
         for name, src in srcs.items():
@@ -152,14 +158,22 @@ def run_side_by_side(
                 cmd, env=_env(src), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True
             )
         out = {}
-        for name, proc in procs.items():
-            stdout, stderr = proc.communicate()
-            if proc.returncode != 0:
-                raise ThroughputError(f"the run of {srcs[name]} failed:\n{stderr[-2000:]}")
-            lines = [x for x in stdout.splitlines() if x.startswith("{")]
-            if not lines:
-                raise ThroughputError(f"the run of {srcs[name]} printed no figures:\n{stdout}")
-            out[name] = json.loads(lines[-1])
+        try:
+            for name, proc in procs.items():
+                stdout, stderr = proc.communicate()
+                if proc.returncode != 0:
+                    raise ThroughputError(f"the run of {srcs[name]} failed:\n{stderr[-2000:]}")
+                lines = [x for x in stdout.splitlines() if x.startswith("{")]
+                if not lines:
+                    raise ThroughputError(f"the run of {srcs[name]} printed no figures:\n{stdout}")
+                out[name] = figures = json.loads(lines[-1])
+                if not Path(figures.pop("package")).resolve().is_relative_to(srcs[name].resolve()):
+                    raise ThroughputError(f"{name} imported nesytamp from outside {srcs[name]}")
+        finally:
+            for proc in procs.values():  # one failed: the other's figures are of no use
+                if proc.poll() is None:
+                    proc.kill()
+                    proc.wait()
         return out
 
 

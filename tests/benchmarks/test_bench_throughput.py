@@ -1,7 +1,15 @@
 """bench_throughput's profile reading: samples filed under the area of their innermost package
-frame, loop samples only."""
+frame, loop samples only; a version that cannot run is named."""
 
-from benchmarks.bench_throughput import OTHER, area_of, format_section, profile_areas
+import pytest
+from benchmarks.bench_throughput import (
+    OTHER,
+    ThroughputError,
+    area_of,
+    format_section,
+    profile_areas,
+    run_side_by_side,
+)
 
 LOOP = "<module> (<string>:11);ClosedLoopRun.run (/x/src/nesytamp/experiments/closed_loop.py:400)"
 
@@ -74,3 +82,9 @@ def test_format_section_gives_the_ratio_per_round_and_the_areas() -> None:
     assert "**2.00x** (rounds: 2.00x, 2.00x" in text
     assert "robot time per task +0.0 %" in text
     assert "| planning | 100.00 | 50.00 | -50.00 |" in text
+
+
+def test_a_version_that_cannot_run_is_named(tmp_path) -> None:
+    missing = tmp_path / "no-such-checkout" / "src"  # nothing to import nesytamp from
+    with pytest.raises(ThroughputError, match="no-such-checkout"):
+        run_side_by_side({"baseline": missing, "current": missing}, tasks=1)
