@@ -21,7 +21,7 @@ Where the time goes: one more round, each process under ``py-spy record`` (a sam
 in its own process: it reads the stacks from outside at ``PROFILE_HZ`` and adds no code to the
 loop; its raw stacks are kept in ``runs/bench_throughput/``). Each sample of the loop (under
 ``ClosedLoopRun.run``) is filed under an area: the update's when the update path is on its
-stack (``UPDATES``), else that of its innermost frame in the package, by the frame's file
+stack (``UPDATE_PATH``), else that of its innermost frame in the package, by the frame's file
 (``AREAS``). An area's time is its samples over the rate, per robot second, so that two
 versions whose tasks differ in robot time compare like with like. The profiled round is not
 timed.
@@ -100,10 +100,8 @@ AREAS: tuple[tuple[str, tuple[str, ...]], ...] = (
 # The background update path, which calls the models' forward passes and the store like the
 # loop does: a sample with one of its frames anywhere on the stack is the update's, whatever its
 # innermost frame (with sync_updates the loop waits for it, so it is the loop's time).
-UPDATES = (
-    "model updates (fine-tune, register)",
-    ("learning/updater.py", "learning/training/", "perception/training.py"),
-)
+UPDATE_AREA = "model updates (fine-tune, register)"
+UPDATE_PATH = ("learning/updater.py", "learning/training/", "perception/training.py")
 OTHER = "elsewhere in the package"
 _LOOP_FRAME = "ClosedLoopRun.run ("  # py-spy names a method's frame "Class.method (file:line)"
 _FRAME = re.compile(r"^(?P<fn>.*) \((?P<file>.*):\d+\)$")
@@ -188,7 +186,7 @@ def area_of(path: str) -> str:
 def profile_areas(raw: str) -> tuple[Counter, int]:
     """Samples per area of py-spy's raw output (one line per distinct stack, root first,
     frames joined by ``;``, then the count), counting the loop's stacks (under
-    ``ClosedLoopRun.run``) and the update thread's (under the update path, ``UPDATES``: the
+    ``ClosedLoopRun.run``) and the update thread's (under the update path, ``UPDATE_PATH``: the
     loop waits for it); and those samples in all. A sample under the update path is the
     update's; any other, its innermost package frame's (``area_of``)."""
     areas: Counter = Counter()
@@ -202,12 +200,15 @@ def profile_areas(raw: str) -> tuple[Counter, int]:
             m = _FRAME.match(frame)
             if m and "nesytamp/" in m["file"]:
                 files.append(m["file"].rsplit("nesytamp/", 1)[1])
-        update = any(f.startswith(UPDATES[1]) for f in files)
-        if not update and _LOOP_FRAME not in stack:
+        if any(f.startswith(UPDATE_PATH) for f in files):
+            area = UPDATE_AREA
+        elif _LOOP_FRAME in stack:
+            area = area_of(files[-1]) if files else OTHER
+        else:
             continue  # the process's set-up: imports, the model install
         n = int(count)
         total += n
-        areas[UPDATES[0] if update else area_of(files[-1]) if files else OTHER] += n
+        areas[area] += n
     return areas, total
 
 
@@ -288,7 +289,7 @@ def _area_rows(profile: dict) -> list[str]:
     for name in VERSIONS:
         p = profile[name]
         per_rs[name] = {a: 1000 * n / PROFILE_HZ / p["sim_s"] for a, n in p["areas"].items()}
-    names = [a for a, _ in AREAS] + [UPDATES[0], OTHER]
+    names = [a for a, _ in AREAS] + [UPDATE_AREA, OTHER]
     lines = [
         "| area | baseline, ms per robot s | current, ms per robot s | current − baseline |",
         "|---|---:|---:|---:|",
