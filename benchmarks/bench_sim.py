@@ -123,23 +123,24 @@ def _physics(twin: Twin, n: int = 3000) -> tuple[float, float, int]:
 # MuJoCo's stage timers, as shares of mjTIMER_STEP: (label, timers added, timers taken away).
 # A timer covers the stages nested in it, so the rest of a stage is the stage less its parts.
 _P = "mjTIMER_POS_"
-_STAGES = (
+_FORWARD_PARTS = (
     ("kinematics, inertia (CRB, factorisation)", (_P + "KINEMATICS", _P + "INERTIA"), ()),
     ("collision: broad phase", ("mjTIMER_COL_BROAD",), ()),
     ("collision: narrow phase", ("mjTIMER_COL_NARROW",), ()),
     ("constraints: making them", (_P + "MAKE", _P + "PROJECT"), ()),
     ("constraints: solver", ("mjTIMER_CONSTRAINT",), ()),
     ("velocity, actuation", ("mjTIMER_VELOCITY", "mjTIMER_ACTUATION"), ()),
+)
+_STAGES = (
+    *_FORWARD_PARTS,
     (
         "rest of forward (position sensors, acceleration, sleeping)",
         ("mjTIMER_FORWARD",),
-        (_P + "KINEMATICS", _P + "INERTIA", "mjTIMER_COL_BROAD", "mjTIMER_COL_NARROW",
-         _P + "MAKE", _P + "PROJECT", "mjTIMER_CONSTRAINT", "mjTIMER_VELOCITY",
-         "mjTIMER_ACTUATION"),
+        tuple(t for _, timers, _ in _FORWARD_PARTS for t in timers),
     ),
     ("integration", ("mjTIMER_ADVANCE",), ()),
     ("rest of the step (checks)", ("mjTIMER_STEP",), ("mjTIMER_FORWARD", "mjTIMER_ADVANCE")),
-)  # fmt: skip
+)
 
 
 def _stages(twin: Twin, n: int = 2000) -> dict[str, float]:
