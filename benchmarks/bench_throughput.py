@@ -4,8 +4,13 @@ on one machine, and where each version's time goes.
 The workload: a ``ClosedLoopRun`` of seed 0, scenario ``all``, paper mode, threshold 75, updates
 waited for (``sync_updates``), its first ``TASKS`` tasks (past the camera knock at task 50),
 each version with its own shipped pretrained models. Each version runs in a process of its own
-whose import path is that version's ``src`` (the baseline is checked out with ``git worktree
-add --detach`` into a temporary directory and removed after).
+whose import path is that version's ``src``, on the libraries its own ``pyproject.toml`` pins:
+the baseline is checked out with ``git worktree add --detach`` into a temporary directory, its
+own ``make venv`` makes its environment there (from the registry's and the local disk's
+wheels, as the project's install does), and both are removed after; the current code runs on
+this venv. A version's speed includes its libraries' (MuJoCo above all): measured on one
+environment, the baseline would be credited with the current pins. Each run says which MuJoCo
+and torch it imported.
 
 The two versions run **side by side**: each round starts both processes at once, one per core
 of the 2-core machine, so both see the same machine at the same time. Runs one after the other
@@ -51,6 +56,7 @@ VERSIONS = ("baseline", "current")
 _CHILD = r"""
 import json, sys, time
 from pathlib import Path
+import mujoco, torch
 import nesytamp
 from nesytamp.experiments.closed_loop import ClosedLoopRun, RunConfig
 from nesytamp.perception.shipped import install_shipped
@@ -63,7 +69,8 @@ t0, c0 = time.perf_counter(), time.process_time()
 run.run()
 wall, cpu = time.perf_counter() - t0, time.process_time() - c0
 rows = [json.loads(x) for x in (root / "run" / "tasks.jsonl").read_text().splitlines() if x]
-print(json.dumps({"package": nesytamp.__file__, "tasks": len(rows), "wall_s": wall,
+print(json.dumps({"package": nesytamp.__file__, "mujoco": mujoco.__version__,
+                  "torch": torch.__version__, "tasks": len(rows), "wall_s": wall,
                   "cpu_s": cpu,
                   "sim_s": sum(r["sim_s"] for r in rows),
                   "replans": sum(r["replans"] for r in rows),
@@ -126,11 +133,15 @@ def _py_spy() -> str:
 
 
 def run_side_by_side(
-    srcs: dict[str, Path], tasks: int, profiles: dict[str, Path] | None = None
-) -> dict[str, dict[str, float]]:
+    srcs: dict[str, Path],
+    tasks: int,
+    profiles: dict[str, Path] | None = None,
+    pythons: dict[str, Path] | None = None,
+) -> dict[str, dict]:
     """Run the workload once per version, all versions at the same time, each in its own
-    process with the package under ``srcs[name]``; with ``profiles``, each under py-spy writing
-    its raw stacks to ``profiles[name]``. Per version the child's figures."""
+    process with the package under ``srcs[name]``, run by the interpreter ``pythons[name]``
+    (default: this one); with ``profiles``, each under py-spy writing its raw stacks to
+    ``profiles[name]``. Per version the child's figures."""
     for name, src in srcs.items():
         # A path without the package would not fail: the venv's own install would be imported.
         if not (src / "nesytamp" / "__init__.py").is_file():
@@ -138,7 +149,8 @@ def run_side_by_side(
     with tempfile.TemporaryDirectory(prefix="nesytamp-throughput-") as tmp:
         procs = {}
         for name, src in srcs.items():
-            cmd = [sys.executable, "-c", _CHILD, str(Path(tmp) / name), str(tasks)]
+            python = str((pythons or {}).get(name, sys.executable))
+            cmd = [python, "-c", _CHILD, str(Path(tmp) / name), str(tasks)]
             if profiles is not None:
                 cmd = [
                     _py_spy(),
@@ -224,6 +236,23 @@ def _checkout(rev: str, where: Path) -> Path:
     return where / "src"
 
 
+def _environment(tree: Path) -> Path:
+    """The interpreter of the environment the checkout at ``tree`` pins, made by its own
+    ``make venv`` (into ``tree/.venv``)."""
+    proc = subprocess.run(
+        ["make", "-C", str(tree), "venv", f"PY={sys._base_executable}"],
+        capture_output=True,
+        text=True,
+        check=False,
+    )
+    python = tree / ".venv" / "bin" / "python"
+    if proc.returncode != 0 or not python.exists():
+        raise ThroughputError(
+            f"cannot make the environment of {tree} (make venv):\n{proc.stderr[-2000:]}"
+        )
+    return python
+
+
 def _code_name(rev: str) -> str:
     """``git.<12 hex>`` of ``rev`` (the project's way to name a code version)."""
     full = subprocess.run(
@@ -243,12 +272,13 @@ def compare(baseline: str = BASELINE, tasks: int = TASKS, rounds: int = ROUNDS) 
     tree = tmp / "tree"
     try:
         srcs = {"baseline": _checkout(baseline, tree), "current": ROOT / "src"}
+        pythons = {"baseline": _environment(tree), "current": Path(sys.executable)}
         for _ in range(rounds):
-            for name, figures in run_side_by_side(srcs, tasks).items():
+            for name, figures in run_side_by_side(srcs, tasks, pythons=pythons).items():
                 out[name].append(figures)
         PROFILES.mkdir(parents=True, exist_ok=True)
         files = {name: PROFILES / f"{name}.txt" for name in VERSIONS}
-        profiled = run_side_by_side(srcs, tasks, files)
+        profiled = run_side_by_side(srcs, tasks, files, pythons)
         out["profile"] = {}
         for name in VERSIONS:
             areas, total = profile_areas(files[name].read_text())
@@ -264,13 +294,14 @@ def compare(baseline: str = BASELINE, tasks: int = TASKS, rounds: int = ROUNDS) 
     return out
 
 
-def _figures(runs: list[dict[str, float]]) -> dict[str, float]:
+def _figures(runs: list[dict]) -> dict:
     wall = statistics.mean(r["wall_s"] for r in runs)
     cpu = statistics.mean(r["cpu_s"] for r in runs)
     tasks = runs[0]["tasks"]
     sim = runs[0]["sim_s"]
     return {
         "tasks": tasks,
+        "libraries": f"MuJoCo {runs[0]['mujoco']}, torch {runs[0]['torch']}",
         "wall_s": wall,
         "walls": [r["wall_s"] for r in runs],
         "cpu_per_task": cpu / tasks,
@@ -316,16 +347,17 @@ def format_section(result: dict, baseline: str = BASELINE) -> str:
         "",
         f"`benchmarks/bench_throughput.py`: the first {int(b['tasks'])} tasks of seed 0, "
         "scenario `all`, paper mode, threshold 75, `sync_updates`, each version with its own "
-        "shipped models, in its own process; the two versions side by side (both processes "
+        "shipped models, in its own process, on the libraries it pins (the baseline's "
+        "environment made by its own `make venv`); the two versions side by side (both processes "
         f"started at once, one per core), {len(rounds)} round{'s' * (len(rounds) != 1)}; wall "
         "time of the loop (mean over the rounds). 1-min load average "
         f"{result['load'][0]:.2f} before, {result['load'][1]:.2f} after (the two runs keep both "
         "cores busy, and their torch and render threads count too: the load says little here; "
         "what ran beside, both versions shared).",
         "",
-        "| code | tasks | wall s (each round) | CPU s per task | robot s per task "
+        "| code | libraries | tasks | wall s (each round) | CPU s per task | robot s per task "
         "| tasks per wall-minute | real-time factor | SUS | n̄ (replans per task) |",
-        "|---|---:|---:|---:|---:|---:|---:|---:|---:|",
+        "|---|---|---:|---:|---:|---:|---:|---:|---:|---:|",
     ]
     from nesytamp.perception.checkpoint import code_version
 
@@ -334,7 +366,7 @@ def format_section(result: dict, baseline: str = BASELINE) -> str:
     for label, f in rows:
         walls = ", ".join(f"{w:.1f}" for w in f["walls"])
         lines.append(
-            f"| {label} | {int(f['tasks'])} | {f['wall_s']:.1f} ({walls}) | "
+            f"| {label} | {f['libraries']} | {int(f['tasks'])} | {f['wall_s']:.1f} ({walls}) | "
             f"{f['cpu_per_task']:.2f} | {f['sim_per_task']:.2f} | {f['per_min']:.1f} | "
             f"{f['rtf']:.1f}x | {100 * f['sus']:.1f} % | {f['nbar']:.2f} |"
         )

@@ -54,6 +54,8 @@ def test_profile_areas_files_a_sample_under_its_innermost_package_frame() -> Non
 
 def _run(wall: float, sim: float) -> dict:
     return {
+        "mujoco": "4.2.0",
+        "torch": "2.13.0+cpu",
         "tasks": 80,
         "wall_s": wall,
         "cpu_s": wall * 0.9,
@@ -82,6 +84,7 @@ def test_format_section_gives_the_ratio_per_round_and_the_areas() -> None:
     assert "**2.00x** (rounds: 2.00x, 2.00x" in text
     assert "robot time per task +0.0 %" in text
     assert "| planning | 100.00 | 50.00 | -50.00 |" in text
+    assert "| MuJoCo 4.2.0, torch 2.13.0+cpu | 80 |" in text
 
 
 def test_a_version_that_cannot_run_is_named(tmp_path) -> None:
