@@ -30,6 +30,11 @@ stack (``UPDATE_PATH``), else that of its innermost frame in the package, by the
 (``AREAS``). An area's time is its samples over the rate, per robot second, so that two
 versions whose tasks differ in robot time compare like with like. The profiled round is not
 timed.
+
+Physics: the goal allows no speed bought by other physics, so the bench also runs the scripted
+removal of every screw in each version's environment and judges the current version's contact
+peaks against the baseline's as ``bench_timestep`` judges a longer step (the same outcome for
+every screw; median ratio within 5 %, 95th percentile of |ratio - 1| within 10 %).
 """
 
 from __future__ import annotations
@@ -44,6 +49,8 @@ import sys
 import tempfile
 from collections import Counter
 from pathlib import Path
+
+from benchmarks.bench_timestep import MEDIAN_TOL, P95_TOL, contact_ratios, judge
 
 ROOT = Path(__file__).resolve().parent.parent
 BASELINE = "b559ae0"  # the commit the throughput goal is measured against
@@ -75,6 +82,19 @@ print(json.dumps({"package": nesytamp.__file__, "mujoco": mujoco.__version__,
                   "sim_s": sum(r["sim_s"] for r in rows),
                   "replans": sum(r["replans"] for r in rows),
                   "success": sum(r["status"] == "success" for r in rows)}))
+"""
+
+# The physics check, in each version's environment: the scripted removal of every screw
+# (``bench_timestep.remove_every_screw``, importable beside either version's package: it uses
+# the twin's API both share); argv: the repository root.
+_PHYSICS_CHILD = r"""
+import json, sys
+sys.path.append(sys.argv[1])
+from benchmarks.bench_timestep import remove_every_screw
+from nesytamp.sim.twin import Twin, TwinConfig
+twin = Twin(TwinConfig(), 0)
+print(json.dumps(remove_every_screw(twin)))
+twin.close()
 """
 
 # Areas of the package, by the file of a sample's innermost package frame (path under
@@ -187,6 +207,28 @@ def run_side_by_side(
         return out
 
 
+def physics(srcs: dict[str, Path], pythons: dict[str, Path]) -> dict[str, list[dict]]:
+    """Per version, the scripted removal of every screw (``_PHYSICS_CHILD``), both versions at
+    the same time in their own environments."""
+    procs = {
+        name: subprocess.Popen(
+            [str(pythons[name]), "-c", _PHYSICS_CHILD, str(ROOT)],
+            env=_env(src),
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+        )
+        for name, src in srcs.items()
+    }
+    out = {}
+    for name, proc in procs.items():
+        stdout, stderr = proc.communicate()
+        if proc.returncode != 0:
+            raise ThroughputError(f"the removals of {srcs[name]} failed:\n{stderr[-2000:]}")
+        out[name] = json.loads(stdout.splitlines()[-1])
+    return out
+
+
 def area_of(path: str) -> str:
     """The area (``AREAS``) of a file given by its path under ``nesytamp/``."""
     for area, prefixes in AREAS:
@@ -276,6 +318,7 @@ def compare(baseline: str = BASELINE, tasks: int = TASKS, rounds: int = ROUNDS) 
         for _ in range(rounds):
             for name, figures in run_side_by_side(srcs, tasks, pythons=pythons).items():
                 out[name].append(figures)
+        out["physics"] = physics(srcs, pythons)
         PROFILES.mkdir(parents=True, exist_ok=True)
         files = {name: PROFILES / f"{name}.txt" for name in VERSIONS}
         profiled = run_side_by_side(srcs, tasks, files, pythons)
@@ -334,6 +377,22 @@ def _area_rows(profile: dict) -> list[str]:
     return lines
 
 
+def _physics_paragraph(r1: list[dict], r2: list[dict]) -> str:
+    """Whether the current version keeps the baseline's physics, as the goal bounds it."""
+    med, p95, ok_med, ok_p95 = judge(contact_ratios(r1, r2))
+    same = all(a["removed"] == b["removed"] for a, b in zip(r1, r2, strict=True))
+    yes = {True: "yes", False: "no"}
+    return (
+        "Physics against the baseline (`bench_timestep.remove_every_screw`: the scripted "
+        "removal of every screw of the default pack from the oracle pose, in each version's "
+        f"environment): removed {sum(r['removed'] for r in r1)}/{len(r1)} and "
+        f"{sum(r['removed'] for r in r2)}/{len(r2)}, the same outcome for every screw: "
+        f"{yes[same]}; each contact step's peak (force, N; torque for the turns), current / "
+        f"baseline: median ratio {med:.4f} (within {MEDIAN_TOL:.0%}: {yes[ok_med]}), 95th "
+        f"percentile of |ratio - 1| {p95:.4f} (within {P95_TOL:.0%}: {yes[ok_p95]})."
+    )
+
+
 def format_section(result: dict, baseline: str = BASELINE) -> str:
     b, c = _figures(result["baseline"]), _figures(result["current"])
     ratio = c["per_min"] / b["per_min"]
@@ -383,6 +442,9 @@ def format_section(result: dict, baseline: str = BASELINE) -> str:
             "deterministic?)."
         ),
     ]
+    rows = result.get("physics")
+    if rows:
+        lines += ["", _physics_paragraph(rows["baseline"], rows["current"])]
     profile = result.get("profile")
     if profile:
         pb, pc = profile["baseline"], profile["current"]

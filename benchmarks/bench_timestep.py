@@ -46,6 +46,46 @@ def _peak(result) -> float:  # type: ignore[no-untyped-def]
     return float(getattr(result, "max_force_n", None) or getattr(result, "max_torque_nm", 0.0))
 
 
+def remove_every_screw(twin: Twin) -> list[dict]:
+    """One scripted removal (from the oracle pose) of every screw of the twin's pack: per
+    removal the screw, whether it came out, its robot time (s), this process's CPU time (s)
+    and each step's peak (``_peak``)."""
+    b, o = twin.backend, twin.oracle
+    rows = []
+    for k, sid in enumerate(twin.layout.screw_ids):
+        twin.new_task(k, sid)
+        c = time.process_time()
+        rep = scripted_removal(b, o.screw_pose(sid))
+        cpu = time.process_time() - c
+        rows.append(
+            {
+                "screw": sid,
+                "removed": rep.ok and o.is_removed(sid),
+                "robot_s": rep.sim_seconds,
+                "cpu_s": cpu,
+                "peaks": {name: _peak(r) for name, r in rep.steps},
+            }
+        )
+    return rows
+
+
+def contact_ratios(r1: list[dict], r2: list[dict]) -> list[float]:
+    """Peak of ``r2`` over that of ``r1``, removal by removal, for the steps in contact."""
+    return [
+        b["peaks"][s] / a["peaks"][s]
+        for a, b in zip(r1, r2, strict=True)
+        for s in CONTACT
+        if a["peaks"].get(s, 0.0) > 0 and np.isfinite(b["peaks"].get(s, float("nan")))
+    ]
+
+
+def judge(ratios: list[float]) -> tuple[float, float, bool, bool]:
+    """(median ratio, 95th percentile of |ratio - 1|, each within its bound)."""
+    med = statistics.median(ratios)
+    p95 = float(np.percentile([abs(x - 1) for x in ratios], 95))
+    return med, p95, abs(med - 1) <= MEDIAN_TOL, p95 <= P95_TOL
+
+
 def _removals(dt: float, period: int) -> tuple[list[dict], float, float]:
     """Every screw ``ROUNDS`` times at step ``dt``: per removal (screw, removed, robot s, CPU s,
     peaks by step); and the smallest constraint time constant of the model, and MuJoCo's
@@ -57,24 +97,11 @@ def _removals(dt: float, period: int) -> tuple[list[dict], float, float]:
         controller=replace(base.controller, control_period_steps=period),
     )
     twin = Twin(config, 0)
-    b, o, m = twin.backend, twin.oracle, twin.scene.model
+    m = twin.scene.model
     rows = []
     try:
         for _ in range(ROUNDS):
-            for k, sid in enumerate(twin.layout.screw_ids):
-                twin.new_task(k, sid)
-                c = time.process_time()
-                rep = scripted_removal(b, o.screw_pose(sid))
-                cpu = time.process_time() - c
-                rows.append(
-                    {
-                        "screw": sid,
-                        "removed": rep.ok and o.is_removed(sid),
-                        "robot_s": rep.sim_seconds,
-                        "cpu_s": cpu,
-                        "peaks": {name: _peak(r) for name, r in rep.steps},
-                    }
-                )
+            rows += remove_every_screw(twin)
         # The time constants the model asks for (solref[0] > 0: a time constant, not a
         # stiffness), geoms, joints' limits and friction, equality constraints.
         refs = np.concatenate(
@@ -122,21 +149,16 @@ def format_section(result: dict) -> str:
         "| step | in contact | 1 ms | 2 ms | ratio: median | ratio: 5th-95th percentile |",
         "|---|---|---:|---:|---:|---|",
     ]
-    ratios: list[float] = []
     for s in steps:
         a = [r["peaks"].get(s, float("nan")) for r in r1]
         b = [r["peaks"].get(s, float("nan")) for r in r2]
         q = [y / x for x, y in zip(a, b, strict=True) if x > 0 and np.isfinite(y)]
-        if s in CONTACT:
-            ratios += q
         lo, hi = np.percentile(q, [5, 95]) if q else (float("nan"), float("nan"))
         lines.append(
             f"| `{s}` | {'yes' if s in CONTACT else 'no'} | {statistics.median(a):.2f} | "
             f"{statistics.median(b):.2f} | {statistics.median(q):.3f} | {lo:.3f}-{hi:.3f} |"
         )
-    med = statistics.median(ratios)
-    p95 = float(np.percentile([abs(x - 1) for x in ratios], 95))
-    ok_med, ok_p95 = abs(med - 1) <= MEDIAN_TOL, p95 <= P95_TOL
+    med, p95, ok_med, ok_p95 = judge(contact_ratios(r1, r2))
     same_outcome = all(a["removed"] == b["removed"] for a, b in zip(r1, r2, strict=True))
     lines += [
         "",

@@ -1,12 +1,18 @@
 """bench_throughput's profile reading: samples filed under the area of their innermost package
 frame, loop samples only; a version that cannot run is named."""
 
+import sys
+from pathlib import Path
+
 import pytest
 from benchmarks.bench_throughput import (
     OTHER,
+    VERSIONS,
     ThroughputError,
+    _physics_paragraph,
     area_of,
     format_section,
+    physics,
     profile_areas,
     run_side_by_side,
 )
@@ -91,3 +97,28 @@ def test_a_version_that_cannot_run_is_named(tmp_path) -> None:
     missing = tmp_path / "no-such-checkout" / "src"  # nothing to import nesytamp from
     with pytest.raises(ThroughputError, match="no-such-checkout"):
         run_side_by_side({"baseline": missing, "current": missing}, tasks=1)
+
+
+def test_the_physics_check_runs_each_version_and_finds_one_version_equal_to_itself() -> None:
+    src = Path(__file__).resolve().parents[2] / "src"
+    rows = physics({"baseline": src, "current": src}, {n: Path(sys.executable) for n in VERSIONS})
+    assert [r["removed"] for r in rows["baseline"]] == [True] * len(rows["baseline"])
+
+    def no_cpu(r: dict) -> dict:  # the one figure that differs between two runs
+        return {k: v for k, v in r.items() if k != "cpu_s"}
+
+    assert [no_cpu(r) for r in rows["baseline"]] == [no_cpu(r) for r in rows["current"]]
+    text = _physics_paragraph(rows["baseline"], rows["current"])
+    assert "the same outcome for every screw: yes" in text
+    assert "median ratio 1.0000 (within 5%: yes)" in text
+    assert "|ratio - 1| 0.0000 (within 10%: yes)" in text
+
+
+def test_the_physics_paragraph_says_when_a_version_changed_the_physics() -> None:
+    base = [{"removed": True, "peaks": {"touch": 10.0, "unscrew": 1.0, "approach": 2.0}}] * 4
+    softer = [{"removed": True, "peaks": {"touch": 10.1, "unscrew": 0.8, "approach": 9.0}}] * 4
+    text = _physics_paragraph(base, softer)
+    assert "the same outcome for every screw: yes" in text
+    assert "|ratio - 1| 0.2000 (within 10%: no)" in text  # approach is not a contact step
+    stuck = [{"removed": False, "peaks": base[0]["peaks"]}, *base[1:]]
+    assert "the same outcome for every screw: no" in _physics_paragraph(base, stuck)
