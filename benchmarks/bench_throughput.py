@@ -221,11 +221,17 @@ def physics(srcs: dict[str, Path], pythons: dict[str, Path]) -> dict[str, list[d
         for name, src in srcs.items()
     }
     out = {}
-    for name, proc in procs.items():
-        stdout, stderr = proc.communicate()
-        if proc.returncode != 0:
-            raise ThroughputError(f"the removals of {srcs[name]} failed:\n{stderr[-2000:]}")
-        out[name] = json.loads(stdout.splitlines()[-1])
+    try:
+        for name, proc in procs.items():
+            stdout, stderr = proc.communicate()
+            if proc.returncode != 0:
+                raise ThroughputError(f"the removals of {srcs[name]} failed:\n{stderr[-2000:]}")
+            out[name] = json.loads(stdout.splitlines()[-1])
+    finally:
+        for proc in procs.values():  # one failed: the other's removals are of no use
+            if proc.poll() is None:
+                proc.kill()
+                proc.wait()
     return out
 
 
