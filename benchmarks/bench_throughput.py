@@ -48,6 +48,7 @@ import subprocess
 import sys
 import tempfile
 from collections import Counter
+from collections.abc import Iterable
 from pathlib import Path
 
 from benchmarks.bench_timestep import MEDIAN_TOL, P95_TOL, contact_ratios, judge
@@ -200,10 +201,7 @@ def run_side_by_side(
                 if not Path(figures.pop("package")).resolve().is_relative_to(srcs[name].resolve()):
                     raise ThroughputError(f"{name} imported nesytamp from outside {srcs[name]}")
         finally:
-            for proc in procs.values():  # one failed: the other's figures are of no use
-                if proc.poll() is None:
-                    proc.kill()
-                    proc.wait()
+            _stop(procs.values())
         return out
 
 
@@ -228,11 +226,17 @@ def physics(srcs: dict[str, Path], pythons: dict[str, Path]) -> dict[str, list[d
                 raise ThroughputError(f"the removals of {srcs[name]} failed:\n{stderr[-2000:]}")
             out[name] = json.loads(stdout.splitlines()[-1])
     finally:
-        for proc in procs.values():  # one failed: the other's removals are of no use
-            if proc.poll() is None:
-                proc.kill()
-                proc.wait()
+        _stop(procs.values())
     return out
+
+
+def _stop(procs: Iterable[subprocess.Popen]) -> None:
+    """Kill whichever of ``procs`` still runs: once one version failed, the other's figures
+    are of no use."""
+    for proc in procs:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
 
 
 def area_of(path: str) -> str:
