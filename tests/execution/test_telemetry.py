@@ -144,3 +144,27 @@ def test_the_wrapped_twin_still_honours_the_backend_contract() -> None:
     verdicts = {r.name: (r.verdict, r.reason) for r in report.results}
     assert all(v is Verdict.PASSED for v, _ in verdicts.values()), verdicts
     assert len(verdicts) == len(CHECKS)
+
+
+def test_a_record_stored_with_first_differences_of_everything_stays_readable() -> None:
+    # Telemetry stored before ``DIFFERENCES`` took first differences of every column and said
+    # nothing about it in its meta.
+    from nesytamp.execution import telemetry as tm
+
+    t = np.arange(200) * 0.02
+    tcp = np.stack([0.5 + 0.1 * np.sin(t), 0.1 * t, 0.3 - 0.01 * t, 0.2 + 0 * t], axis=1)
+    rec = TelemetryRecord(
+        3.5, t, tcp, np.random.default_rng(0).normal(0, 0.2, (200, 6)), [[0, 4]], ("m:ok",), []
+    )
+    arrays, meta = rec.to_arrays()
+    assert meta["differences"]["tcp"] == 2
+    old = {f"{k}_steps": tm._pack(getattr(rec, k), tm.QUANTA[k], 1) for k in tm.DIFFERENCES}
+    old_meta = {k: v for k, v in meta.items() if k != "differences"}
+    for back in (
+        TelemetryRecord.from_arrays(arrays, meta),
+        TelemetryRecord.from_arrays(old, old_meta),
+    ):
+        for name in ("t", "tcp", "wrench", "calls", "steps"):
+            np.testing.assert_array_equal(getattr(back, name), getattr(rec, name))
+    with pytest.raises(ValueError, match="integer range"):
+        TelemetryRecord(0.0, [0.0], [[1e12, 0, 0, 0]], np.zeros((1, 6)), [], (), [])

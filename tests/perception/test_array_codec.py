@@ -45,7 +45,8 @@ EDGES[5] = [np.finfo(float).max, np.finfo(float).tiny, 5e-324, -np.finfo(float).
 LARGE = [
     SMOOTH,  # float64 time series: second differences
     EDGES,  # every awkward bit pattern through the wrapping differences
-    RNG.random((64, 64)).astype(np.float32),  # a depth window
+    RNG.random((64, 64)).astype(np.float32),  # a depth window: raster differences
+    np.array([[0.0, -0.0, np.nan, np.inf, -np.inf, 1e-45, 3e38, -3e38] * 4] * 9, np.float32),
     RNG.random((6, 400)),  # float64, more columns than rows: no differences
     RNG.integers(-(2**62), 2**62, (500, 3)),  # int64
     RNG.integers(0, 255, (40, 40), dtype=np.uint8),  # not an RGB image
@@ -81,6 +82,45 @@ def test_a_float32_rounded_time_series_in_planes_reads_back_as_its_rounding() ->
 def test_second_differences_shrink_a_smooth_trajectory() -> None:
     with_differences = len(array_codec._planes(SMOOTH, 2)[1])
     assert with_differences < 0.9 * len(array_codec._planes(SMOOTH, 0)[1])
+
+
+def _depth_window(rng: np.random.Generator) -> np.ndarray:
+    """A wrist depth window as the twin renders it: a tilted plane 8 cm away with the
+    camera's noise (σ = 0.01 / m · Z², 0.064 mm), no-return pixels at a corner, float32."""
+    plane = 0.08 + 2e-4 * np.arange(64)[None, :] + 1e-4 * np.arange(64)[:, None]
+    depth = (plane + 0.01 * plane**2 * rng.standard_normal((64, 64))).astype(np.float32)
+    depth[:5, :9] = 0.0
+    return depth
+
+
+def test_raster_differences_shrink_a_depth_window() -> None:
+    depth = _depth_window(np.random.default_rng(3))
+    blob = array_codec.encode(depth)
+    assert array_codec.decode(blob).tobytes() == depth.tobytes()
+    assert array_codec._order(depth) == (1, "raster")
+    assert len(array_codec._planes(depth, 1, "raster")[1]) < 0.97 * len(
+        array_codec._planes(depth, 0)[1]
+    )
+
+
+def test_a_planes_blob_without_along_reads_down_the_rows() -> None:
+    # The headers of the blobs written before raster differences had no "along".
+    import json
+    import struct
+
+    blob = array_codec.encode(SMOOTH)
+    start = len(array_codec.MAGIC) + 5
+    (n,) = struct.unpack("<I", blob[start - 4 : start])
+    header = json.loads(blob[start : start + n])
+    assert header.pop("along") == "rows"
+    text = json.dumps(header).encode()
+    old = blob[: start - 4] + struct.pack("<I", len(text)) + text + blob[start + n :]
+    assert array_codec.decode(old).tobytes() == SMOOTH.tobytes()
+    header.update(order=2, along="raster")  # a transform the encoder never writes
+    text = json.dumps(header).encode()
+    bad = blob[: start - 4] + struct.pack("<I", len(text)) + text + blob[start + n :]
+    with pytest.raises(array_codec.ArrayCodecError, match="does not fit"):
+        array_codec.decode(bad)
 
 
 def _old_blob(codec: int, arr: np.ndarray, itemsize: int, payload_of: np.ndarray) -> bytes:

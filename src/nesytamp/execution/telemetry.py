@@ -20,7 +20,9 @@ clock (``RobotBackend.time_s``) since the task started; poses and wrenches follo
 Telemetry is for viewing, never for perception, so it is kept at fixed steps: times in 1 µs,
 positions in 1 µm, yaw in 1 µrad, forces in 0.01 N, torques in 0.1 mN·m (``QUANTA``; a 20th and
 a 50th of the twin's F/T noise σ, 0.2 N and 5 mN·m); stored as integer differences between
-successive samples, which the store's compression shrinks to about 8 kB a 17 s task.
+successive samples (``DIFFERENCES``: second differences of the TCP, whose moves are smooth, 16 %
+smaller than first ones; first differences of the rest), which the store's compression shrinks
+to about 8 kB a 17 s task.
 """
 
 from __future__ import annotations
@@ -52,6 +54,11 @@ QUANTA = {
 }
 
 
+# How many times each column is differenced down its rows before it is stored (module
+# docstring); a record stored without ``differences`` in its meta took 1 of each.
+DIFFERENCES = {"t": 1, "tcp": 2, "wrench": 1, "calls": 1, "steps": 1}
+
+
 def _steps(owner: str, name: str, value: Any, width: int | None) -> np.ndarray:
     """``value`` as float64 rows rounded to ``QUANTA[name]`` (read-only)."""
     arr = np.asarray(value, dtype=np.float64)
@@ -66,25 +73,30 @@ def _steps(owner: str, name: str, value: Any, width: int | None) -> np.ndarray:
 
 def _counts(arr: np.ndarray, quantum: np.ndarray | float) -> np.ndarray:
     counts = np.rint(arr / quantum)
-    if np.abs(counts).max(initial=0) >= 2**62:
+    # Below 2^59 steps, a second difference (at most four times as large) still zigzags
+    # within int64 (2^59 µm is 5.8e8 km: no real value comes near).
+    if np.abs(counts).max(initial=0) >= 2**59:
         raise ValueError("telemetry value beyond its integer range")
     return counts.astype(np.int64)
 
 
-def _pack(arr: np.ndarray, quantum: np.ndarray | float) -> np.ndarray:
-    """Integer steps of ``arr`` (rounded to ``quantum``), each row minus the row before,
-    zigzagged (0, -1, 1, -2 ... -> 0, 1, 2, 3 ...) so that small steps of either sign have zero
-    high bytes; uint32 when they fit, else uint64."""
-    counts = _counts(arr, quantum)
-    d = np.diff(counts, axis=0, prepend=np.zeros_like(counts[:1]))
+def _pack(arr: np.ndarray, quantum: np.ndarray | float, order: int) -> np.ndarray:
+    """Integer steps of ``arr`` (rounded to ``quantum``), differenced ``order`` times down the
+    rows (each row minus the row before), zigzagged (0, -1, 1, -2 ... -> 0, 1, 2, 3 ...) so that
+    small steps of either sign have zero high bytes; uint32 when they fit, else uint64."""
+    d = _counts(arr, quantum)
+    for _ in range(order):
+        d = np.diff(d, axis=0, prepend=np.zeros_like(d[:1]))
     z = ((d << 1) ^ (d >> 63)).astype(np.uint64)
     return z.astype(np.uint32) if z.max(initial=0) < 2**32 else z
 
 
-def _unpack(packed: np.ndarray, quantum: np.ndarray | float) -> np.ndarray:
+def _unpack(packed: np.ndarray, quantum: np.ndarray | float, order: int) -> np.ndarray:
     z = np.asarray(packed).astype(np.uint64)
     d = (z >> np.uint64(1)).astype(np.int64) ^ -(z & np.uint64(1)).astype(np.int64)
-    return np.cumsum(d, axis=0) * quantum
+    for _ in range(order):
+        d = np.cumsum(d, axis=0)
+    return d * quantum
 
 
 @dataclass(frozen=True)
@@ -132,15 +144,18 @@ class TelemetryRecord:
         object.__setattr__(self, "steps", _steps(n, "steps", self.steps, 2))
 
     def to_arrays(self) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
-        """Each array as its integer steps, row minus row before (``from_arrays`` inverts it
-        exactly)."""
-        names = ("t", "tcp", "wrench", "calls", "steps")
-        arrays = {f"{k}_steps": _pack(getattr(self, k), QUANTA[k]) for k in names}
-        return arrays, {"start_s": float(self.start_s), "call_names": list(self.call_names)}
+        """Each array as its integer steps, differenced down the rows ``DIFFERENCES`` times
+        (``from_arrays`` inverts it exactly)."""
+        arrays = {
+            f"{k}_steps": _pack(getattr(self, k), QUANTA[k], n) for k, n in DIFFERENCES.items()
+        }
+        meta = {"start_s": float(self.start_s), "call_names": list(self.call_names)}
+        return arrays, meta | {"differences": dict(DIFFERENCES)}
 
     @classmethod
     def from_arrays(cls, arrays: Mapping[str, np.ndarray], meta: Mapping[str, Any]):
-        get = lambda k, q: _unpack(arrays[f"{k}_steps"], q)  # noqa: E731
+        orders = meta.get("differences", dict.fromkeys(DIFFERENCES, 1))
+        get = lambda k, q: _unpack(arrays[f"{k}_steps"], q, int(orders[k]))  # noqa: E731
         return cls(
             start_s=float(meta["start_s"]),
             t=get("t", QUANTA["t"][0]),

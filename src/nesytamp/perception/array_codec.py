@@ -13,7 +13,11 @@ caller asks for one of the two bounded encodings (float32, a depth quantum).
   A float64 time series (rows = samples, more rows than columns: the TCP logs) is first
   replaced by the second differences of its bit patterns down the rows (wrapping integer
   arithmetic, zigzagged so that small steps of either sign have zero high bytes): a smooth
-  trajectory's second differences are small (the TCP logs take 8-11 % less). Arrays under
+  trajectory's second differences are small (the TCP logs take 8-11 % less). A float image
+  (2-D, at least ``IMAGE_MIN_COLUMNS`` columns: a depth frame) is replaced the same way by the
+  first differences of its bit patterns in raster order (each pixel minus the one before it,
+  the first of a row minus the last of the row above): its smooth surfaces leave the noise
+  (a wrist depth window takes 4.8 % less, 8.7 against 9.2 kB). Arrays under
   1 kB, where each plane's own zlib header would cost more than it saves, are shuffled the
   same way into one zlib stream at its fastest level (``SHUFFLE_ZLIB``).
 - a float64 array when the caller asks for ``float32``: its values rounded to float32 (relative
@@ -33,7 +37,9 @@ caller asks for one of the two bounded encodings (float32, a depth quantum).
 
 A blob is ``MAGIC`` + one codec byte + a 4-byte little-endian header length + a JSON header
 (``dtype``, ``shape``; for ``PLANES`` also ``stored``, the dtype of the bytes kept,
-``order``, the differences taken, and ``planes``, each plane's compressed length) + the
+``order``, the differences taken, ``along``, ``"rows"`` (down axis 0) or ``"raster"`` (the
+flattened array; absent in blobs written before it: rows), and ``planes``, each plane's
+compressed length) + the
 payload. Blobs of the codecs that the store wrote before (``SHUFFLE_ZLIB`` and ``FLOAT32`` of
 any size) read as they always did. A blob that starts with NumPy's ``.npy`` magic instead is a
 store written before this encoding (every array as ``np.save`` bytes) and is read as such:
@@ -56,6 +62,7 @@ NPY_MAGIC = b"\x93NUMPY"
 WEBP, SHUFFLE_ZLIB, DEPTH_QUANTUM, FLOAT32, PLANES = 1, 2, 3, 4, 5
 _U16_MAX = 65535
 PLANES_MIN_BYTES = 1024  # below it, one zlib stream (module docstring)
+IMAGE_MIN_COLUMNS = 16  # a 2-D float array this wide is an image, not a few-channel series
 _PLANE_LEVEL = 6
 _UINT = {1: np.uint8, 2: np.uint16, 4: np.uint32, 8: np.uint64}
 _INT = {1: np.int8, 2: np.int16, 4: np.int32, 8: np.int64}
@@ -113,10 +120,16 @@ def _unshuffled(payload: bytes, count: int, itemsize: int) -> np.ndarray:
     return np.ascontiguousarray(np.frombuffer(raw, np.uint8).reshape(itemsize, count).T)
 
 
-def _order(arr: np.ndarray) -> int:
-    """The differences ``PLANES`` takes down the rows of ``arr``: 2 for a float64 time series
-    (module docstring), else 0."""
-    return 2 if arr.dtype == np.float64 and arr.ndim == 2 and arr.shape[0] > arr.shape[1] else 0
+def _order(arr: np.ndarray) -> tuple[int, str]:
+    """The differences ``PLANES`` takes of ``arr`` and along what (module docstring): first
+    differences in raster order for a float image, second differences down the rows for a
+    float64 time series, none else."""
+    if arr.dtype.kind == "f" and arr.ndim == 2 and arr.itemsize in _UINT:
+        if arr.shape[1] >= IMAGE_MIN_COLUMNS:
+            return 1, "raster"
+        if arr.dtype == np.float64 and arr.shape[0] > arr.shape[1]:
+            return 2, "rows"
+    return 0, "rows"
 
 
 def _differenced(arr: np.ndarray, order: int) -> np.ndarray:
@@ -145,10 +158,10 @@ def _undifferenced(z: np.ndarray, order: int, dtype: np.dtype) -> np.ndarray:
     return u.view(dtype)
 
 
-def _planes(arr: np.ndarray, order: int) -> tuple[list[int], bytes]:
+def _planes(arr: np.ndarray, order: int, along: str = "rows") -> tuple[list[int], bytes]:
     """``arr`` (C-contiguous) as ``PLANES`` keeps it: the compressed length of each byte plane
     and the planes one after the other."""
-    z = np.ascontiguousarray(_differenced(arr, order))
+    z = np.ascontiguousarray(_differenced(arr.reshape(-1) if along == "raster" else arr, order))
     planes = np.frombuffer(z.tobytes(), np.uint8).reshape(-1, z.itemsize).T
     parts = [zlib.compress(planes[i].tobytes(), _PLANE_LEVEL) for i in range(z.itemsize)]
     return [len(p) for p in parts], b"".join(parts)
@@ -158,10 +171,12 @@ def _from_planes(payload: bytes, header: dict, dtype: np.dtype, shape: tuple) ->
     try:
         stored = np.dtype(header["stored"])
         order, lengths = int(header["order"]), [int(n) for n in header["planes"]]
+        along = str(header.get("along", "rows"))
     except (KeyError, TypeError, ValueError) as exc:
         raise ArrayCodecError(f"bad planes header {header}: {exc}") from None
     count = int(np.prod(shape))
-    if len(lengths) != stored.itemsize or sum(lengths) != len(payload) or order not in (0, 2):
+    fits = (order, along) in ((0, "rows"), (2, "rows"), (1, "raster"))
+    if len(lengths) != stored.itemsize or sum(lengths) != len(payload) or not fits:
         raise ArrayCodecError(f"planes header {header} does not fit a {len(payload)}-byte payload")
     if order and stored.itemsize not in _UINT:
         raise ArrayCodecError(f"differences of a {stored} array")
@@ -177,6 +192,8 @@ def _from_planes(payload: bytes, header: dict, dtype: np.dtype, shape: tuple) ->
         at += n
     raw = np.ascontiguousarray(np.stack(planes, axis=1)) if planes else np.zeros((0,), np.uint8)
     z = raw.view(stored).reshape(shape) if count else np.zeros(shape, stored)
+    if along == "raster":
+        return _undifferenced(z.reshape(-1), order, stored).reshape(shape).astype(dtype)
     return _undifferenced(z, order, stored).astype(dtype)
 
 
@@ -214,9 +231,9 @@ def encode(arr: np.ndarray, quantum_m: float | None = None, float32: bool = Fals
         Image.fromarray(arr, "RGB").save(out, format="WEBP", lossless=True, method=2, quality=100)
         codec, payload = WEBP, out.getvalue()
     elif kept.nbytes >= PLANES_MIN_BYTES:
-        order = _order(kept)
-        lengths, payload = _planes(kept, order)
-        meta.update(stored=kept.dtype.str, order=order, planes=lengths)
+        order, along = _order(kept)
+        lengths, payload = _planes(kept, order, along)
+        meta.update(stored=kept.dtype.str, order=order, along=along, planes=lengths)
         codec = PLANES
     else:
         codec = FLOAT32 if a32 is not None else SHUFFLE_ZLIB
