@@ -129,3 +129,32 @@ def test_swap_under_concurrent_inference_never_serves_a_partial_model(tmp_path):
     assert len(seen) > 1  # readers did observe swaps
     assert reg.current(NAME).version == "v0041"
     assert len(reg.history(NAME)) == 41
+
+
+@pytest.mark.parametrize("name", sorted(MODEL_SPECS))
+def test_a_small_batch_runs_on_one_thread_with_the_same_outputs(name):
+    from nesytamp.perception import registry
+
+    spec = MODEL_SPECS[name]
+    torch.manual_seed(1)
+    candidate = Candidate(name, None, spec.build().state_dict(), training_data_hash="t")
+    loaded = candidate.loaded(spec)
+    x = torch.randn(registry.SMALL_BATCH, *spec.input_shape)
+    before = torch.get_num_threads()
+    torch.set_num_threads(2)
+    try:
+        with torch.inference_mode():
+            on_two = loaded.module(x).double().numpy()
+            one_on_two = loaded.module(x[:1]).double().numpy()[0]
+        seen = []
+        real = torch.set_num_threads
+        with pytest.MonkeyPatch.context() as mp:
+            mp.setattr(torch, "set_num_threads", lambda n: (seen.append(n), real(n))[1])
+            out = loaded.forward(x)
+            single = loaded.forward(x[0])
+        assert seen == [1, 2, 1, 2]  # one thread for the pass, the caller's count after it
+        assert torch.get_num_threads() == 2
+        assert out.tobytes() == on_two.tobytes()
+        assert single.tobytes() == one_on_two.tobytes()
+    finally:
+        torch.set_num_threads(before)
