@@ -146,7 +146,7 @@ def format_section(
         f"{tasks} tasks, in three runs of the same workload: the default store "
         "(`RunConfig.compact_store`: of each wrist frame the 64 x 64 square the vision models "
         "read, lossless; the F/T traces as float32; every array of 1 kB or more in byte planes, "
-        "`perception.array_codec`), every record as sensed "
+        "depth after raster differences, `perception.array_codec`), every record as sensed "
         "(`compact_store=False`: whole 128 x 128 frames, float64 traces), and the default "
         "with depth in 0.01 mm steps (`RunConfig.depth_quantum_m`; see `perception.store`):",
         "",
@@ -164,7 +164,8 @@ def format_section(
         f"({'within' if kb <= BUDGET_KB else 'over'}), "
         f"{sum(per_w.values()) / kb:.2f}x less than as sensed; {frames:.1f} wrist frames per "
         f"task at {per.get('rgbd', 0.0) / max(frames, 1e-9):.1f} kB each (the window's lossless "
-        "depth, whose noise fills the float's low bits, and its RGB). Depth in 0.01 mm steps "
+        "depth, whose noise fills the float's low bits that no lossless coder removes, and its "
+        "RGB). Depth in 0.01 mm steps "
         f"takes a task to {sum(per_q.values()):.1f} kB, but it is not the default: the backward "
         "flow and the updates read the stored frames, so such a run is not the run a store "
         "kept as sensed makes (`perception.store`).",
