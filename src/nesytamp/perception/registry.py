@@ -24,8 +24,7 @@ from __future__ import annotations
 import json
 import re
 import threading
-from collections.abc import Iterator, Mapping
-from contextlib import contextmanager, nullcontext
+from collections.abc import Mapping
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
@@ -52,27 +51,13 @@ from nesytamp.perception.specs import (
     UnknownModelError,
     probabilities,
 )
+from nesytamp.perception.threads import torch_threads
 
 POINTER_FILE = "CURRENT.json"
 _VERSION_RE = re.compile(r"^v(\d{4,})$")
 
 # Batches up to this size run on one intra-op thread (``LoadedModel.forward``).
 SMALL_BATCH = 16
-
-
-@contextmanager
-def _one_thread() -> Iterator[None]:
-    """Torch's intra-op work of the calling thread on one thread, as it was after (with the
-    OpenMP backend the count is the calling thread's own: other threads are not affected)."""
-    before = torch.get_num_threads()
-    if before == 1:
-        yield
-        return
-    torch.set_num_threads(1)
-    try:
-        yield
-    finally:
-        torch.set_num_threads(before)
 
 
 class NoModelError(NesytampError, LookupError):
@@ -107,12 +92,11 @@ class LoadedModel:
         the batch axis is dropped again).
 
         A batch of up to ``SMALL_BATCH`` (the task loop's: one crop, one probe) runs on one
-        intra-op thread: these networks are small, and splitting one crop's convolutions
-        across threads costs more than it gains, most of all with the other core busy (beside
-        a background update or another run), where a classifier's crop takes 0.49 ms on one
-        thread and 1.57 ms on two. A forward pass does not split its sums by thread, so the
-        outputs are the same bit for bit (tests/perception/test_registry.py); training keeps
-        its own thread count (``TrainConfig.threads``)."""
+        intra-op thread (``perception.threads``): splitting one crop's convolutions across
+        threads costs more than it gains, most of all with the other core busy (beside a
+        background update or another run), where a classifier's crop takes 0.49 ms on one
+        thread and 1.57 ms on two. The outputs are the same bit for bit
+        (tests/perception/test_registry.py)."""
         t = torch.as_tensor(x, dtype=torch.float32)
         single = tuple(t.shape) == self.spec.input_shape
         if single:
@@ -121,7 +105,7 @@ class LoadedModel:
             raise ValueError(
                 f"{self.name}: input shape {tuple(t.shape)}, expected (B, *{self.spec.input_shape})"
             )
-        with torch.inference_mode(), _one_thread() if len(t) <= SMALL_BATCH else nullcontext():
+        with torch.inference_mode(), torch_threads(1 if len(t) <= SMALL_BATCH else None):
             out = self.module(t).double().numpy()
         return out[0] if single else out
 

@@ -19,8 +19,10 @@ only, through the same geometry.
 Determinism: the same seed, data and thread count give bit-identical weights. Initial weights
 come from torch's global RNG, seeded under a module lock (other threads' inference uses no
 RNG); batch order comes from a private ``torch.Generator``; the models have no dropout.
-``cfg.threads`` (None = leave torch's setting alone) calls ``torch.set_num_threads``, which is
-process-wide: set it in a dedicated training process, not next to a task loop.
+``cfg.threads`` is the intra-op thread count of the training (``perception.threads``: the
+calling thread's, given back after; None = as the thread is). A fine-tune takes 1
+(``FinetuneConfig``), so that an update makes the same weights in a task loop, in a Ray worker
+and on a host with more cores.
 
 Fine-tuning (``finetune``) — the update procedure of the continual-learning loop: start from the
 weights currently served for the model and train Adam over the new samples plus any ``replay``
@@ -59,6 +61,7 @@ from torch import nn
 from nesytamp.errors import NesytampError, UnknownNameError
 from nesytamp.perception.registry import Candidate, LoadedModel, ModelRegistry
 from nesytamp.perception.specs import ModelSpec, TaskType, get_spec
+from nesytamp.perception.threads import torch_threads
 
 if TYPE_CHECKING:
     from nesytamp.learning.samples import Sample
@@ -108,7 +111,7 @@ class FinetuneConfig:
     batch_size: int = 16
     lr: float = 3e-4
     weight_decay: float = 0.0
-    threads: int | None = None
+    threads: int | None = 1  # the same weights wherever the update runs (module docstring)
 
     def __post_init__(self) -> None:
         TrainConfig(self.epochs, self.batch_size, self.lr, self.weight_decay, False, self.threads)
@@ -337,8 +340,18 @@ def train(
     """
     spec = get_spec(model_name)
     dataset.check(spec)
-    if cfg.threads is not None:
-        torch.set_num_threads(cfg.threads)
+    with torch_threads(cfg.threads):
+        return _train(spec, dataset, cfg, seed, init, on_epoch)
+
+
+def _train(
+    spec: ModelSpec,
+    dataset: ArrayDataset,
+    cfg: TrainConfig,
+    seed: int,
+    init: Mapping[str, torch.Tensor] | nn.Module | None,
+    on_epoch: Callable[[int, float], None] | None,
+) -> tuple[nn.Module, dict[str, float]]:
     if init is None:
         with _SEED_LOCK:
             torch.manual_seed(seed)
