@@ -20,7 +20,6 @@ import time
 from pathlib import Path
 
 import numpy as np
-import torch
 from tests.learning.traces import worked_case
 from tests.perception import synth
 
@@ -182,8 +181,8 @@ def run() -> str:
         f"`append_many`: {app_task:.2f} ms.",
         "",
         f"Background update on {N_UPDATE} samples, default `FinetuneConfig` (epochs "
-        f"{cfg.epochs}, batch {cfg.batch_size}, lr {cfg.lr:g}, Adam), torch "
-        f"{torch.get_num_threads()} threads. *update* = the updater's whole update (snapshot, "
+        f"{cfg.epochs}, batch {cfg.batch_size}, lr {cfg.lr:g}, Adam, {cfg.threads} torch "
+        "thread: `FinetuneConfig.threads`). *update* = the updater's whole update (snapshot, "
         "featurise, fine-tune, register, promote, lineage); *fine-tune* = the training loop "
         f"alone. Budget ≤ {BUDGET_S:g} s (DESIGN.md §9).",
         "",
