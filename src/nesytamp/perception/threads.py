@@ -5,9 +5,10 @@ inference or training is not affected (tests/perception/test_threads.py; a threa
 the count last set in the process, taken at its first torch call). It matters for two
 reasons. Speed: the task loop's networks are small, and one crop's convolutions split across
 threads cost more than they gain (``registry.LoadedModel.forward``). Results: a backward pass
-sums each weight's gradient over the batch in pieces, one per thread, so a fine-tune's weights
-depend on the thread count in their last bits (a forward pass does not split its sums: its
-outputs are the same on any count). A model update therefore runs on a fixed count
+splits its sums by thread, so a fine-tune's weights depend on the thread count in their last
+bits (measured: tests/perception/test_threads.py), while these models' forward passes give the
+same outputs on one thread as on two (tests/perception/test_registry.py). A model update
+therefore runs on a fixed count
 (``training.FinetuneConfig.threads``, 1), not on whatever the host or a Ray worker
 (``OMP_NUM_THREADS=1``) gives the process.
 """
