@@ -20,7 +20,7 @@ clock (``RobotBackend.time_s``) since the task started; poses and wrenches follo
 Telemetry is for viewing, never for perception, so it is kept at fixed steps: times in 1 µs,
 positions in 1 µm, yaw in 1 µrad, forces in 0.01 N, torques in 0.1 mN·m (``QUANTA``; a 20th and
 a 50th of the twin's F/T noise σ, 0.2 N and 5 mN·m); stored as integer differences between
-successive samples (``DIFFERENCES``: second differences of the TCP, whose moves are smooth, 16 %
+successive samples (``DIFFERENCES``: second differences of the TCP, whose moves are smooth, 15 %
 smaller than first ones; first differences of the rest), which the store's compression shrinks
 to about 8 kB a 17 s task.
 """
