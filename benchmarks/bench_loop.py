@@ -73,7 +73,7 @@ from nesytamp.learning.buffer import SampleBuffer
 from nesytamp.learning.samples import Sample
 from nesytamp.learning.training.updater import UpdateStatus, perception_updater
 from nesytamp.perception.checkpoint import code_version
-from nesytamp.perception.registry import ModelRegistry
+from nesytamp.perception.registry import INFERENCE_THREADS, ModelRegistry
 from nesytamp.perception.store import SensorStore
 from nesytamp.perception.training import FinetuneConfig, FinetunePolicy
 from nesytamp.sim.backend import BackendView
@@ -528,8 +528,9 @@ def _section(
         f"`runs/pretrain`, continual learning on with update threshold {THRESHOLD} (so updates "
         f"run in the background during the measured tasks), {n} tasks "
         f"({', '.join(f'{v} {k}' for k, v in sorted(statuses.items()))}; mean replans "
-        f"{replans:.2f}), {code}, torch threads: {torch.get_num_threads()} for the process, 1 "
-        f"for the task loop's inference and {FinetuneConfig().threads} for an update. The run's "
+        f"{replans:.2f}), {code}, torch threads: {torch.get_num_threads()} for the process, "
+        f"{INFERENCE_THREADS} for the task loop's inference and {FinetuneConfig().threads} for "
+        "an update. The run's "
         "own planner, "
         "perception, backend, hooks and updater do the work; timing proxies around them "
         "(`time.perf_counter`, exclusive: a part's time excludes the parts it calls, so the "

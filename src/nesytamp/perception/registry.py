@@ -56,8 +56,9 @@ from nesytamp.perception.threads import torch_threads
 POINTER_FILE = "CURRENT.json"
 _VERSION_RE = re.compile(r"^v(\d{4,})$")
 
-# Batches up to this size run on one intra-op thread (``LoadedModel.forward``).
+# Batches up to SMALL_BATCH run on INFERENCE_THREADS intra-op threads (``LoadedModel.forward``).
 SMALL_BATCH = 16
+INFERENCE_THREADS = 1
 
 
 class NoModelError(NesytampError, LookupError):
@@ -105,7 +106,8 @@ class LoadedModel:
             raise ValueError(
                 f"{self.name}: input shape {tuple(t.shape)}, expected (B, *{self.spec.input_shape})"
             )
-        with torch.inference_mode(), torch_threads(1 if len(t) <= SMALL_BATCH else None):
+        threads = INFERENCE_THREADS if len(t) <= SMALL_BATCH else None
+        with torch.inference_mode(), torch_threads(threads):
             out = self.module(t).double().numpy()
         return out[0] if single else out
 
