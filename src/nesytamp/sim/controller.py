@@ -66,6 +66,7 @@ from nesytamp.sim.joint_checks import (
     run_view,
     within_test,
 )
+from nesytamp.sim.kernels import NOT_FINITE, WARNINGS_CHANGED, state_fault
 from nesytamp.sim.kinematics import (
     ArmKinematics,
     tool_down_rotation,
@@ -151,8 +152,7 @@ class CellController:
         self._arm_qvel = run_view(d.qvel, ix.arm_dof)
         self._arm_qpos = run_view(d.qpos, ix.arm_qpos)
         self._warn_number = d.warning.number
-        self._warn_bytes = self._warn_number.tobytes()
-        self._qpos_ok = np.ones(len(d.qpos), dtype=bool).tobytes()
+        self._warn_seen = self._warn_number.copy()
         self._inv_speed_list = self._inv_speed_limit.tolist()
         self._inv_step_list = self._inv_step_limit.tolist()
         self._over_speed = over_test([ratio_bound(k) for k in self._inv_speed_list])
@@ -194,7 +194,7 @@ class CellController:
         self.q_ref = d.qpos[ix.arm_qpos].copy()
         self.spindle_ref = float(d.qpos[ix.spindle_qpos])
         self._warnings = self.scene.warning_count()
-        self._warn_bytes = self._warn_number.tobytes()
+        self._warn_seen[:] = self._warn_number
         self.ft.reset_filter()
         self._over = 0
         self._restore_spindle()
@@ -252,8 +252,7 @@ class CellController:
         fault = self._sim_fault()
         if fault is not None:
             return fault
-        ft.update(self.dt)
-        self._wrench = w = ft.read()
+        self._wrench = w = ft.update_read(self.dt)
         self._wrench_list = wl = w.tolist()
         w0, w1, w2, w3, w4, w5 = wl
         # x - x is 0 for every finite x and NaN for inf or NaN: the sum is 0 iff all are finite.
@@ -285,18 +284,19 @@ class CellController:
     def _sim_fault(self) -> Stop | None:
         """FAULT (with ``stop_reason``) when a MuJoCo warning counter grew since the last check
         or the state is not finite, else None."""
-        # The warning counters are summed only when their bytes changed (unchanged counters,
+        # The warning counters are summed only when they changed (unchanged counters,
         # unchanged sum): the same test as comparing the sum every tick.
-        warn = self._warn_number.tobytes()
-        if warn != self._warn_bytes:
-            self._warn_bytes = warn
+        state = state_fault(self._warn_number, self._warn_seen, self._qpos)
+        if state == WARNINGS_CHANGED:
+            self._warn_seen[:] = self._warn_number
             n = self.scene.warning_count()
             if n != self._warnings:
                 self._warnings = n
                 self.stop_reason = f"simulator fault: MuJoCo warnings {self.scene.warnings()}"
                 return Stop.FAULT
+            state = state_fault(self._warn_number, self._warn_seen, self._qpos)
         # (MuJoCo flags bad velocities and accelerations through its warning counters.)
-        if np.isfinite(self._qpos).tobytes() != self._qpos_ok:
+        if state == NOT_FINITE:
             self.stop_reason = "simulator fault: non-finite state (NaN / Inf in qpos)"
             return Stop.FAULT
         return None

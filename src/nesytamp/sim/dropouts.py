@@ -25,6 +25,13 @@ class DroppingForceTorque:
     def read(self) -> np.ndarray:
         return np.full(6, np.nan) if self.dropped else self._real.read()
 
+    def update_read(self, dt: float) -> np.ndarray:
+        # The filter runs on; no sample is read, so the noise stream is not drawn from.
+        if self.dropped:
+            self._real.update(dt)
+            return np.full(6, np.nan)
+        return self._real.update_read(dt)
+
     def raw_force_n(self) -> float:
         return math.nan if self.dropped else self._real.raw_force_n()
 

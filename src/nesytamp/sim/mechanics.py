@@ -25,8 +25,9 @@ once: does every screw's (rot, lift) still lie in the box of joint values that i
 classifies as that same phase, and is every thread equality switched as that phase wants? The
 boxes are exactly the classification's inequalities (see ``_box``), so when the answer is yes the
 per-screw update would change nothing, and it is skipped; otherwise the per-screw update runs as
-before. The answer costs about a microsecond (two comparisons on views of ``qpos`` and
-``eq_active``), against ~20 µs for the per-screw loop.
+before. The answer is one compiled call on views of ``qpos`` and ``eq_active``
+(``sim.kernels.screws_unchanged``, well under a microsecond), against ~20 µs for the
+per-screw loop.
 """
 
 from __future__ import annotations
@@ -37,6 +38,7 @@ import math
 import mujoco
 import numpy as np
 
+from nesytamp.sim.kernels import screws_unchanged
 from nesytamp.sim.pack import FREE_TRAVEL, RELEASED_ROT_ARMATURE, ROT_ARMATURE, PackLayout
 
 # Turning a seated screw this far means the torque exceeded breakaway: the joint's soft friction
@@ -99,8 +101,7 @@ class PackMechanics:
         self._lo = np.empty(len(coords))
         self._hi = np.empty(len(coords))
         self._has_lo = False
-        self._eq_want = b""
-        self._all_true = np.ones(len(coords), dtype=bool).tobytes()
+        self._eq_want = np.zeros(len(self._eq), dtype=bool)
         # Lowest lift a released screw keeps as released (see _classify): lift >= release_at,
         # or lift > half the thread.
         self._released_from = min(self._release_at, math.nextafter(0.5 * self._thread, math.inf))
@@ -189,9 +190,7 @@ class PackMechanics:
             self._lo[2 * i], self._hi[2 * i] = rot
             self._lo[2 * i + 1], self._hi[2 * i + 1] = lift
         self._has_lo = bool(np.isfinite(self._lo).any())
-        self._eq_want = np.array(
-            [ph is not ScrewPhase.RELEASED for ph in self._phase], dtype=bool
-        ).tobytes()
+        self._eq_want = np.array([ph is not ScrewPhase.RELEASED for ph in self._phase], dtype=bool)
 
     def _unchanged(self, data: mujoco.MjData) -> bool:
         """True when the per-screw update would change nothing (see ``_box``): every value
@@ -201,9 +200,7 @@ class PackMechanics:
             x = data.qpos[self._coords]
         if data is not self._data or eq is None:
             eq = data.eq_active[self._eq]
-        if eq.tobytes() != self._eq_want or np.less(x, self._hi).tobytes() != self._all_true:
-            return False
-        return not self._has_lo or np.greater_equal(x, self._lo).tobytes() == self._all_true
+        return screws_unchanged(x, self._lo, self._hi, self._has_lo, eq, self._eq_want)
 
     def reset(self, model: mujoco.MjModel, data: mujoco.MjData) -> None:
         """Re-derive every screw's phase from scratch. Call after ``mj_resetData`` or after
@@ -215,13 +212,8 @@ class PackMechanics:
     def after_step(self, model: mujoco.MjModel, data: mujoco.MjData) -> None:
         """Update every screw's phase from the state just stepped."""
         if data is self._data and self._views:  # _unchanged, on the views directly
-            if (
-                self._eq_view.tobytes() == self._eq_want
-                and np.less(self._coords_view, self._hi).tobytes() == self._all_true
-                and (
-                    not self._has_lo
-                    or np.greater_equal(self._coords_view, self._lo).tobytes() == self._all_true
-                )
+            if screws_unchanged(
+                self._coords_view, self._lo, self._hi, self._has_lo, self._eq_view, self._eq_want
             ):
                 return
         elif self._unchanged(data):

@@ -25,6 +25,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from nesytamp.sim import kernels
 from nesytamp.sim.scene import Scene
 
 
@@ -63,19 +64,13 @@ class ForceTorqueSensor:
         self._noise = np.zeros((0, 6))
         self._next = 0
         self._tau = noise.filter_time_constant_s
-        self._filtered = np.zeros(6)
         self.noise_scale = 1.0
-        # Per-tick working memory (``_exact_into``/``update`` run at 500 Hz): the static
-        # wrench [weight; arm × weight] whose first row never changes, and the filter gain of
-        # the last dt.
-        self._static = np.empty((2, 3))
-        self._static[0] = self._weight
-        self._static_row1 = self._static[1]
-        self._static_sensor = np.empty((2, 3))
-        self._static_sensor_flat = self._static_sensor.reshape(6)
-        self._exact = np.empty(6)
-        self._step = np.empty(6)
-        self._gain: tuple[float, np.ndarray] | None = None
+        # Working memory of the compiled per-tick arithmetic (``sim.kernels``): the payload's
+        # weight, the last contact wrench, the filter's state and gain, in one array.
+        self._mem = np.zeros(kernels.SENSOR_MEMORY)
+        self._mem[kernels.WEIGHT] = self._weight
+        self._exact = self._mem[kernels.EXACT]
+        self._gain_dt: float | None = None  # the dt whose gain ``_mem`` holds
         self._bound: object = None
 
     def set_noise_scale(self, scale: float) -> None:
@@ -101,59 +96,57 @@ class ForceTorqueSensor:
 
     def _exact_into(self) -> np.ndarray:
         """``exact()`` into the sensor's own buffer (overwritten by the next call)."""
-        d = self._scene.data
-        if d is not self._bound:
-            self._bind(d)
-        wx, wy, wz = self._weight  # world frame
-        cx, cy, cz = self._com.tolist()
-        px, py, pz = self._pos.tolist()
-        ax, ay, az = cx - px, cy - py, cz - pz
-        # Holding the payload still, the flange supplies -weight and -(arm × weight); both
-        # rotated into the sensor frame at once (row vectors times R = (Rᵀ v)ᵀ).
-        arm_x_weight = self._static_row1
-        arm_x_weight[0] = ay * wz - az * wy
-        arm_x_weight[1] = az * wx - ax * wz
-        arm_x_weight[2] = ax * wy - ay * wx
-        out = self._exact
-        self._static.dot(self._r, out=self._static_sensor)  # = static @ r, less call overhead
-        np.negative(self._static_sensor_flat, out=out)
-        return np.subtract(out, self._reading, out=out)
+        if self._scene.data is not self._bound:
+            self._bind(self._scene.data)
+        kernels.contact_wrench(self._r, self._com, self._pos, self._reading, self._mem)
+        return self._exact
 
     def raw_force_n(self) -> float:
         """Magnitude (N) of the unfiltered, noise-free contact force of the state just stepped:
         the sensor's raw channel, as a safety function reads it (the force cap is checked on
         it after every physics step, without the 4 ms filter lag). Draws no noise, so reading
         it leaves the noise stream of ``read`` unchanged."""
-        d = self._scene.data
-        if d is not self._bound:
-            self._bind(d)
-        # The force rows of _exact_into in plain floats (it runs after every physics step):
-        # -(weight rotated into the sensor frame) - the MuJoCo reading.
-        (a, b, c), (e, f, g), (h, i, j) = self._r.tolist()
-        s0, s1, s2 = self._reading[:3].tolist()
-        wx, wy, wz = self._weight
-        fx = -(wx * a + wy * e + wz * h) - s0
-        fy = -(wx * b + wy * f + wz * i) - s1
-        fz = -(wx * c + wy * g + wz * j) - s2
-        return math.sqrt(fx * fx + fy * fy + fz * fz)
+        if self._scene.data is not self._bound:
+            self._bind(self._scene.data)
+        return kernels.raw_force(self._r, self._reading, self._mem)
 
     def last_raw_force_n(self) -> float:
         """``raw_force_n`` of the state the last ``update`` (or ``raw_force_n``) read."""
         fx, fy, fz = self._exact[:3].tolist()
         return math.sqrt(fx * fx + fy * fy + fz * fz)
 
+    def _set_gain(self, dt: float) -> None:
+        """The filter's gain for a step of ``dt`` seconds into the working memory."""
+        self._mem[kernels.GAIN] = 1.0 - math.exp(-dt / self._tau) if self._tau > 0.0 else 1.0
+        self._gain_dt = dt
+
     def update(self, dt: float) -> None:
         """Advance the sensor's low-pass filter by ``dt`` seconds on the current physics
         wrench (the controller calls this once per control tick)."""
-        gain = self._gain
-        if gain is None or gain[0] != dt:
-            # The gain as an array: the same products as with the scalar, without numpy
-            # converting a Python float at every call.
-            alpha = 1.0 - math.exp(-dt / self._tau) if self._tau > 0.0 else 1.0
-            gain = self._gain = (dt, np.full(6, alpha))
-        step = np.subtract(self._exact_into(), self._filtered, out=self._step)
-        np.multiply(step, gain[1], out=step)
-        np.add(self._filtered, step, out=self._filtered)
+        if dt != self._gain_dt:
+            self._set_gain(dt)
+        if self._scene.data is not self._bound:
+            self._bind(self._scene.data)
+        kernels.filter_step(self._r, self._com, self._pos, self._reading, self._mem)
+
+    def update_read(self, dt: float) -> np.ndarray:
+        """``update(dt)`` then ``read()``, in one compiled call: the controller's tick."""
+        if dt != self._gain_dt:
+            self._set_gain(dt)
+        if self._scene.data is not self._bound:
+            self._bind(self._scene.data)
+        out = np.empty(6)
+        kernels.step_and_read(
+            self._r,
+            self._com,
+            self._pos,
+            self._reading,
+            self._mem,
+            self._next_noise(),
+            self.noise_scale,
+            out,
+        )
+        return out
 
     def reseed(self, rng: np.random.Generator) -> None:
         """Draw the noise from ``rng`` from now on (the twin gives every task its own stream)."""
@@ -163,20 +156,24 @@ class ForceTorqueSensor:
 
     def reset_filter(self) -> None:
         """Start the filter from the current physics wrench (after a reset or teleport)."""
-        self._filtered = self.exact()
+        self._mem[kernels.FILTERED] = self._exact_into()
 
     def filtered(self) -> np.ndarray:
         """The filtered wrench without noise (for tests)."""
-        return self._filtered.copy()
+        return self._mem[kernels.FILTERED].copy()
 
-    def read(self) -> np.ndarray:
-        """One sample of the sensor's output: the filtered wrench plus noise."""
+    def _next_noise(self) -> np.ndarray:
+        """The next sample of the seeded noise stream (6,), as drawn (not yet scaled)."""
         if self._next >= len(self._noise):
             # Draw noise in blocks: the same seeded stream, a fraction of the call overhead.
             self._noise = self._rng.standard_normal((512, 6)) * self._sigma
             self._next = 0
         n = self._noise[self._next]
         self._next += 1
-        if self.noise_scale == 1.0:  # n × 1.0 is n: the same sum, one operation fewer
-            return self._filtered + n
-        return self._filtered + n * self.noise_scale
+        return n
+
+    def read(self) -> np.ndarray:
+        """One sample of the sensor's output: the filtered wrench plus noise."""
+        out = np.empty(6)
+        kernels.noisy(self._mem, self._next_noise(), self.noise_scale, out)
+        return out
