@@ -1,6 +1,7 @@
 """The controller's per-tick shortcuts compute exactly (bit for bit) what the plain numpy
 expressions they replace compute: the F/T payload compensation and filter, the TCP pose, the
-Jacobian, the orientation error with its cached tool-down rotation, and the step limits."""
+Jacobian, the orientation error with its cached tool-down rotation, the joint range and
+settling tests (the IK tick's step and speed limits: tests/sim/test_kernels.py)."""
 
 from __future__ import annotations
 
@@ -9,13 +10,7 @@ import math
 import numpy as np
 import pytest
 
-from nesytamp.sim.joint_checks import (
-    outside_test,
-    over_test,
-    peak_ratio,
-    ratio_bound,
-    within_test,
-)
+from nesytamp.sim.joint_checks import dot2, outside_test, within_test
 from nesytamp.sim.kinematics import rotation_error, tool_down_rotation
 
 
@@ -80,29 +75,30 @@ def test_rotation_error_with_cached_tool_down_matches(twin, yaw):
         assert _bits(out) == _bits(rotation_error(tool_down_rotation(y), r))
 
 
-def test_step_limit_helpers_match_numpy():
+def test_joint_range_and_settling_helpers_match_numpy():
     rng = np.random.default_rng(2)
-    inv = (1.0 / (rng.uniform(1.0, 4.0, 6) * 0.002)).tolist()
-    bounds = [ratio_bound(k) for k in inv]
-    over = over_test(bounds)
     lo, hi = rng.uniform(-4.0, -1.0, 6), rng.uniform(1.0, 4.0, 6)
     outside = outside_test(lo.tolist(), hi.tolist())
     within = within_test(0.5)
     for k in range(2000):
-        v = rng.normal(0.0, 1.0 / np.array(inv) if k % 2 else 1.0, 6)
-        if k % 5 == 0:  # right at a bound: the rounded product decides
+        v = rng.normal(0.0, 2.0, 6)
+        if k % 5 == 0:  # right at a bound
             i = rng.integers(6)
-            v[i] = math.nextafter(bounds[i], rng.choice([0.0, math.inf]))
+            v[i] = math.nextafter(hi[i], rng.choice([0.0, math.inf]))
         if k % 7 == 0:
             v[rng.integers(6)] = rng.choice([np.nan, np.inf, -np.inf])
-        ratios = np.abs(v) * np.array(inv)
-        ref = float(np.max(ratios))
-        got = peak_ratio(v, inv)
-        assert (math.isnan(ref) and math.isnan(got)) or got == ref
-        # over: some rounded product > 1 (NaNs aside) — what decides the scaling.
-        assert over(v.tolist()) == bool((ratios > 1.0).any())
         assert outside(v.tolist()) == bool((v < lo).any() or (v > hi).any())
         assert within(v.tolist()) == bool(np.abs(v).max() <= 0.5)
+
+
+def test_dot2_is_numpys_dot_of_two():
+    rng = np.random.default_rng(4)
+    for _ in range(20000):
+        v = rng.standard_normal(4) * 10.0 ** rng.uniform(-3, 3, 4)
+        zero = rng.random(4) < 0.4
+        v[zero] = np.where(rng.random(4) < 0.5, 0.0, -0.0)[zero]
+        got = dot2(v[0], v[1], v[2], v[3])
+        assert _bits(got) == _bits(float(np.dot(v[:2], v[2:])))
 
 
 def test_lapack_inverse_is_numpys_inverse():

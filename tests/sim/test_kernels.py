@@ -106,3 +106,112 @@ def test_state_fault_sees_counters_then_nonfinite_state():
         q[17] = bad
         assert kernels.state_fault(seen.copy(), seen, q) == kernels.NOT_FINITE
         assert kernels.state_fault(grown, seen, q) == kernels.WARNINGS_CHANGED  # counters first
+
+
+def _zero_heavy(rng: np.random.Generator, shape) -> np.ndarray:
+    """Normal values over many magnitudes, with +0 and -0 mixed in (a motion along one axis
+    leaves the others' differences at exactly zero)."""
+    v = rng.standard_normal(shape) * 10.0 ** rng.uniform(-3, 3, shape)
+    zero = rng.random(shape) < 0.25
+    v[zero] = np.where(rng.random(shape) < 0.5, 0.0, -0.0)[zero]
+    return v
+
+
+def test_gemv6_is_numpys_dot():
+    rng = np.random.default_rng(5)
+    out = np.empty(6)
+    for _ in range(5000):
+        a, x = _zero_heavy(rng, (6, 6)), _zero_heavy(rng, 6)
+        kernels.gemv6(a, x, out)
+        assert _bits(out) == _bits(a.dot(x))
+
+
+def _limits(rng: np.random.Generator) -> np.ndarray:
+    from nesytamp.sim.joint_checks import ratio_bound
+
+    inv_step = (1.0 / (rng.uniform(1.0, 4.0, 6) * 0.002)).tolist()
+    inv_speed = (1.0 / rng.uniform(1.0, 4.0, 6)).tolist()
+    return np.array(
+        [
+            [ratio_bound(k) for k in inv_step],
+            inv_step,
+            [ratio_bound(k) for k in inv_speed],
+            inv_speed,
+        ]
+    )
+
+
+def _limited(v: np.ndarray, inv: np.ndarray) -> np.ndarray:
+    """The controller's scaling into limits, in numpy: divided by the peak ratio when a
+    rounded ratio is above 1 (a NaN ratio scales nothing)."""
+    ratios = np.abs(v) * inv
+    if (ratios > 1.0).any():
+        scale = float(np.max(ratios))
+        if scale > 1.0:
+            with np.errstate(invalid="ignore"):  # inf / inf: NaN, as the kernel's
+                return v / scale
+    return v
+
+
+def _vector(rng: np.random.Generator, k: int, limits: np.ndarray, row: int) -> np.ndarray:
+    v = rng.normal(0.0, 1.0 / limits[row], 6) * rng.choice([0.5, 1.0, 3.0])
+    if k % 5 == 0:  # right at a bound: the rounded product decides
+        i = rng.integers(6)
+        v[i] = math.nextafter(limits[row - 1][i], rng.choice([0.0, math.inf]))
+    if k % 11 == 0:
+        v[rng.integers(6)] = rng.choice([np.nan, np.inf, -np.inf])
+    return v
+
+
+def test_ik_apply_is_the_numpy_limited_step():
+    rng = np.random.default_rng(6)
+    q, qd = np.empty(6), np.empty(6)
+    for k in range(4000):
+        limits = _limits(rng)
+        jinv, q_ref = rng.standard_normal((6, 6)), rng.uniform(-3.0, 3.0, 6)
+        dq = _vector(rng, k, limits, 1)
+        v_ff = rng.standard_normal(6) * 0.5
+        expected_q = q_ref + _limited(dq.copy(), limits[1])
+        expected_qd = _limited(jinv.dot(v_ff), limits[3])
+        kernels.ik_apply(jinv, q_ref, dq, v_ff, True, limits, q, qd)
+        assert _bits(q) == _bits(expected_q)
+        assert _bits(qd) == _bits(expected_qd)
+
+
+def test_ik_between_is_the_numpy_quasi_newton_step():
+    rng = np.random.default_rng(7)
+    q, qd, scratch = np.empty(6), np.empty(6), np.empty(6)
+    for k in range(4000):
+        limits = _limits(rng)
+        jinv, q_ref = _zero_heavy(rng, (6, 6)) * 1e-3, rng.uniform(-3.0, 3.0, 6)
+        last = rng.uniform(-1.0, 1.0, 4)
+        target = last + _zero_heavy(rng, 4) * 1e-3  # some coordinates unchanged
+        if k % 3 == 0:
+            target[3] = last[3]  # no turn: the yaw column is skipped unless an element is 0
+        px, py, pz, yaw = target.tolist()
+        lx, ly, lz, lyaw = last.tolist()
+        dq = jinv[:, :3].dot(np.array((px - lx, py - ly, pz - lz)))
+        if yaw - lyaw != 0.0 or 0.0 in dq.tolist():
+            dq = dq + jinv[:, 5] * (yaw - lyaw)
+        v_ff = rng.standard_normal(6) * 0.5
+        with_ff = bool(k % 2)
+        expected_q = q_ref + _limited(dq, limits[1])
+        kernels.ik_between(
+            jinv, q_ref, last, px, py, pz, yaw, v_ff, with_ff, limits, scratch, q, qd
+        )
+        assert _bits(q) == _bits(expected_q)
+        assert _bits(last) == _bits(target)
+        if with_ff:
+            assert _bits(qd) == _bits(_limited(jinv.dot(v_ff), limits[3]))
+
+
+def test_servo_command_is_the_numpy_set_point():
+    rng = np.random.default_rng(8)
+    ctrl = np.zeros(9)
+    for k in range(2000):
+        q_ref, ff = rng.uniform(-3.0, 3.0, 6), rng.uniform(0.0, 0.1, 6)
+        qd = np.zeros(6) if k % 4 == 0 else _zero_heavy(rng, 6)  # a hold: zero feed-forward
+        spindle = float(rng.normal())
+        kernels.servo_command(q_ref, ff, qd, ctrl[1:7], ctrl, 8, spindle)
+        assert _bits(ctrl[1:7]) == _bits(q_ref + ff * qd)
+        assert ctrl[8] == spindle

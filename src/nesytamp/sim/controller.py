@@ -59,14 +59,20 @@ import numpy as np
 
 from nesytamp.sim.control_config import ControllerConfig, Stop
 from nesytamp.sim.joint_checks import (
+    dot2,
     outside_test,
-    over_test,
-    peak_ratio,
     ratio_bound,
     run_view,
     within_test,
 )
-from nesytamp.sim.kernels import NOT_FINITE, WARNINGS_CHANGED, state_fault
+from nesytamp.sim.kernels import (
+    NOT_FINITE,
+    WARNINGS_CHANGED,
+    ik_apply,
+    ik_between,
+    servo_command,
+    state_fault,
+)
 from nesytamp.sim.kinematics import (
     ArmKinematics,
     tool_down_rotation,
@@ -90,7 +96,6 @@ def _lapack_inverse() -> Callable[[np.ndarray], np.ndarray]:
 
 
 _inv = _lapack_inverse()
-_add, _multiply = np.add, np.multiply
 
 
 @dataclass
@@ -135,7 +140,8 @@ class CellController:
         self.spindle_ref = float(scene.data.qpos[ix.spindle_qpos])
         self._warnings = scene.warning_count()
         self.last_wrench = np.zeros(6)  # also sets _wrench_list
-        self._ik_last = (0.0, 0.0, 0.0, 0.0)  # (x, y, z, yaw) the last IK step aimed at
+        self._ik_last = np.zeros(4)  # (x, y, z, yaw) the last IK step aimed at
+        self._dq = np.empty(6)  # the joint step of an IK tick between Jacobian refreshes
         self._inv_speed_limit = 1.0 / self.kin.max_speed
         self._inv_step_limit = 1.0 / (self.kin.max_speed * self.dt)
         self._zeros6 = np.zeros(6)
@@ -153,13 +159,18 @@ class CellController:
         self._arm_qpos = run_view(d.qpos, ix.arm_qpos)
         self._warn_number = d.warning.number
         self._warn_seen = self._warn_number.copy()
-        self._inv_speed_list = self._inv_speed_limit.tolist()
-        self._inv_step_list = self._inv_step_limit.tolist()
-        self._over_speed = over_test([ratio_bound(k) for k in self._inv_speed_list])
-        self._over_step = over_test([ratio_bound(k) for k in self._inv_step_list])
+        # The IK tick's joint limits (``kernels.ik_apply``): the largest step and speed whose
+        # rounded ratio to its limit is <= 1 (``ratio_bound``), and the limits' reciprocals.
+        inv_step, inv_speed = self._inv_step_limit.tolist(), self._inv_speed_limit.tolist()
+        self._limits = np.array(
+            [
+                [ratio_bound(k) for k in inv_step],
+                inv_step,
+                [ratio_bound(k) for k in inv_speed],
+                inv_speed,
+            ]
+        )
         self._lam_eye = config.ik_damping**2 * np.eye(6)
-        self._want = np.zeros(2)
-        self._jinv_views: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
         self._pose_error = np.empty(6)
         self._rot_rel = np.empty((3, 3))
         self._rot_rel_flat = self._rot_rel.reshape(9)
@@ -220,14 +231,15 @@ class CellController:
 
     # --- low level -------------------------------------------------------------------------
     def _command(self, qd_ref: np.ndarray, spin_rate: float) -> None:
+        spindle = self.spindle_ref + self._spin_ff * spin_rate
         ctrl = self._arm_ctrl
         if ctrl is None:
             self._ctrl[self._ix.arm_act] = self.q_ref + self._ff * qd_ref
-        elif qd_ref is self._zeros6:  # ff · (+0) = +0 (ff >= 0): the same sum, one operation
-            _add(self.q_ref, qd_ref, ctrl)
-        else:  # the same sum, written in place
-            _add(self.q_ref, _multiply(self._ff, qd_ref, ctrl), ctrl)
-        self._ctrl[self._spindle_act] = self.spindle_ref + self._spin_ff * spin_rate
+            self._ctrl[self._spindle_act] = spindle
+        else:
+            servo_command(
+                self.q_ref, self._ff, qd_ref, ctrl, self._ctrl, self._spindle_act, spindle
+            )
 
     def _set_spindle_torque_limit(self, limit: float) -> None:
         self._spindle_cut = None  # a commanded limit supersedes one a protective stop cut
@@ -354,6 +366,8 @@ class CellController:
         to the joints, never the finite difference of q_ref: differencing the admittance and
         IK corrections would kick the servos' damping with every noisy force sample."""
         full = jinv is None or tick % self.config.jacobian_refresh_ticks == 0
+        with_ff = v_ff is not None
+        q, qd = np.empty(6), np.empty(6)
         if full:
             # Full step: fresh Jacobian and the true pose error of the reference.
             jac, p, r = self.kin.jacobian_view(self.q_ref)
@@ -363,40 +377,40 @@ class CellController:
             x, y, z = p.tolist()
             e[0], e[1], e[2] = px - x, py - y, pz - z
             self._rotation_error_into(e[3:], yaw_des, r)
-            dq = jinv.dot(e)
-            dq_list = dq.tolist()
+            last = self._ik_last
+            last[0], last[1], last[2], last[3] = px, py, pz, yaw_des
+            ik_apply(
+                jinv,
+                self.q_ref,
+                jinv.dot(e),
+                v_ff if with_ff else self._zeros6,
+                with_ff,
+                self._limits,
+                q,
+                qd,
+            )
+            if self._outside(q.tolist()):
+                q = np.clip(q, self.kin.lower, self.kin.upper)
         else:
             # In between: map only the change of the desired pose (quasi-Newton); whatever
             # this leaves is removed at the next full step.
-            views = self._jinv_views
-            if views is None or views[0] is not jinv:
-                views = self._jinv_views = (jinv, jinv[:, :3], jinv[:, 5])
-            lx, ly, lz, lyaw = self._ik_last
-            dq = views[1].dot(np.array((px - lx, py - ly, pz - lz)))
-            dyaw = yaw_des - lyaw
-            dq_list = dq.tolist()
-            # With dyaw = 0 the yaw column adds signed zeros, which change nothing unless an
-            # element is itself zero: skip it then only.
-            if dyaw != 0.0 or 0.0 in dq_list:
-                dq = dq + views[2] * dyaw
-                dq_list = dq.tolist()
-        self._ik_last = (px, py, pz, yaw_des)
-        # Scale the step into the joint speed limits (the exact ratio only when one is over).
-        if self._over_step(dq_list):
-            scale = peak_ratio(dq, self._inv_step_list)
-            if scale > 1.0:
-                dq /= scale
-        q = self.q_ref + dq
-        if full and self._outside(q.tolist()):
-            q = np.clip(q, self.kin.lower, self.kin.upper)
+            ik_between(
+                jinv,
+                self.q_ref,
+                self._ik_last,
+                px,
+                py,
+                pz,
+                yaw_des,
+                v_ff if with_ff else self._zeros6,
+                with_ff,
+                self._limits,
+                self._dq,
+                q,
+                qd,
+            )
         self.q_ref = q
-        if v_ff is None:
-            return self._zeros6, jinv
-        qd = jinv.dot(v_ff)
-        if not self._over_speed(qd.tolist()):
-            return qd, jinv
-        scale = peak_ratio(qd, self._inv_speed_list)
-        return (qd / scale if scale > 1.0 else qd), jinv
+        return (qd if with_ff else self._zeros6), jinv
 
     def _rotation_error_into(self, out: np.ndarray, yaw_des: float, r: np.ndarray) -> None:
         """``rotation_error(tool_down_rotation(yaw_des), r)`` written into ``out`` (3,), with
@@ -416,7 +430,7 @@ class CellController:
         self,
         offset: list[float],
         yaw: float,
-        along: np.ndarray | None,
+        along: tuple[float, float] | None,
         yaw_cs: tuple[float, float] | None = None,
     ) -> None:
         """Update the lateral admittance ``offset`` (m, world x/y, in place) towards the
@@ -424,17 +438,16 @@ class CellController:
         its own direction and feels what it pushes against; None: yield in every direction).
         ``yaw_cs``: (cos, sin) of ``yaw`` when the caller has them.
 
-        Plain float arithmetic, element by element, as numpy's would be; the one dot product
-        stays numpy's (its BLAS kernel rounds differently from a written-out sum)."""
+        Plain float arithmetic, element by element, as numpy's would be (the one dot product
+        as numpy's BLAS sums two elements: ``joint_checks.dot2``)."""
         cfg = self.config
         c, s = yaw_cs or (math.cos(yaw), math.sin(yaw))
         fx, fy = self._wrench_list[:2]  # sensor frame: turned by yaw
         wx, wy = c * fx - s * fy, s * fx + c * fy
         if along is not None:
-            want = self._want
-            want[0], want[1] = wx, wy
-            dot = float(want.dot(along))
-            wx, wy = wx - dot * float(along[0]), wy - dot * float(along[1])
+            a0, a1 = along
+            dot = dot2(wx, wy, a0, a1)
+            wx, wy = wx - dot * a0, wy - dot * a1
         k = cfg.guard_lateral_stiffness_n_m
         wx, wy = wx / k, wy / k
         g = cfg.guard_lateral_filter
@@ -544,7 +557,7 @@ class CellController:
         # Horizontal part of the path's unit direction (zero for a vertical move, unit for a
         # horizontal one): the admittance does not yield along it.
         hn = float(np.linalg.norm(path.delta))
-        along = path.delta[:2] / hn if hn > 0.0 else None
+        along = tuple((path.delta[:2] / hn).tolist()) if hn > 0.0 else None
         jinv = None
         t = 0.0
         tick = 0

@@ -1,7 +1,8 @@
-"""The controller's per-step joint checks in plain floats: speed and step limits, joint range,
-settling, and views of MuJoCo's arrays. They run after every physics step, where numpy's
-per-call overhead on six values would cost more than the arithmetic; each gives exactly the
-result of the numpy expression its docstring names."""
+"""The controller's joint checks in plain floats: the bound of a rounded ratio, joint range,
+settling, and views of MuJoCo's arrays. They run at the control rate, where numpy's per-call
+overhead on six values would cost more than the arithmetic; each gives exactly the result of
+the numpy expression its docstring names. (The step and speed limits of the IK tick are
+compiled with it: ``sim.kernels.ik_apply``.)"""
 
 from __future__ import annotations
 
@@ -30,34 +31,10 @@ def ratio_bound(k: float) -> float:
     return x
 
 
-def over_test(bounds: list[float]) -> Callable[[list[float]], bool]:
-    """``over(values)``: whether some |v_i| · k_i (rounded) exceeds 1, given ``bounds`` =
-    ``[ratio_bound(k_i)]`` for the arm's six joints: the test ``peak_ratio(values, k) > 1``
-    without the products (a NaN never counts, and ``peak_ratio`` then returns NaN, so a step
-    with a NaN is never scaled either way). Written out for six values: a Python loop costs
-    more than the products it saves."""
-    b0, b1, b2, b3, b4, b5 = bounds
-
-    def over(values: list[float]) -> bool:
-        v0, v1, v2, v3, v4, v5 = values
-        return (
-            abs(v0) > b0
-            or abs(v1) > b1
-            or abs(v2) > b2
-            or abs(v3) > b3
-            or abs(v4) > b4
-            or abs(v5) > b5
-        )
-
-    return over
-
-
-def peak_ratio(values: np.ndarray, inv_limits: list[float]) -> float:
-    """``float(np.max(np.abs(values) * inv_limits))`` in plain floats (the same products and
-    maximum; NaN if any value is NaN, as numpy's max)."""
-    ratios = [abs(v) * k for v, k in zip(values.tolist(), inv_limits, strict=True)]
-    total = sum(ratios)
-    return max(ratios) if total == total else math.nan
+def dot2(x0: float, x1: float, y0: float, y1: float) -> float:
+    """``float(np.dot((x0, x1), (y0, y1)))``: OpenBLAS's ``ddot`` on two elements adds both
+    products, in order, to a zero (so -0 · 1 + -0 · 1 is +0)."""
+    return (0.0 + x0 * y0) + x1 * y1
 
 
 def outside_test(lower: list[float], upper: list[float]) -> Callable[[list[float]], bool]:

@@ -148,3 +148,123 @@ def state_fault(warnings: np.ndarray, seen: np.ndarray, qpos: np.ndarray) -> int
         if not math.isfinite(qpos[i]):
             return NOT_FINITE
     return STATE_OK
+
+
+@njit(cache=True)
+def gemv6(a: np.ndarray, x: np.ndarray, out: np.ndarray) -> None:
+    """``a.dot(x)`` into ``out`` for a C-contiguous 6x6 ``a``, as OpenBLAS's ``dgemv``
+    computes it: per row, the first four products summed in pairs (0 + 2, 1 + 3), the last
+    two in one fused multiply-add, added to the zeroed output."""
+    for i in range(6):
+        h = (a[i, 0] * x[0] + a[i, 2] * x[2]) + (a[i, 1] * x[1] + a[i, 3] * x[3])
+        out[i] = (0.0 + h) + _fma(a[i, 4], x[4], a[i, 5] * x[5])
+
+
+@njit(cache=True)
+def _over(v: np.ndarray, bounds: np.ndarray) -> bool:
+    """Some |v_i| > bounds_i (False for a NaN): with ``bounds`` = ``joint_checks.ratio_bound``
+    of each k_i, exactly the test fl(|v_i| · k_i) > 1."""
+    for i in range(v.size):  # noqa: SIM110 (numba compiles no generator expressions)
+        if abs(v[i]) > bounds[i]:
+            return True
+    return False
+
+
+@njit(cache=True)
+def _peak_ratio(v: np.ndarray, inv_limits: np.ndarray) -> float:
+    """``np.max(np.abs(v) * inv_limits)`` (NaN if a product is NaN)."""
+    peak = abs(v[0]) * inv_limits[0]
+    for i in range(v.size):
+        r = abs(v[i]) * inv_limits[i]
+        if r != r:
+            return math.nan
+        if r > peak:
+            peak = r
+    return peak
+
+
+@njit(cache=True)
+def _limit(v: np.ndarray, bounds: np.ndarray, inv_limits: np.ndarray) -> None:
+    """``v /= peak_ratio`` in place when some element is over its limit (ratio above 1)."""
+    if _over(v, bounds):
+        scale = _peak_ratio(v, inv_limits)
+        if scale > 1.0:
+            for i in range(v.size):
+                v[i] = v[i] / scale
+
+
+@njit(cache=True)
+def ik_apply(
+    jinv: np.ndarray,
+    q_ref: np.ndarray,
+    dq: np.ndarray,
+    v_ff: np.ndarray,
+    with_ff: bool,
+    limits: np.ndarray,
+    q_out: np.ndarray,
+    qd_out: np.ndarray,
+) -> None:
+    """The end of an IK tick: the joint step ``dq`` scaled into the step limits (in place),
+    ``q_out`` = q_ref + dq; with ``with_ff``, ``qd_out`` = jinv · v_ff scaled into the speed
+    limits. ``limits`` (4, 6): the step bounds, 1 / step limits, the speed bounds, 1 / speed
+    limits (``CellController``)."""
+    _limit(dq, limits[0], limits[1])
+    for i in range(6):
+        q_out[i] = q_ref[i] + dq[i]
+    if with_ff:
+        gemv6(jinv, v_ff, qd_out)
+        _limit(qd_out, limits[2], limits[3])
+
+
+@njit(cache=True)
+def ik_between(
+    jinv: np.ndarray,
+    q_ref: np.ndarray,
+    last: np.ndarray,
+    px: float,
+    py: float,
+    pz: float,
+    yaw: float,
+    v_ff: np.ndarray,
+    with_ff: bool,
+    limits: np.ndarray,
+    dq: np.ndarray,
+    q_out: np.ndarray,
+    qd_out: np.ndarray,
+) -> None:
+    """An IK tick between Jacobian refreshes: only the change of the desired pose since
+    ``last`` (x, y, z, yaw; then set to the new one) mapped through ``jinv``, then
+    ``ik_apply``. The position change goes through columns 0-2 (OpenBLAS's ``dgemv`` on
+    three columns: fma(a2, x2, fma(a0, x0, a1 · x1)), added to the zeroed output), the yaw
+    change through column 5, which is skipped when it is 0 and no element is 0 (it would add
+    signed zeros that change nothing)."""
+    dx, dy, dz = px - last[0], py - last[1], pz - last[2]
+    dyaw = yaw - last[3]
+    zero = False
+    for i in range(6):
+        dq[i] = 0.0 + _fma(jinv[i, 2], dz, _fma(jinv[i, 0], dx, jinv[i, 1] * dy))
+        if dq[i] == 0.0:
+            zero = True
+    if dyaw != 0.0 or zero:
+        for i in range(6):
+            dq[i] = dq[i] + jinv[i, 5] * dyaw
+    last[0], last[1], last[2], last[3] = px, py, pz, yaw
+    ik_apply(jinv, q_ref, dq, v_ff, with_ff, limits, q_out, qd_out)
+
+
+@njit(cache=True)
+def servo_command(
+    q_ref: np.ndarray,
+    ff: np.ndarray,
+    qd: np.ndarray,
+    arm_ctrl: np.ndarray,
+    ctrl: np.ndarray,
+    spindle_act: int,
+    spindle: float,
+) -> None:
+    """The servos' set points: ``arm_ctrl`` (a view of ``ctrl``) = q_ref + ff · qd (joint
+    references with velocity feed-forward through the position servo, rad), and
+    ``ctrl[spindle_act]`` = ``spindle``."""
+    for i in range(q_ref.size):
+        arm_ctrl[i] = q_ref[i] + ff[i] * qd[i]
+    ctrl[spindle_act] = spindle
