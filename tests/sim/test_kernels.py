@@ -62,14 +62,17 @@ def test_filter_step_and_noisy_read_are_the_numpy_updates():
     for k in range(3000):
         r, com, pos, reading, weight, mem = _inputs(rng)
         before, gain = mem[kernels.FILTERED].copy(), mem[kernels.GAIN]
-        noise = rng.standard_normal(6)
+        block, row = rng.standard_normal((4, 6)), int(rng.integers(4))
+        noise = block[row]
         scale = 1.0 if k % 2 else rng.uniform(0.0, 3.0)
         out = np.empty(6)
-        kernels.step_and_read(r, com, pos, reading, mem, noise, scale, out)
+        raw = kernels.step_and_read(r, com, pos, reading, mem, block, row, scale, out)
         exact = -_static(r, com, pos, weight).ravel() - reading
         filtered = before + (exact - before) * np.full(6, gain)
         assert _bits(mem[kernels.FILTERED]) == _bits(filtered)
         assert _bits(out) == _bits(filtered + (noise if scale == 1.0 else noise * scale))
+        fx, fy, fz = exact[:3].tolist()
+        assert raw == math.sqrt(fx * fx + fy * fy + fz * fz)
 
 
 def test_screws_unchanged_is_the_box_test():

@@ -110,12 +110,17 @@ def step_and_read(
     reading: np.ndarray,
     mem: np.ndarray,
     noise: np.ndarray,
+    row: int,
     scale: float,
     out: np.ndarray,
-) -> None:
-    """``filter_step`` then ``noisy``: one control tick of the sensor in one call."""
+) -> float:
+    """One control tick of the sensor: ``filter_step``, then ``noisy`` with row ``row`` of the
+    noise block ``noise`` into ``out``; returns |F| (N) of the contact wrench it filtered
+    (fx·fx + fy·fy + fz·fz, then the root)."""
     filter_step(r, com, pos, reading, mem)
-    noisy(mem, noise, scale, out)
+    noisy(mem, noise[row], scale, out)
+    fx, fy, fz = mem[3], mem[4], mem[5]
+    return math.sqrt(fx * fx + fy * fy + fz * fz)
 
 
 @njit(cache=True)

@@ -71,6 +71,7 @@ class ForceTorqueSensor:
         self._mem[kernels.WEIGHT] = self._weight
         self._exact = self._mem[kernels.EXACT]
         self._gain_dt: float | None = None  # the dt whose gain ``_mem`` holds
+        self._last_raw: float | None = None  # |F| of ``_exact``, once asked for
         self._bound: object = None
 
     def set_noise_scale(self, scale: float) -> None:
@@ -99,6 +100,7 @@ class ForceTorqueSensor:
         if self._scene.data is not self._bound:
             self._bind(self._scene.data)
         kernels.contact_wrench(self._r, self._com, self._pos, self._reading, self._mem)
+        self._last_raw = None
         return self._exact
 
     def raw_force_n(self) -> float:
@@ -111,9 +113,11 @@ class ForceTorqueSensor:
         return kernels.raw_force(self._r, self._reading, self._mem)
 
     def last_raw_force_n(self) -> float:
-        """``raw_force_n`` of the state the last ``update`` (or ``raw_force_n``) read."""
-        fx, fy, fz = self._exact[:3].tolist()
-        return math.sqrt(fx * fx + fy * fy + fz * fz)
+        """``raw_force_n`` of the state the last ``update`` (or ``exact``) read."""
+        if self._last_raw is None:
+            fx, fy, fz = self._exact[:3].tolist()
+            self._last_raw = math.sqrt(fx * fx + fy * fy + fz * fz)
+        return self._last_raw
 
     def _set_gain(self, dt: float) -> None:
         """The filter's gain for a step of ``dt`` seconds into the working memory."""
@@ -128,6 +132,7 @@ class ForceTorqueSensor:
         if self._scene.data is not self._bound:
             self._bind(self._scene.data)
         kernels.filter_step(self._r, self._com, self._pos, self._reading, self._mem)
+        self._last_raw = None
 
     def update_read(self, dt: float) -> np.ndarray:
         """``update(dt)`` then ``read()``, in one compiled call: the controller's tick."""
@@ -135,14 +140,20 @@ class ForceTorqueSensor:
             self._set_gain(dt)
         if self._scene.data is not self._bound:
             self._bind(self._scene.data)
+        row = self._next
+        if row >= len(self._noise):
+            self._draw_noise()
+            row = 0
+        self._next = row + 1
         out = np.empty(6)
-        kernels.step_and_read(
+        self._last_raw = kernels.step_and_read(
             self._r,
             self._com,
             self._pos,
             self._reading,
             self._mem,
-            self._next_noise(),
+            self._noise,
+            row,
             self.noise_scale,
             out,
         )
@@ -162,12 +173,16 @@ class ForceTorqueSensor:
         """The filtered wrench without noise (for tests)."""
         return self._mem[kernels.FILTERED].copy()
 
+    def _draw_noise(self) -> None:
+        """The next block of the seeded noise stream: drawn in blocks, the same stream at a
+        fraction of the call overhead."""
+        self._noise = self._rng.standard_normal((512, 6)) * self._sigma
+        self._next = 0
+
     def _next_noise(self) -> np.ndarray:
         """The next sample of the seeded noise stream (6,), as drawn (not yet scaled)."""
         if self._next >= len(self._noise):
-            # Draw noise in blocks: the same seeded stream, a fraction of the call overhead.
-            self._noise = self._rng.standard_normal((512, 6)) * self._sigma
-            self._next = 0
+            self._draw_noise()
         n = self._noise[self._next]
         self._next += 1
         return n
