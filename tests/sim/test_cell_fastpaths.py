@@ -1,6 +1,6 @@
 """The controller's per-tick shortcuts compute exactly (bit for bit) what the plain numpy
 expressions they replace compute: the F/T payload compensation and filter, the TCP pose, the
-Jacobian, the orientation error with its cached tool-down rotation, the joint range and
+Jacobian, the pose error towards a tool-down pose, the joint range and
 settling tests (the IK tick's step and speed limits: tests/sim/test_kernels.py)."""
 
 from __future__ import annotations
@@ -61,18 +61,36 @@ def test_tcp_pose_and_jacobian_match_fk(twin):
         assert jac is not view and not np.shares_memory(jac, view)
 
 
-@pytest.mark.parametrize("yaw", [0.0, -0.0, 0.7, -2.9])
-def test_rotation_error_with_cached_tool_down_matches(twin, yaw):
-    ctl = twin.backend.controller
+def test_compiled_jacobian_is_the_bindings_jacobian(twin):
+    """``jacobian_view`` (MuJoCo's C functions called from ``sim.kernels``) against the same
+    functions called through the Python bindings."""
+    import mujoco
+
+    kin = twin.backend.controller.kin
+    rng = np.random.default_rng(3)
+    for _ in range(20):
+        q = twin.home_q + rng.uniform(-0.5, 0.5, 6)
+        p, _ = kin.fk(q)  # bindings: mj_kinematics
+        jp, jr = np.zeros((3, kin.model.nv)), np.zeros((3, kin.model.nv))
+        mujoco.mj_comPos(kin.model, kin.data)
+        mujoco.mj_jac(kin.model, kin.data, jp, jr, p, kin._body)
+        jac, p2, _ = kin.jacobian_view(q)
+        assert _bits(jac) == _bits(np.vstack([jp, jr])[:, :6]) and _bits(p2) == _bits(p)
+
+
+@pytest.mark.parametrize("yaw", [0.0, -0.0, 0.7, -2.9, math.pi, -math.pi])
+def test_pose_error_matches_the_numpy_rotation_error(twin, yaw):
+    kin = twin.backend.controller.kin
     rng = np.random.default_rng(1)
-    out = np.empty(3)
     for k in range(5):
         q = twin.home_q + rng.uniform(-0.2, 0.2, 6)
-        _, r = ctl.kin.fk(q)
-        # Alternate the sign of zero so the cache must tell 0.0 from -0.0.
-        y = -yaw if (k % 2 and yaw == 0.0) else yaw
-        ctl._rotation_error_into(out, y, r)
-        assert _bits(out) == _bits(rotation_error(tool_down_rotation(y), r))
+        p, r = kin.fk(q)
+        y = -yaw if (k % 2 and yaw == 0.0) else yaw  # both signs of zero
+        x, y_, z = (p + rng.normal(0.0, 0.01, 3)).tolist()
+        jac, e = kin.pose_error_view(q, x, y_, z, y)
+        assert _bits(e[:3]) == _bits(np.array([x, y_, z]) - p)
+        assert _bits(e[3:]) == _bits(rotation_error(tool_down_rotation(y), r))
+        assert _bits(jac) == _bits(kin.jacobian(q)[0])
 
 
 def test_joint_range_and_settling_helpers_match_numpy():

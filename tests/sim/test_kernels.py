@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import math
 
+import mujoco
 import numpy as np
 
 from nesytamp.sim import kernels
@@ -15,12 +16,21 @@ def _bits(a) -> bytes:
     return np.ascontiguousarray(np.asarray(a, dtype=float)).tobytes()
 
 
+def _zero_heavy(rng: np.random.Generator, shape) -> np.ndarray:
+    """Normal values over many magnitudes, with +0 and -0 mixed in (a motion along one axis
+    leaves the others' differences at exactly zero)."""
+    v = rng.standard_normal(shape) * 10.0 ** rng.uniform(-3, 3, shape)
+    zero = rng.random(shape) < 0.25
+    v[zero] = np.where(rng.random(shape) < 0.5, 0.0, -0.0)[zero]
+    return v
+
+
 def _inputs(rng: np.random.Generator):
     scale = 10.0 ** rng.uniform(-3, 3)
-    r = rng.standard_normal((3, 3))
-    com, pos = rng.standard_normal(3), rng.standard_normal(3) * scale
-    reading = rng.standard_normal(6) * scale
-    weight = rng.standard_normal(3) * 10.0 ** rng.uniform(-1, 2)
+    r = _zero_heavy(rng, (3, 3))
+    com, pos = rng.standard_normal(3), _zero_heavy(rng, 3) * scale
+    reading = _zero_heavy(rng, 6) * scale
+    weight = _zero_heavy(rng, 3) * 10.0 ** rng.uniform(-1, 2)  # gravity's x and y: zeros
     mem = np.zeros(kernels.SENSOR_MEMORY)
     mem[kernels.WEIGHT] = weight
     mem[kernels.FILTERED] = rng.standard_normal(6) * scale
@@ -109,15 +119,6 @@ def test_state_fault_sees_counters_then_nonfinite_state():
         q[17] = bad
         assert kernels.state_fault(seen.copy(), seen, q) == kernels.NOT_FINITE
         assert kernels.state_fault(grown, seen, q) == kernels.WARNINGS_CHANGED  # counters first
-
-
-def _zero_heavy(rng: np.random.Generator, shape) -> np.ndarray:
-    """Normal values over many magnitudes, with +0 and -0 mixed in (a motion along one axis
-    leaves the others' differences at exactly zero)."""
-    v = rng.standard_normal(shape) * 10.0 ** rng.uniform(-3, 3, shape)
-    zero = rng.random(shape) < 0.25
-    v[zero] = np.where(rng.random(shape) < 0.5, 0.0, -0.0)[zero]
-    return v
 
 
 def test_gemv6_is_numpys_dot():
@@ -218,3 +219,23 @@ def test_servo_command_is_the_numpy_set_point():
         kernels.servo_command(q_ref, ff, qd, ctrl[1:7], ctrl, 8, spindle)
         assert _bits(ctrl[1:7]) == _bits(q_ref + ff * qd)
         assert ctrl[8] == spindle
+
+
+def _rotation(rng: np.random.Generator) -> np.ndarray:
+    q = rng.standard_normal(4)
+    m = np.empty(9)
+    mujoco.mju_quat2Mat(m, q / np.linalg.norm(q))
+    return m.reshape(3, 3)
+
+
+def test_rotation_error_is_the_numpy_one():
+    from nesytamp.sim.kinematics import rotation_error, tool_down_rotation
+
+    rng = np.random.default_rng(9)
+    work, out = np.zeros(kernels.WORK), np.empty(3)
+    special = [0.0, -0.0, math.pi, -math.pi, math.pi / 2, 1e-300, 40.0]
+    for k in range(3000):
+        yaw = special[k] if k < len(special) else float(rng.uniform(-7.0, 7.0))
+        r = _rotation(rng) if k % 3 else tool_down_rotation(yaw + rng.normal(0.0, 1e-3))
+        kernels.rotation_error(yaw, r, work, out)
+        assert _bits(out) == _bits(rotation_error(tool_down_rotation(yaw), r))

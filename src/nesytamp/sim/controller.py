@@ -54,7 +54,6 @@ import math
 from collections.abc import Callable
 from dataclasses import dataclass
 
-import mujoco
 import numpy as np
 
 from nesytamp.sim.control_config import ControllerConfig, Stop
@@ -68,14 +67,13 @@ from nesytamp.sim.joint_checks import (
 from nesytamp.sim.kernels import (
     NOT_FINITE,
     WARNINGS_CHANGED,
-    ik_apply,
     ik_between,
+    ik_full,
     servo_command,
     state_fault,
 )
 from nesytamp.sim.kinematics import (
     ArmKinematics,
-    tool_down_rotation,
     wrap_angle,
 )
 from nesytamp.sim.motion_path import LinearPath
@@ -141,7 +139,7 @@ class CellController:
         self._warnings = scene.warning_count()
         self.last_wrench = np.zeros(6)  # also sets _wrench_list
         self._ik_last = np.zeros(4)  # (x, y, z, yaw) the last IK step aimed at
-        self._dq = np.empty(6)  # the joint step of an IK tick between Jacobian refreshes
+        self._dq = np.empty(6)  # the joint step of an IK tick (scratch)
         self._inv_speed_limit = 1.0 / self.kin.max_speed
         self._inv_step_limit = 1.0 / (self.kin.max_speed * self.dt)
         self._zeros6 = np.zeros(6)
@@ -171,11 +169,6 @@ class CellController:
             ]
         )
         self._lam_eye = config.ik_damping**2 * np.eye(6)
-        self._pose_error = np.empty(6)
-        self._rot_rel = np.empty((3, 3))
-        self._rot_rel_flat = self._rot_rel.reshape(9)
-        self._quat = np.empty(4)
-        self._tool_down: tuple[float, np.ndarray] | None = None
         self._outside = outside_test(self.kin.lower.tolist(), self.kin.upper.tolist())
         self._slow = within_test(config.settle_joint_speed)
         # Safety: the protective-stop level, how many physics steps of a period are checked
@@ -370,22 +363,19 @@ class CellController:
         q, qd = np.empty(6), np.empty(6)
         if full:
             # Full step: fresh Jacobian and the true pose error of the reference.
-            jac, p, r = self.kin.jacobian_view(self.q_ref)
+            jac, e = self.kin.pose_error_view(self.q_ref, px, py, pz, yaw_des)
             # ndarray.dot: the same BLAS products as @, with less per-call overhead.
             jinv = jac.T.dot(_inv(jac.dot(jac.T) + self._lam_eye))
-            e = self._pose_error
-            x, y, z = p.tolist()
-            e[0], e[1], e[2] = px - x, py - y, pz - z
-            self._rotation_error_into(e[3:], yaw_des, r)
             last = self._ik_last
             last[0], last[1], last[2], last[3] = px, py, pz, yaw_des
-            ik_apply(
+            ik_full(
                 jinv,
                 self.q_ref,
-                jinv.dot(e),
+                e,
                 v_ff if with_ff else self._zeros6,
                 with_ff,
                 self._limits,
+                self._dq,
                 q,
                 qd,
             )
@@ -411,20 +401,6 @@ class CellController:
             )
         self.q_ref = q
         return (qd if with_ff else self._zeros6), jinv
-
-    def _rotation_error_into(self, out: np.ndarray, yaw_des: float, r: np.ndarray) -> None:
-        """``rotation_error(tool_down_rotation(yaw_des), r)`` written into ``out`` (3,), with
-        the tool-down rotation kept while the yaw is the same (bit for bit: -0.0 is not 0.0)."""
-        cached = self._tool_down
-        if (
-            cached is None
-            or cached[0] != yaw_des
-            or (yaw_des == 0.0 and math.copysign(1.0, yaw_des) != math.copysign(1.0, cached[0]))
-        ):
-            cached = self._tool_down = (yaw_des, tool_down_rotation(yaw_des))
-        cached[1].dot(r.T, out=self._rot_rel)
-        mujoco.mju_mat2Quat(self._quat, self._rot_rel_flat)
-        mujoco.mju_quat2Vel(out, self._quat, 1.0)
 
     def _yield_laterally(
         self,

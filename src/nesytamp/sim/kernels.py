@@ -11,13 +11,18 @@ BLAS computes each dot product as a chain of fused multiply-adds) the same chain
 out (tests/sim/test_kernels.py compares every function with the numpy it replaced).
 
 Compiled code is cached beside this module (``cache=True``): the first process after an
-install compiles it (about a second per function), later ones load it.
+install compiles it (about a second per function), later ones load it. The kernels that call
+MuJoCo's C functions (through ``ctypes``: the library the bindings loaded) cannot be cached
+and compile in each process, once, at first use.
 """
 
 from __future__ import annotations
 
+import ctypes
 import math
+from pathlib import Path
 
+import mujoco
 import numpy as np
 from numba import njit, types
 from numba.extending import intrinsic
@@ -28,6 +33,33 @@ WEIGHT, EXACT, FILTERED, GAIN = slice(0, 3), slice(3, 9), slice(9, 15), 15
 SENSOR_MEMORY = 16
 # ``state_fault``'s answers.
 STATE_OK, WARNINGS_CHANGED, NOT_FINITE = 0, 1, 2
+
+
+def _mujoco_library() -> ctypes.CDLL:
+    """The MuJoCo library the ``mujoco`` bindings loaded (the same file: the same code and
+    state), for the C functions a kernel calls itself."""
+    name = f"libmujoco.so.{mujoco.__version__}"
+    path = Path(mujoco.__file__).parent / name
+    if not path.is_file():
+        raise ImportError(f"nesytamp.sim.kernels: no {name} beside the mujoco bindings ({path})")
+    return ctypes.CDLL(str(path))
+
+
+def _c_function(lib: ctypes.CDLL, name: str, *argtypes) -> ctypes._CFuncPtr:
+    # Pointers go as addresses (size_t): a kernel passes ``array.ctypes.data`` and the
+    # bindings' ``_address`` of a model or data.
+    fn = getattr(lib, name)
+    fn.argtypes, fn.restype = list(argtypes), None
+    return fn
+
+
+_LIB = _mujoco_library()
+_PTR, _INT, _DOUBLE = ctypes.c_size_t, ctypes.c_int, ctypes.c_double
+_mj_kinematics = _c_function(_LIB, "mj_kinematics", _PTR, _PTR)
+_mj_com_pos = _c_function(_LIB, "mj_comPos", _PTR, _PTR)
+_mj_jac = _c_function(_LIB, "mj_jac", _PTR, _PTR, _PTR, _PTR, _PTR, _INT)
+_mju_mat2quat = _c_function(_LIB, "mju_mat2Quat", _PTR, _PTR)
+_mju_quat2vel = _c_function(_LIB, "mju_quat2Vel", _PTR, _PTR, _DOUBLE)
 
 
 @intrinsic
@@ -44,8 +76,9 @@ def _fma(typingctx, a, b, c):
 @njit(cache=True)
 def _dot3(v0: float, v1: float, v2: float, m: np.ndarray, j: int) -> float:
     """Row vector (v0, v1, v2) times column j of the 3x3 ``m``, as OpenBLAS's ``dgemm``
-    computes it: fma(v2, m[2, j], fma(v1, m[1, j], v0·m[0, j]))."""
-    return _fma(v2, m[2, j], _fma(v1, m[1, j], v0 * m[0, j]))
+    computes it: a fused multiply-add chain from a zero, k = 0, 1, 2 (so a product of -0
+    leaves +0, as numpy's does)."""
+    return _fma(v2, m[2, j], _fma(v1, m[1, j], _fma(v0, m[0, j], 0.0)))
 
 
 @njit(cache=True)
@@ -222,6 +255,24 @@ def ik_apply(
 
 
 @njit(cache=True)
+def ik_full(
+    jinv: np.ndarray,
+    q_ref: np.ndarray,
+    e: np.ndarray,
+    v_ff: np.ndarray,
+    with_ff: bool,
+    limits: np.ndarray,
+    dq: np.ndarray,
+    q_out: np.ndarray,
+    qd_out: np.ndarray,
+) -> None:
+    """An IK tick at a Jacobian refresh: the pose error ``e`` mapped through ``jinv``
+    (``gemv6``) into ``dq``, then ``ik_apply``."""
+    gemv6(jinv, e, dq)
+    ik_apply(jinv, q_ref, dq, v_ff, with_ff, limits, q_out, qd_out)
+
+
+@njit(cache=True)
 def ik_between(
     jinv: np.ndarray,
     q_ref: np.ndarray,
@@ -273,3 +324,91 @@ def servo_command(
     for i in range(q_ref.size):
         arm_ctrl[i] = q_ref[i] + ff[i] * qd[i]
     ctrl[spindle_act] = spindle
+
+
+@njit  # calls MuJoCo through ctypes: numba compiles it afresh in each process
+def tcp_jacobian(
+    model: int,
+    data: int,
+    qpos: np.ndarray,
+    q: np.ndarray,
+    xpos: np.ndarray,
+    xmat: np.ndarray,
+    offset: float,
+    body: int,
+    jac: np.ndarray,
+    p: np.ndarray,
+) -> None:
+    """FK and Jacobian of the nominal TCP on the arm-only model at ``model``/``data``
+    (``ArmKinematics``): ``q`` into its ``qpos``, ``mj_kinematics``; ``p`` = flange position
+    ``xpos`` + ``offset`` × the flange z axis (column 2 of ``xmat``, row-major 9), element by
+    element; ``mj_comPos``, then ``mj_jac`` of the point ``p`` on ``body`` into ``jac`` (6,
+    nv: linear rows, then angular)."""
+    for i in range(q.size):
+        qpos[i] = q[i]
+    _mj_kinematics(model, data)
+    p[0] = xpos[0] + offset * xmat[2]
+    p[1] = xpos[1] + offset * xmat[5]
+    p[2] = xpos[2] + offset * xmat[8]
+    _mj_com_pos(model, data)
+    rows = jac.ctypes.data
+    _mj_jac(model, data, rows, rows + 8 * 3 * jac.shape[1], p.ctypes.data, body)
+
+
+@njit(cache=True)
+def _product3(a: np.ndarray, b: np.ndarray, b_transposed: bool, out: np.ndarray) -> None:
+    """``a @ b`` (or ``a @ b.T``) of 3x3 matrices into ``out``, as OpenBLAS's ``dgemm``:
+    each element the fused chain over k = 0, 1, 2."""
+    for i in range(3):
+        for j in range(3):
+            if b_transposed:
+                out[i, j] = _dot3(a[i, 0], a[i, 1], a[i, 2], b.T, j)
+            else:
+                out[i, j] = _dot3(a[i, 0], a[i, 1], a[i, 2], b, j)
+
+
+@njit  # calls MuJoCo through ctypes: numba compiles it afresh in each process
+def rotation_error(yaw: float, r: np.ndarray, work: np.ndarray, out: np.ndarray) -> None:
+    """The rotation vector (world frame, rad) that turns the flange rotation ``r`` (3x3) into
+    the tool-down rotation of ``yaw`` into ``out`` (3,): ``kinematics.rotation_error(
+    kinematics.tool_down_rotation(yaw), r)``, the same products and MuJoCo's conversions.
+    ``work``: scratch of ``WORK`` doubles."""
+    c, s = math.cos(yaw), math.sin(yaw)
+    rz, down = work[0:9].reshape(3, 3), work[9:18].reshape(3, 3)
+    r_des, rel, quat = work[18:27].reshape(3, 3), work[27:36].reshape(3, 3), work[36:40]
+    rz[0, 0], rz[0, 1], rz[0, 2] = c, -s, 0.0
+    rz[1, 0], rz[1, 1], rz[1, 2] = s, c, 0.0
+    rz[2, 0], rz[2, 1], rz[2, 2] = 0.0, 0.0, 1.0
+    down[:] = 0.0
+    down[0, 0], down[1, 1], down[2, 2] = 1.0, -1.0, -1.0
+    _product3(rz, down, False, r_des)
+    _product3(r_des, r, True, rel)
+    _mju_mat2quat(quat.ctypes.data, rel.ctypes.data)
+    _mju_quat2vel(out.ctypes.data, quat.ctypes.data, 1.0)
+
+
+WORK = 40  # doubles of ``rotation_error``'s scratch
+
+
+@njit  # calls MuJoCo through ctypes: numba compiles it afresh in each process
+def ik_pose_error(
+    model: int,
+    data: int,
+    qpos: np.ndarray,
+    q: np.ndarray,
+    xpos: np.ndarray,
+    xmat: np.ndarray,
+    offset: float,
+    body: int,
+    target: np.ndarray,
+    work: np.ndarray,
+    jac: np.ndarray,
+    p: np.ndarray,
+    e: np.ndarray,
+) -> None:
+    """The full IK step's inputs at the reference ``q``: ``tcp_jacobian`` (``jac``, ``p``),
+    and the pose error ``e`` (6,) towards ``target`` (x, y, z, yaw): position target - p
+    (m), then ``rotation_error`` (rad)."""
+    tcp_jacobian(model, data, qpos, q, xpos, xmat, offset, body, jac, p)
+    e[0], e[1], e[2] = target[0] - p[0], target[1] - p[1], target[2] - p[2]
+    rotation_error(target[3], xmat.reshape(3, 3), work, e[3:])

@@ -18,6 +18,7 @@ import math
 import mujoco
 import numpy as np
 
+from nesytamp.sim import kernels
 from nesytamp.sim.ur10e import MAX_JOINT_SPEED, add_ur10e
 
 TOOL_DOWN = np.diag([1.0, -1.0, -1.0])
@@ -65,7 +66,12 @@ class ArmKinematics:
         self._xmat = self.data.site_xmat[self._site]
         self._rot = self._xmat.reshape(3, 3)
         self._jac = np.zeros((6, self.model.nv))
-        self._jac_p, self._jac_r = self._jac[:3], self._jac[3:]
+        # The compiled per-tick path (``sim.kernels``): the model's and data's addresses (valid
+        # while ``self`` holds them), the target and error of a pose-error call, its scratch.
+        self._addresses = (self.model._address, self.data._address)
+        self._target = np.zeros(4)
+        self._error = np.zeros(6)
+        self._work = np.zeros(kernels.WORK)
 
     def _update(self, q: np.ndarray) -> None:
         self._qpos[:] = q
@@ -101,16 +107,47 @@ class ArmKinematics:
     def jacobian_view(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """``jacobian(q)`` with J and the rotation as views of the kinematics' own buffers,
         overwritten by the next call (for the controller, which uses them at once)."""
-        self._update(q)
-        # fk's position, element by element: flange + offset × flange z axis (column 2).
-        r = self._rot
-        _, _, r02, _, _, r12, _, _, r22 = self._xmat.tolist()
-        x, y, z = self._xpos.tolist()
-        off = self.tcp_offset
-        p = np.array((x + off * r02, y + off * r12, z + off * r22))
-        mujoco.mj_comPos(self.model, self.data)
-        mujoco.mj_jac(self.model, self.data, self._jac_p, self._jac_r, p, self._body)
-        return self._jac[:, :6], p, r
+        p = np.empty(3)
+        model, data = self._addresses
+        kernels.tcp_jacobian(
+            model,
+            data,
+            self._qpos,
+            q,
+            self._xpos,
+            self._xmat,
+            self.tcp_offset,
+            self._body,
+            self._jac,
+            p,
+        )
+        return self._jac[:, :6], p, self._rot
+
+    def pose_error_view(
+        self, q: np.ndarray, x: float, y: float, z: float, yaw: float
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """(J, e) at ``q``: ``jacobian_view``'s J and the error of the nominal TCP towards the
+        tool-down pose (x, y, z, yaw), e = [target - position (m); ``rotation_error`` of the
+        flange (rad)] (6,), both views overwritten by the next call."""
+        t = self._target
+        t[0], t[1], t[2], t[3] = x, y, z, yaw
+        model, data = self._addresses
+        kernels.ik_pose_error(
+            model,
+            data,
+            self._qpos,
+            q,
+            self._xpos,
+            self._xmat,
+            self.tcp_offset,
+            self._body,
+            t,
+            self._work,
+            self._jac,
+            np.empty(3),
+            self._error,
+        )
+        return self._jac[:, :6], self._error
 
     def ik_step(
         self, q: np.ndarray, p_des: np.ndarray, yaw_des: float, damping: float = 1e-3
