@@ -327,6 +327,31 @@ def servo_command(
 
 
 @njit  # calls MuJoCo through ctypes: numba compiles it afresh in each process
+def tcp_pose(
+    model: int,
+    data: int,
+    qpos: np.ndarray,
+    q: np.ndarray,
+    xpos: np.ndarray,
+    xmat: np.ndarray,
+    offset: float,
+) -> tuple[float, float, float, float]:
+    """(x, y, z, yaw) of the nominal TCP on the arm-only model at ``model``/``data``
+    (``ArmKinematics``): ``q`` into its ``qpos``, ``mj_kinematics``; the flange position
+    ``xpos`` + ``offset`` × the flange z axis (column 2 of ``xmat``, row-major 9), element by
+    element, and the heading of the flange x axis, atan2(xmat[3], xmat[0])."""
+    for i in range(q.size):
+        qpos[i] = q[i]
+    _mj_kinematics(model, data)
+    return (
+        xpos[0] + offset * xmat[2],
+        xpos[1] + offset * xmat[5],
+        xpos[2] + offset * xmat[8],
+        math.atan2(xmat[3], xmat[0]),
+    )
+
+
+@njit  # calls MuJoCo through ctypes: numba compiles it afresh in each process
 def tcp_jacobian(
     model: int,
     data: int,

@@ -85,13 +85,10 @@ class ArmKinematics:
         return p, r
 
     def tcp_pose(self, q: np.ndarray) -> tuple[float, float, float, float]:
-        """(x, y, z, yaw) of the nominal TCP; yaw is the flange x axis' heading (rad)."""
-        self._update(q)
-        # fk's sum, element by element: flange position + offset × flange z axis (column 2).
-        r00, _, r02, r10, _, r12, _, _, r22 = self._xmat.tolist()
-        x, y, z = self._xpos.tolist()
-        off = self.tcp_offset
-        return x + off * r02, y + off * r12, z + off * r22, math.atan2(r10, r00)
+        """(x, y, z, yaw) of the nominal TCP; yaw is the flange x axis' heading (rad). The
+        same sums as ``fk``, element by element (``kernels.tcp_pose``)."""
+        model, data = self._addresses
+        return kernels.tcp_pose(model, data, self._qpos, q, self._xpos, self._xmat, self.tcp_offset)
 
     def tilt(self, q: np.ndarray) -> float:
         """Angle (rad) between the tool axis and the world's -z."""
