@@ -119,19 +119,10 @@ def test_dot2_is_numpys_dot_of_two():
         assert _bits(got) == _bits(float(np.dot(v[:2], v[2:])))
 
 
-def test_lapack_inverse_is_numpys_inverse():
-    from nesytamp.sim.controller import _inv
-
-    rng = np.random.default_rng(3)
-    for _ in range(50):
-        j = rng.normal(size=(6, 6))
-        a = j @ j.T + 1e-6 * np.eye(6)
-        assert _bits(_inv(a)) == _bits(np.linalg.inv(a))
-
-
 def test_ndarray_dot_is_the_matmul_the_tick_replaced():
-    """The tick calls ``a.dot(b)`` where the controller used ``a @ b`` (less call overhead):
-    the same BLAS routine, so the same bits, for every shape it uses."""
+    """The compiled tick is checked against numpy's ``a.dot(b)`` (tests/sim/test_kernels.py)
+    where the controller once wrote ``a @ b``: the same BLAS routine, so the same bits, for
+    every shape it uses."""
     rng = np.random.default_rng(4)
     for _ in range(300):
         j, a = rng.normal(size=(6, 6)), rng.normal(size=(6, 6))

@@ -239,3 +239,14 @@ def test_rotation_error_is_the_numpy_one():
         r = _rotation(rng) if k % 3 else tool_down_rotation(yaw + rng.normal(0.0, 1e-3))
         kernels.rotation_error(yaw, r, work, out)
         assert _bits(out) == _bits(rotation_error(tool_down_rotation(yaw), r))
+
+
+def test_damped_pinv_is_the_numpy_expression():
+    rng = np.random.default_rng(10)
+    work, ints = np.empty(kernels.PINV_WORK), np.zeros(kernels.PINV_INTS, dtype=np.int64)
+    out = np.empty((6, 6))
+    for _ in range(3000):
+        jac = _zero_heavy(rng, (6, 6))
+        damping = 10.0 ** rng.uniform(-8, -2) * np.eye(6)
+        kernels.damped_pinv(jac, damping, work, ints, out)
+        assert _bits(out) == _bits(jac.T.dot(np.linalg.inv(jac.dot(jac.T) + damping)))

@@ -45,13 +45,15 @@ it (a sub-millimetre lift) before a lateral probe with a threshold below the pre
 
 The controller never reads the pack's truth; it only sees joint encoders, the spindle encoder
 and motor torque, and the F/T sensor.
+
+The arithmetic of a tick (the IK step and its limits, the servo set points, the F/T sensor,
+the state check) is compiled (``sim.kernels``), the same numbers as the numpy it replaced; what
+is left here is the motion logic around it.
 """
 
 from __future__ import annotations
 
-import functools
 import math
-from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -66,7 +68,10 @@ from nesytamp.sim.joint_checks import (
 )
 from nesytamp.sim.kernels import (
     NOT_FINITE,
+    PINV_INTS,
+    PINV_WORK,
     WARNINGS_CHANGED,
+    damped_pinv,
     ik_between,
     ik_full,
     servo_command,
@@ -79,21 +84,6 @@ from nesytamp.sim.kinematics import (
 from nesytamp.sim.motion_path import LinearPath
 from nesytamp.sim.scene import Scene
 from nesytamp.sim.sensors import ForceTorqueSensor
-
-
-def _lapack_inverse() -> Callable[[np.ndarray], np.ndarray]:
-    """``np.linalg.inv`` for a float64 matrix without its per-call set-up (array wrapping,
-    dtype dispatch, an ``errstate`` context: ~2/3 of its cost on a 6x6): the same LAPACK
-    gufunc it calls, so the same numbers. The damped JJᵀ + λ²I it inverts is positive
-    definite, never singular, so the singularity check that the context carries is not
-    needed. Falls back to the public function if numpy's layout ever changes."""
-    gufunc = getattr(getattr(np.linalg, "_umath_linalg", None), "inv", None)
-    if gufunc is None:
-        return np.linalg.inv
-    return functools.partial(gufunc, signature="d->d")
-
-
-_inv = _lapack_inverse()
 
 
 @dataclass
@@ -140,8 +130,6 @@ class CellController:
         self.last_wrench = np.zeros(6)  # also sets _wrench_list
         self._ik_last = np.zeros(4)  # (x, y, z, yaw) the last IK step aimed at
         self._dq = np.empty(6)  # the joint step of an IK tick (scratch)
-        self._inv_speed_limit = 1.0 / self.kin.max_speed
-        self._inv_step_limit = 1.0 / (self.kin.max_speed * self.dt)
         self._zeros6 = np.zeros(6)
         # Per-tick working set, resolved once (the tick runs at 500 Hz, so Python's per-call
         # costs matter): views of the simulation arrays (fixed for the life of scene.data),
@@ -159,7 +147,8 @@ class CellController:
         self._warn_seen = self._warn_number.copy()
         # The IK tick's joint limits (``kernels.ik_apply``): the largest step and speed whose
         # rounded ratio to its limit is <= 1 (``ratio_bound``), and the limits' reciprocals.
-        inv_step, inv_speed = self._inv_step_limit.tolist(), self._inv_speed_limit.tolist()
+        inv_speed = (1.0 / self.kin.max_speed).tolist()
+        inv_step = (1.0 / (self.kin.max_speed * self.dt)).tolist()
         self._limits = np.array(
             [
                 [ratio_bound(k) for k in inv_step],
@@ -169,6 +158,8 @@ class CellController:
             ]
         )
         self._lam_eye = config.ik_damping**2 * np.eye(6)
+        self._pinv_work = np.empty(PINV_WORK)
+        self._pinv_ints = np.zeros(PINV_INTS, dtype=np.int64)
         self._outside = outside_test(self.kin.lower.tolist(), self.kin.upper.tolist())
         self._slow = within_test(config.settle_joint_speed)
         # Safety: the protective-stop level, how many physics steps of a period are checked
@@ -364,8 +355,8 @@ class CellController:
         if full:
             # Full step: fresh Jacobian and the true pose error of the reference.
             jac, e = self.kin.pose_error_view(self.q_ref, px, py, pz, yaw_des)
-            # ndarray.dot: the same BLAS products as @, with less per-call overhead.
-            jinv = jac.T.dot(_inv(jac.dot(jac.T) + self._lam_eye))
+            jinv = np.empty((6, 6))  # kept for the ticks until the next refresh
+            damped_pinv(jac, self._lam_eye, self._pinv_work, self._pinv_ints, jinv)
             last = self._ik_last
             last[0], last[1], last[2], last[3] = px, py, pz, yaw_des
             ik_full(

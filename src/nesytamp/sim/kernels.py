@@ -53,13 +53,66 @@ def _c_function(lib: ctypes.CDLL, name: str, *argtypes) -> ctypes._CFuncPtr:
     return fn
 
 
+def _blas_library() -> ctypes.CDLL:
+    """NumPy's own OpenBLAS (its wheel's ``numpy.libs/libscipy_openblas64_*.so``, already loaded
+    by numpy): the BLAS and LAPACK routines numpy's ``dot`` and ``linalg.inv`` call, called
+    here with the same arguments, so with the same results."""
+    found = sorted(
+        (Path(np.__file__).parent.parent / "numpy.libs").glob("libscipy_openblas64_*.so")
+    )
+    if not found:
+        raise ImportError(
+            "nesytamp.sim.kernels: numpy's bundled OpenBLAS (numpy.libs/libscipy_openblas64_*.so)"
+            f" not found beside {np.__file__}: install numpy's wheel from PyPI (make venv)"
+        )
+    return ctypes.CDLL(str(found[0]))
+
+
 _LIB = _mujoco_library()
+_BLAS = _blas_library()
 _PTR, _INT, _DOUBLE = ctypes.c_size_t, ctypes.c_int, ctypes.c_double
 _mj_kinematics = _c_function(_LIB, "mj_kinematics", _PTR, _PTR)
 _mj_com_pos = _c_function(_LIB, "mj_comPos", _PTR, _PTR)
 _mj_jac = _c_function(_LIB, "mj_jac", _PTR, _PTR, _PTR, _PTR, _PTR, _INT)
 _mju_mat2quat = _c_function(_LIB, "mju_mat2Quat", _PTR, _PTR)
 _mju_quat2vel = _c_function(_LIB, "mju_quat2Vel", _PTR, _PTR, _DOUBLE)
+# ILP64 OpenBLAS: dimensions are 64-bit, CBLAS's enumerations C ints.
+_I64, _ENUM = ctypes.c_int64, ctypes.c_int
+_ROW_MAJOR, _UPPER, _NO_TRANS, _TRANS = 101, 121, 111, 112
+_dsyrk = _c_function(
+    _BLAS,
+    "scipy_cblas_dsyrk64_",
+    _ENUM,
+    _ENUM,
+    _ENUM,
+    _I64,
+    _I64,
+    _DOUBLE,
+    _PTR,
+    _I64,
+    _DOUBLE,
+    _PTR,
+    _I64,
+)
+_dgemm = _c_function(
+    _BLAS,
+    "scipy_cblas_dgemm64_",
+    _ENUM,
+    _ENUM,
+    _ENUM,
+    _I64,
+    _I64,
+    _I64,
+    _DOUBLE,
+    _PTR,
+    _I64,
+    _PTR,
+    _I64,
+    _DOUBLE,
+    _PTR,
+    _I64,
+)
+_dgesv = _c_function(_BLAS, "scipy_dgesv_64_", _PTR, _PTR, _PTR, _PTR, _PTR, _PTR, _PTR, _PTR)
 
 
 @intrinsic
@@ -437,3 +490,51 @@ def ik_pose_error(
     tcp_jacobian(model, data, qpos, q, xpos, xmat, offset, body, jac, p)
     e[0], e[1], e[2] = target[0] - p[0], target[1] - p[1], target[2] - p[2]
     rotation_error(target[3], xmat.reshape(3, 3), work, e[3:])
+
+
+PINV_WORK = 3 * 36  # doubles of ``damped_pinv``'s scratch
+PINV_INTS = 12  # int64s of ``damped_pinv``'s scratch
+
+
+@njit  # calls OpenBLAS through ctypes: numba compiles it afresh in each process
+def damped_pinv(
+    jac: np.ndarray, damping: np.ndarray, work: np.ndarray, ints: np.ndarray, out: np.ndarray
+) -> None:
+    """``jac.T.dot(inv(jac.dot(jac.T) + damping))`` into ``out`` for a C-contiguous 6x6
+    ``jac`` and a symmetric ``damping`` (λ²I), through the routines numpy calls with the
+    arguments numpy gives them: ``jac.dot(jac.T)`` is ``dsyrk`` (upper triangle, then
+    mirrored), ``inv`` is ``dgesv`` on the column-major matrix (here the same buffer: it is
+    symmetric) with the identity on the right (NaN everywhere if it fails, as numpy's gufunc
+    leaves it), the last product ``dgemm`` with the first factor transposed.
+    ``work``/``ints``: scratch of ``PINV_WORK`` doubles and ``PINV_INTS`` int64s."""
+    a, b, inv = work[0:36].reshape(6, 6), work[36:72].reshape(6, 6), work[72:108].reshape(6, 6)
+    _dsyrk(_ROW_MAJOR, _UPPER, _NO_TRANS, 6, 6, 1.0, jac.ctypes.data, 6, 0.0, a.ctypes.data, 6)
+    for i in range(6):
+        for j in range(i + 1, 6):
+            a[j, i] = a[i, j]
+    for i in range(6):
+        for j in range(6):
+            a[i, j] = a[i, j] + damping[i, j]
+            b[i, j] = 1.0 if i == j else 0.0
+    ints[0], ints[1], ints[2] = 6, 6, 0  # n (= lda = ldb), nrhs, info; ints[3:9]: pivots
+    n, info, pivots = ints[0:1].ctypes.data, ints[2:3].ctypes.data, ints[3:9].ctypes.data
+    _dgesv(n, ints[1:2].ctypes.data, a.ctypes.data, n, pivots, b.ctypes.data, n, info)
+    for i in range(6):
+        for j in range(6):
+            inv[i, j] = b[j, i] if ints[2] == 0 else math.nan  # column-major back to rows
+    _dgemm(
+        _ROW_MAJOR,
+        _TRANS,
+        _NO_TRANS,
+        6,
+        6,
+        6,
+        1.0,
+        jac.ctypes.data,
+        6,
+        inv.ctypes.data,
+        6,
+        0.0,
+        out.ctypes.data,
+        6,
+    )
