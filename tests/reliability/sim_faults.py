@@ -8,8 +8,8 @@ injects, at a random physics step, one of:
 - ``nan``: a NaN joint velocity (MuJoCo then warns and silently resets the state);
 - ``blowup``: a joint velocity of 1e12 rad/s (the same path through a numerical blow-up);
 - ``warning``: a MuJoCo warning counter incremented (what a full contact buffer raises);
-- ``ft_dropout``: the F/T sensor returning NaN from then on (a dropped packet stream), by a
-  wrapper around the real sensor;
+- ``ft_dropout``: the F/T sensor returning NaN from then on (a dropped packet stream), by the
+  twin's own wrapper around the real sensor (``sim.dropouts.DroppingForceTorque``);
 - ``none``: nothing — the force-cap check: the contact force on the tool (MuJoCo's contact
   solution, every physics step) must stay below the cap on every guarded move.
 
@@ -31,24 +31,11 @@ import numpy as np
 
 import nesytamp.sim  # noqa: F401  (chooses the GL platform before mujoco is imported)
 from nesytamp.execution.backend import MotionStatus, TcpPose
+from nesytamp.sim.dropouts import DroppingForceTorque
 from tests.reliability.common import FamilyResult, describe_exception
 
 INJECTIONS = ("nan", "blowup", "warning", "ft_dropout", "none")
 MOTIONS = ("move", "guarded", "spindle")
-
-
-class DroppingSensor:
-    """The real F/T sensor, except that ``read`` returns NaN once ``dropped`` is set."""
-
-    def __init__(self, real: Any) -> None:
-        self._real = real
-        self.dropped = False
-
-    def read(self) -> np.ndarray:
-        return np.full(6, np.nan) if self.dropped else self._real.read()
-
-    def __getattr__(self, name: str) -> Any:
-        return getattr(self._real, name)
 
 
 def _spot(twin: Any, rng: np.random.Generator) -> tuple[float, float, float]:
@@ -124,7 +111,7 @@ class _Injector:
     """A scene observer: counts physics steps, injects ``kind`` at step ``at``, counts the
     steps after it, and tracks the peak contact force on the tool."""
 
-    def __init__(self, kind: str, at: int, sensor: DroppingSensor, warning: int) -> None:
+    def __init__(self, kind: str, at: int, sensor: DroppingForceTorque, warning: int) -> None:
         self.kind, self.at, self.sensor, self.warning = kind, at, sensor, warning
         self.step = 0
         self.after: int | None = None
@@ -183,7 +170,7 @@ def sim_fault_family(cases: int = 60, seed: int = 0, twin: Any = None) -> Family
                 result.problem("untyped", f"case {i}: the set-up move failed")
                 continue
             call, steps = made
-            sensor = DroppingSensor(ctl.ft)
+            sensor = DroppingForceTorque(ctl.ft)
             probe = _Injector(inject, int(rng.integers(5, max(6, int(0.8 * steps)))), sensor,
                               contact_full)  # fmt: skip
             ctl.ft = backend.ft = sensor  # type: ignore[assignment]
@@ -319,7 +306,7 @@ def force_cap_family(
             if pre.status is not MotionStatus.REACHED:
                 result.problem("untyped", f"case {i}: the set-up move ended {pre.status}")
                 continue
-            probe = _Injector("none", -1, DroppingSensor(backend.controller.ft), 0)
+            probe = _Injector("none", -1, DroppingForceTorque(backend.controller.ft), 0)
             scene.add_observer(1, probe)
             result.cases += 1
             d = scene.data

@@ -154,11 +154,11 @@ def test_after_an_ft_dropout_the_reset_twin_moves_again(twin) -> None:
     """The controller kept the NaN reading of a dropped F/T sample across reset: the next
     spindle turn's axial admittance then commanded NaN (MuJoCo's BADCTRL warning, a FAULT)."""
     from nesytamp.execution.backend import MotionStatus
-    from tests.reliability.sim_faults import DroppingSensor
+    from nesytamp.sim.dropouts import DroppingForceTorque
 
     twin.reset()
     backend, ctl = twin.backend, twin.backend.controller
-    sensor = DroppingSensor(ctl.ft)
+    sensor = DroppingForceTorque(ctl.ft)
     sensor.dropped = True
     ctl.ft = backend.ft = sensor
     try:

@@ -12,9 +12,10 @@ import pytest
 from nesytamp.execution.backend import MotionStatus, TcpPose
 from nesytamp.sim.backend import BackendLimits
 from nesytamp.sim.control_config import ControllerConfig, Stop
+from nesytamp.sim.dropouts import DroppingForceTorque
 from nesytamp.sim.tool import SpindleSpec
 from nesytamp.sim.twin import Twin, TwinConfig
-from tests.reliability.sim_faults import DroppingSensor, _Injector
+from tests.reliability.sim_faults import _Injector
 
 
 @pytest.fixture(scope="module")
@@ -26,7 +27,7 @@ def twin() -> Twin:
 
 def _peak(twin: Twin, call):
     """(result of ``call()``, peak contact force on the tool during it, N)."""
-    probe = _Injector("none", -1, DroppingSensor(twin.backend.controller.ft), 0)
+    probe = _Injector("none", -1, DroppingForceTorque(twin.backend.controller.ft), 0)
     twin.scene.add_observer(1, probe)
     try:
         res = call()
