@@ -1,19 +1,24 @@
-"""The twin's per-step arithmetic, compiled (numba): the F/T sensor's wrench and filter, the
-pack hook's skip test and the simulator-state check.
+"""The arithmetic of a control tick, compiled (numba): the F/T sensor's contact wrench, filter
+and sample; the pack hook's skip test; the simulator-state check; the IK tick (the TCP's FK,
+Jacobian and pose error through MuJoCo's own C functions, the damped pseudo-inverse through
+numpy's own OpenBLAS, the step and speed limits); the servo set points.
 
 They run after every physics step (1 kHz) or control tick (500 Hz), and each is a handful of
 float operations on a few small arrays: in Python, every numpy call costs more than its
-arithmetic. Compiled, a call costs its dispatch (docs/benchmarks.md, "Throughput against the
+arithmetic; compiled, a call costs its dispatch (docs/benchmarks.md, "Throughput against the
 baseline"). Each function computes the numbers of the numpy expression its docstring names,
 bit for bit: IEEE operations in the same order, no a·b + c contracted into a fused
-multiply-add (numba's ``fastmath`` stays off), and where NumPy's matrix product fused (its
-BLAS computes each dot product as a chain of fused multiply-adds) the same chain, written
-out (tests/sim/test_kernels.py compares every function with the numpy it replaced).
+multiply-add (numba's ``fastmath`` stays off), and where numpy's BLAS fuses (OpenBLAS's
+small matrix and vector kernels) the same order written out, with an explicit fused
+multiply-add: the orders were read off by comparing candidate orders with numpy's results,
+signed zeros included, and tests/sim/test_kernels.py compares every function with the numpy
+it replaced. What is not written out (the inverse) calls the very routines numpy calls.
 
 Compiled code is cached beside this module (``cache=True``): the first process after an
-install compiles it (about a second per function), later ones load it. The kernels that call
-MuJoCo's C functions (through ``ctypes``: the library the bindings loaded) cannot be cached
-and compile in each process, once, at first use.
+install compiles it, later ones load it. The kernels that call MuJoCo or OpenBLAS through
+``ctypes`` (the libraries the ``mujoco`` bindings and numpy loaded) cannot be cached: each
+process compiles them once, at first use (measured: 2-3 s for a first motion against
+0.01 s after; the first process after an install, compiling the cached ones too, ~7 s).
 """
 
 from __future__ import annotations
