@@ -15,18 +15,17 @@ signed zeros included, and tests/sim/test_kernels.py compares every function wit
 it replaced. What is not written out (the inverse) calls the very routines numpy calls.
 
 Compiled code is cached beside this module (``cache=True``): the first process after an
-install compiles it, later ones load it. The kernels that call MuJoCo or OpenBLAS through
-``ctypes`` (the libraries the ``mujoco`` bindings and numpy loaded) cannot be cached: each
-process compiles them once, at first use (measured: 2-3 s for a first motion against
-0.01 s after; the first process after an install, compiling the cached ones too, ~7 s).
+install compiles it, later ones load it. The C functions the kernels call (MuJoCo's, from the
+library the ``mujoco`` bindings loaded; OpenBLAS's, from the one numpy loaded) are named by
+symbol and resolved when a kernel is linked.
 """
 
 from __future__ import annotations
 
-import ctypes
 import math
 from pathlib import Path
 
+import llvmlite.binding as llvm
 import mujoco
 import numpy as np
 from numba import njit, types
@@ -40,84 +39,52 @@ SENSOR_MEMORY = 16
 STATE_OK, WARNINGS_CHANGED, NOT_FINITE = 0, 1, 2
 
 
-def _mujoco_library() -> ctypes.CDLL:
+def _mujoco_library() -> Path:
     """The MuJoCo library the ``mujoco`` bindings loaded (the same file: the same code and
     state), for the C functions a kernel calls itself."""
     name = f"libmujoco.so.{mujoco.__version__}"
     path = Path(mujoco.__file__).parent / name
     if not path.is_file():
         raise ImportError(f"nesytamp.sim.kernels: no {name} beside the mujoco bindings ({path})")
-    return ctypes.CDLL(str(path))
+    return path
 
 
-def _c_function(lib: ctypes.CDLL, name: str, *argtypes) -> ctypes._CFuncPtr:
-    # Pointers go as addresses (size_t): a kernel passes ``array.ctypes.data`` and the
-    # bindings' ``_address`` of a model or data.
-    fn = getattr(lib, name)
-    fn.argtypes, fn.restype = list(argtypes), None
-    return fn
-
-
-def _blas_library() -> ctypes.CDLL:
+def _blas_library() -> Path:
     """NumPy's own OpenBLAS (its wheel's ``numpy.libs/libscipy_openblas64_*.so``, already loaded
     by numpy): the BLAS and LAPACK routines numpy's ``dot`` and ``linalg.inv`` call, called
     here with the same arguments, so with the same results."""
-    found = sorted(
-        (Path(np.__file__).parent.parent / "numpy.libs").glob("libscipy_openblas64_*.so")
-    )
+    libs = Path(np.__file__).parent.parent / "numpy.libs"
+    found = sorted(libs.glob("libscipy_openblas64_*.so"))
     if not found:
         raise ImportError(
             "nesytamp.sim.kernels: numpy's bundled OpenBLAS (numpy.libs/libscipy_openblas64_*.so)"
             f" not found beside {np.__file__}: install numpy's wheel from PyPI (make venv)"
         )
-    return ctypes.CDLL(str(found[0]))
+    return found[0]
 
 
-_LIB = _mujoco_library()
-_BLAS = _blas_library()
-_PTR, _INT, _DOUBLE = ctypes.c_size_t, ctypes.c_int, ctypes.c_double
-_mj_kinematics = _c_function(_LIB, "mj_kinematics", _PTR, _PTR)
-_mj_com_pos = _c_function(_LIB, "mj_comPos", _PTR, _PTR)
-_mj_jac = _c_function(_LIB, "mj_jac", _PTR, _PTR, _PTR, _PTR, _PTR, _INT)
-_mju_mat2quat = _c_function(_LIB, "mju_mat2Quat", _PTR, _PTR)
-_mju_quat2vel = _c_function(_LIB, "mju_quat2Vel", _PTR, _PTR, _DOUBLE)
+# The C functions a kernel calls, by symbol: LLVM resolves them in the two libraries when it
+# links the kernel (compiled or loaded from the cache), so no address is baked into the
+# cached code. Pointers go as addresses (``array.ctypes.data``, the bindings' ``_address``).
+for _library in (_mujoco_library(), _blas_library()):
+    llvm.load_library_permanently(str(_library))
+_P, _I32, _I64, _F64, _VOID = types.uintp, types.int32, types.int64, types.float64, types.void
+_mj_kinematics = types.ExternalFunction("mj_kinematics", _VOID(_P, _P))
+_mj_com_pos = types.ExternalFunction("mj_comPos", _VOID(_P, _P))
+_mj_jac = types.ExternalFunction("mj_jac", _VOID(_P, _P, _P, _P, _P, _I32))
+_mju_mat2quat = types.ExternalFunction("mju_mat2Quat", _VOID(_P, _P))
+_mju_quat2vel = types.ExternalFunction("mju_quat2Vel", _VOID(_P, _P, _F64))
 # ILP64 OpenBLAS: dimensions are 64-bit, CBLAS's enumerations C ints.
-_I64, _ENUM = ctypes.c_int64, ctypes.c_int
 _ROW_MAJOR, _UPPER, _NO_TRANS, _TRANS = 101, 121, 111, 112
-_dsyrk = _c_function(
-    _BLAS,
+_dsyrk = types.ExternalFunction(
     "scipy_cblas_dsyrk64_",
-    _ENUM,
-    _ENUM,
-    _ENUM,
-    _I64,
-    _I64,
-    _DOUBLE,
-    _PTR,
-    _I64,
-    _DOUBLE,
-    _PTR,
-    _I64,
+    _VOID(_I32, _I32, _I32, _I64, _I64, _F64, _P, _I64, _F64, _P, _I64),
 )
-_dgemm = _c_function(
-    _BLAS,
+_dgemm = types.ExternalFunction(
     "scipy_cblas_dgemm64_",
-    _ENUM,
-    _ENUM,
-    _ENUM,
-    _I64,
-    _I64,
-    _I64,
-    _DOUBLE,
-    _PTR,
-    _I64,
-    _PTR,
-    _I64,
-    _DOUBLE,
-    _PTR,
-    _I64,
+    _VOID(_I32, _I32, _I32, _I64, _I64, _I64, _F64, _P, _I64, _P, _I64, _F64, _P, _I64),
 )
-_dgesv = _c_function(_BLAS, "scipy_dgesv_64_", _PTR, _PTR, _PTR, _PTR, _PTR, _PTR, _PTR, _PTR)
+_dgesv = types.ExternalFunction("scipy_dgesv_64_", _VOID(_P, _P, _P, _P, _P, _P, _P, _P))
 
 
 @intrinsic
@@ -384,7 +351,7 @@ def servo_command(
     ctrl[spindle_act] = spindle
 
 
-@njit  # calls MuJoCo through ctypes: numba compiles it afresh in each process
+@njit(cache=True)
 def tcp_pose(
     model: int,
     data: int,
@@ -409,7 +376,7 @@ def tcp_pose(
     )
 
 
-@njit  # calls MuJoCo through ctypes: numba compiles it afresh in each process
+@njit(cache=True)
 def tcp_jacobian(
     model: int,
     data: int,
@@ -450,7 +417,7 @@ def _product3(a: np.ndarray, b: np.ndarray, b_transposed: bool, out: np.ndarray)
                 out[i, j] = _dot3(a[i, 0], a[i, 1], a[i, 2], b, j)
 
 
-@njit  # calls MuJoCo through ctypes: numba compiles it afresh in each process
+@njit(cache=True)
 def rotation_error(yaw: float, r: np.ndarray, work: np.ndarray, out: np.ndarray) -> None:
     """The rotation vector (world frame, rad) that turns the flange rotation ``r`` (3x3) into
     the tool-down rotation of ``yaw`` into ``out`` (3,): ``kinematics.rotation_error(
@@ -473,7 +440,7 @@ def rotation_error(yaw: float, r: np.ndarray, work: np.ndarray, out: np.ndarray)
 WORK = 40  # doubles of ``rotation_error``'s scratch
 
 
-@njit  # calls MuJoCo through ctypes: numba compiles it afresh in each process
+@njit(cache=True)
 def ik_pose_error(
     model: int,
     data: int,
@@ -501,7 +468,7 @@ PINV_WORK = 3 * 36  # doubles of ``damped_pinv``'s scratch
 PINV_INTS = 12  # int64s of ``damped_pinv``'s scratch
 
 
-@njit  # calls OpenBLAS through ctypes: numba compiles it afresh in each process
+@njit(cache=True)
 def damped_pinv(
     jac: np.ndarray, damping: np.ndarray, work: np.ndarray, ints: np.ndarray, out: np.ndarray
 ) -> None:
