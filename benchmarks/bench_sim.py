@@ -14,7 +14,7 @@ thread anyway). Figures:
   turn, seat, breakaway, 6.5 turns at 2 turns/s, lift), wall time and real-time factor =
   robot seconds / wall seconds, for every screw of the pack, in ``ROUNDS`` rounds (the host is
   shared: each round's median is reported, the table shows the best round); and where the
-  time goes (physics + pack hook vs the Python controller);
+  time goes (physics + pack hook vs the controller: Python around its compiled kernels);
 - *task*: one task of the framework's primitives (``nesytamp.execution.primitives``: Move,
   Mate_vision or Mate_force, Insert, Disassemble; wrist RGB-D captures and force probes
   included) on the twin with coarse-pose noise, perception replaced by an oracle stand-in (the
@@ -334,8 +334,9 @@ def run() -> str:
         f"time ({us_per_step:.0f} µs wall). Where it goes (one more round, timed inside the "
         f"loop): {step_cpu_us:.0f} µs CPU ({step_us:.0f} µs wall) inside `Scene.step` / "
         f"`Scene.step_checked` (mj_step + the pack's `after_step` hook), {ctl_cpu_us:.0f} µs "
-        f"({ctl_us:.0f} µs wall) in the Python controller (IK, F/T model, safety checks, "
-        "logging; 500 Hz, i.e. every second step; the timing itself adds a few µs here).",
+        f"({ctl_us:.0f} µs wall) in the controller (Python around its compiled kernels: IK, "
+        "F/T model, safety checks, logging; 500 Hz, i.e. every second step; the timing itself "
+        "adds a few µs here).",
         "",
         "One task of the framework's primitives (coarse-pose noise, perception replaced by the "
         "oracle pose; wrist RGB-D captures rendered, force probes run):",
